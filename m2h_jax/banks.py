@@ -1,0 +1,404 @@
+"""Bank pytrees and their on-disk contract: schema, atomic save, validated load.
+
+A *bank* is a pytree of dense NumPy/JAX arrays that the jitted run half receives as an
+argument (never closed over). On disk a bank is one `.npz` file (uncompressed zip, no pickle)
+holding its arrays plus a `__meta__` JSON record with:
+
+* `kind` (e.g. "scene_bank") and `schema_version`,
+* `config_hash` of the config it was baked from,
+* `checksum`: sha256 over every array's name, dtype, shape and bytes, so a tampered or
+  partially overwritten file is refused,
+* free-form metadata (scene names, class names, ...).
+
+`load_bank` checks all of that plus each field's dtype and (symbolic) shape, then the bank's
+own `validate` hook (index ranges, finiteness), and raises `BankError` naming the file and the
+field. `save_bank` writes to a temporary file in the same folder and renames it, so an
+interrupted bake never leaves a file that loads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import io
+import json
+import os
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from flax import struct
+
+SCHEMA_VERSION = 1
+NUM_HEADINGS = 4
+
+
+class BankError(ValueError):
+    """A bank file that cannot be used; the message names the file and the field."""
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldSpec:
+    """Expected dtype and shape of one bank array; shape entries are ints or symbol names."""
+
+    dtype: str
+    shape: tuple[int | str, ...]
+
+
+# --------------------------------------------------------------------------------------------
+# Generic file I/O
+# --------------------------------------------------------------------------------------------
+
+
+def _checksum(arrays: Mapping[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(memoryview(a).cast("B"))
+    return h.hexdigest()
+
+
+def save_bank(
+    path: str | Path,
+    kind: str,
+    arrays: Mapping[str, np.ndarray],
+    config_hash: str,
+    meta: Mapping[str, Any] | None = None,
+) -> Path:
+    """Atomically write `arrays` (+ metadata) as a versioned bank file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {k: np.ascontiguousarray(np.asarray(v)) for k, v in arrays.items()}
+    record = {
+        "kind": kind,
+        "schema_version": SCHEMA_VERSION,
+        "config_hash": config_hash,
+        "checksum": _checksum(arrays),
+        "meta": dict(meta or {}),
+    }
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+                zf.writestr("__meta__.json", json.dumps(record))
+                for name, a in arrays.items():
+                    buf = io.BytesIO()
+                    np.lib.format.write_array(buf, a, allow_pickle=False)
+                    zf.writestr(f"{name}.npy", buf.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def read_bank_meta(path: str | Path) -> dict:
+    """Read only the `__meta__` record of a bank file (cheap)."""
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return json.loads(zf.read("__meta__.json"))
+    except FileNotFoundError:
+        raise BankError(f"{path}: bank file not found") from None
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, OSError, EOFError) as e:
+        raise BankError(
+            f"{path}: not a valid bank file (truncated or corrupt: {e.__class__.__name__})"
+        ) from None
+
+
+def load_bank(
+    path: str | Path,
+    kind: str,
+    specs: Mapping[str, FieldSpec],
+    expected_hash: str | None = None,
+) -> tuple[dict[str, np.ndarray], dict]:
+    """Load and validate a bank file; return (arrays, record)."""
+    path = Path(path)
+    record = read_bank_meta(path)
+    if record.get("kind") != kind:
+        raise BankError(f"{path}: holds a {record.get('kind')!r}, expected a {kind!r}")
+    if record.get("schema_version") != SCHEMA_VERSION:
+        raise BankError(
+            f"{path}: schema_version {record.get('schema_version')} != {SCHEMA_VERSION}; "
+            "re-bake it (python -m m2h_jax.bake)"
+        )
+    if expected_hash is not None and record.get("config_hash") != expected_hash:
+        raise BankError(
+            f"{path}: baked from config {record.get('config_hash')}, expected {expected_hash}"
+        )
+    arrays: dict[str, np.ndarray] = {}
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = {n[:-4] for n in zf.namelist() if n.endswith(".npy")}
+            for field_name in specs:
+                if field_name not in names:
+                    raise BankError(f"{path}: field {field_name!r} is missing")
+            for name in sorted(names):
+                with zf.open(f"{name}.npy") as f:
+                    arrays[name] = np.lib.format.read_array(
+                        io.BytesIO(f.read()), allow_pickle=False
+                    )
+    except BankError:
+        raise
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
+        raise BankError(
+            f"{path}: not a valid bank file (truncated or corrupt: {e.__class__.__name__}: {e})"
+        ) from None
+    if _checksum(arrays) != record.get("checksum"):
+        raise BankError(f"{path}: checksum mismatch (file was modified or damaged)")
+    check_specs(arrays, specs, str(path))
+    return arrays, record
+
+
+def check_specs(
+    arrays: Mapping[str, np.ndarray], specs: Mapping[str, FieldSpec], where: str
+) -> dict[str, int]:
+    """Check dtypes and symbolic shapes consistently across fields; return the symbol sizes."""
+    dims: dict[str, int] = {}
+    for name, spec in specs.items():
+        if name not in arrays:
+            raise BankError(f"{where}: field {name!r} is missing")
+        a = arrays[name]
+        if np.dtype(a.dtype) != np.dtype(spec.dtype):
+            raise BankError(f"{where}: field {name!r} has dtype {a.dtype}, expected {spec.dtype}")
+        if a.ndim != len(spec.shape):
+            raise BankError(
+                f"{where}: field {name!r} has shape {a.shape}, expected rank {len(spec.shape)} "
+                f"{spec.shape}"
+            )
+        for axis, (n, want) in enumerate(zip(a.shape, spec.shape)):
+            if isinstance(want, int):
+                ok = n == want
+            else:
+                ok = dims.setdefault(want, n) == n
+            if not ok:
+                expect = want if isinstance(want, int) else f"{want}={dims[want]}"
+                raise BankError(
+                    f"{where}: field {name!r} axis {axis} has size {n}, expected {expect}"
+                )
+        if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+            raise BankError(f"{where}: field {name!r} holds non-finite values")
+    return dims
+
+
+def require(cond: bool, where: str, field_name: str, msg: str) -> None:
+    if not cond:
+        raise BankError(f"{where}: field {field_name!r} {msg}")
+
+
+# --------------------------------------------------------------------------------------------
+# SceneBank: the baked world (DESIGN §2)
+# --------------------------------------------------------------------------------------------
+
+# Symbols: S scenes, N max nodes, Hh image height, Ww image width, E max wall pieces,
+# B max boxes, R max rooms, D max doorways.
+SCENE_SPECS: dict[str, FieldSpec] = {
+    "num_nodes": FieldSpec("int32", ("S",)),
+    "node_mask": FieldSpec("bool", ("S", "N")),
+    "node_xy": FieldSpec("float32", ("S", "N", 2)),
+    "node_room": FieldSpec("int32", ("S", "N")),
+    "next_node": FieldSpec("int32", ("S", "N", NUM_HEADINGS)),
+    "geodesic": FieldSpec("float32", ("S", "N", "N")),
+    "rgb": FieldSpec("uint8", ("S", "N", NUM_HEADINGS, "Hh", "Ww", 3)),
+    "footprint": FieldSpec("float32", ("S", 2)),
+    "wall_height": FieldSpec("float32", ("S",)),
+    "walls": FieldSpec("float32", ("S", "E", 7)),
+    "wall_material": FieldSpec("int32", ("S", "E")),
+    "wall_mask": FieldSpec("bool", ("S", "E")),
+    "boxes": FieldSpec("float32", ("S", "B", 6)),
+    "box_material": FieldSpec("int32", ("S", "B")),
+    "box_kind": FieldSpec("int32", ("S", "B")),
+    "box_mask": FieldSpec("bool", ("S", "B")),
+    "rooms": FieldSpec("float32", ("S", "R", 4)),
+    "room_mask": FieldSpec("bool", ("S", "R")),
+    "doors": FieldSpec("float32", ("S", "D", 5)),
+    "door_mask": FieldSpec("bool", ("S", "D")),
+}
+SCENE_DEPTH_SPEC = FieldSpec("float32", ("S", "N", NUM_HEADINGS, "Hh", "Ww"))
+
+
+@struct.dataclass
+class SceneBank:
+    """Dense arrays for S scenes padded to N nodes (DESIGN §2).
+
+    Headings h = 0..3 face +x, +y, -x, -y (counter-clockwise; TurnLeft is h+1 mod 4).
+    Padded nodes have `node_mask` False, `next_node` pointing to themselves and geodesic -1.
+
+    Fields:
+      num_nodes [S]            valid nodes per scene (valid nodes are 0..num_nodes-1)
+      node_mask [S,N]          True for valid nodes
+      node_xy [S,N,2]          node position (m) in the scene frame (x east, y north)
+      node_room [S,N]          index of the room holding the node (-1 padded)
+      next_node [S,N,4]        MoveForward target per heading (self when blocked)
+      geodesic [S,N,N]         all-pairs geodesic distance (m); -1 for padded pairs
+      rgb [S,N,4,Hh,Ww,3]      egocentric RGB per (node, heading), uint8
+      depth [S,N,4,Hh,Ww]      planar depth (m), float32 (optional; None when not stored)
+      footprint [S,2]          apartment size (m)
+      wall_height [S]          floor-to-ceiling height (m)
+      walls [S,E,7]            vertical wall pieces: x0,y0,x1,y1 (centre line), z0,z1, thickness
+      wall_material [S,E]      material id per wall piece (world.materials)
+      boxes [S,B,6]            axis-aligned furniture/column boxes: xmin,ymin,zmin,xmax,ymax,zmax
+      box_material, box_kind   material id and furniture kind per box
+      rooms [S,R,4]            room rectangles xmin,ymin,xmax,ymax
+      doors [S,D,5]            doorways: x0,y0,x1,y1 (opening along the wall), height
+    """
+
+    num_nodes: Any
+    node_mask: Any
+    node_xy: Any
+    node_room: Any
+    next_node: Any
+    geodesic: Any
+    rgb: Any
+    depth: Any
+    footprint: Any
+    wall_height: Any
+    walls: Any
+    wall_material: Any
+    wall_mask: Any
+    boxes: Any
+    box_material: Any
+    box_kind: Any
+    box_mask: Any
+    rooms: Any
+    room_mask: Any
+    doors: Any
+    door_mask: Any
+
+    @property
+    def num_scenes(self) -> int:
+        return int(self.num_nodes.shape[0])
+
+    @property
+    def max_nodes(self) -> int:
+        return int(self.node_mask.shape[1])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        if self.depth is None:
+            del out["depth"]
+        return out
+
+
+def validate_scene_arrays(a: Mapping[str, np.ndarray], where: str) -> None:
+    """Shapes, dtypes, index ranges and graph consistency of SceneBank arrays."""
+    specs = dict(SCENE_SPECS)
+    if "depth" in a:
+        specs["depth"] = SCENE_DEPTH_SPEC
+    dims = check_specs(a, specs, where)
+    n_max = dims["N"]
+    num = a["num_nodes"]
+    require(bool(np.all((num >= 2) & (num <= n_max))), where, "num_nodes", f"must be in [2, {n_max}]")
+    idx = np.arange(n_max)[None, :]
+    require(
+        bool(np.array_equal(a["node_mask"], idx < num[:, None])),
+        where,
+        "node_mask",
+        "must be True exactly for nodes 0..num_nodes-1",
+    )
+    nxt = a["next_node"]
+    require(bool(np.all((nxt >= 0) & (nxt < n_max))), where, "next_node", f"indices must be in [0, {n_max})")
+    mask = a["node_mask"]
+    tgt_valid = np.take_along_axis(mask, nxt.reshape(len(num), -1), axis=1).reshape(nxt.shape)
+    require(
+        bool(np.all(tgt_valid[mask])),
+        where,
+        "next_node",
+        "points from a valid node to a padded node",
+    )
+    self_idx = np.broadcast_to(idx[..., None], nxt.shape)
+    require(
+        bool(np.all(nxt[~mask] == self_idx[~mask])),
+        where,
+        "next_node",
+        "padded nodes must point to themselves",
+    )
+    geo = a["geodesic"]
+    pair = mask[:, :, None] & mask[:, None, :]
+    require(bool(np.all(geo[pair] >= 0)), where, "geodesic", "valid pairs must be >= 0 (connected)")
+    require(bool(np.all(geo[~pair] == -1)), where, "geodesic", "padded pairs must be -1")
+    require(bool(np.all(a["rgb"][~mask] == 0)), where, "rgb", "padded nodes must be black")
+    if "depth" in a:
+        require(bool(np.all(a["depth"] >= 0)), where, "depth", "must be >= 0")
+    room = a["node_room"]
+    r_max = a["rooms"].shape[1]
+    require(
+        bool(np.all((room[mask] >= 0) & (room[mask] < r_max)) and np.all(room[~mask] == -1)),
+        where,
+        "node_room",
+        f"must be in [0, {r_max}) for valid nodes and -1 for padded ones",
+    )
+    for name in ("wall_material", "box_material", "box_kind"):
+        require(bool(np.all(a[name] >= 0)), where, name, "ids must be >= 0")
+
+
+def scene_bank_from_arrays(a: Mapping[str, np.ndarray]) -> SceneBank:
+    kw = {f.name: a.get(f.name) for f in dataclasses.fields(SceneBank)}
+    return SceneBank(**kw)
+
+
+def save_scene_bank(
+    path: str | Path, bank: SceneBank, config_hash: str, meta: Mapping[str, Any] | None = None
+) -> Path:
+    arrays = bank.arrays()
+    validate_scene_arrays(arrays, str(path))
+    return save_bank(path, "scene_bank", arrays, config_hash, meta)
+
+
+def load_scene_bank(
+    path: str | Path, expected_hash: str | None = None
+) -> tuple[SceneBank, dict]:
+    """Load a SceneBank file; returns (bank, record) where record['meta'] has scene names."""
+    arrays, record = load_bank(path, "scene_bank", SCENE_SPECS, expected_hash)
+    validate_scene_arrays(arrays, str(path))
+    return scene_bank_from_arrays(arrays), record
+
+
+def stack_padded(
+    items: list[np.ndarray], pad_axes: tuple[int, ...], fill: Any = 0
+) -> np.ndarray:
+    """Stack arrays along a new axis 0, padding the given axes to their max size with `fill`."""
+    shape = list(items[0].shape)
+    for ax in pad_axes:
+        shape[ax] = max(it.shape[ax] for it in items)
+    out = np.full((len(items), *shape), fill, dtype=items[0].dtype)
+    for i, it in enumerate(items):
+        out[(i, *tuple(slice(0, n) for n in it.shape))] = it
+    return out
+
+
+
+# --------------------------------------------------------------------------------------------
+# SoundBank: 1-s monaural clips (DESIGN §4)
+# --------------------------------------------------------------------------------------------
+
+SPLITS = ("train", "val", "test")
+CLIP_SAMPLES = 16000
+SOUND_SPECS: dict[str, FieldSpec] = {
+    "clips": FieldSpec("float32", ("n", CLIP_SAMPLES)),
+    "label": FieldSpec("int32", ("n",)),
+    "split": FieldSpec("int32", ("n",)),
+    "recording": FieldSpec("int32", ("n",)),
+}
+
+
+@struct.dataclass
+class SoundBank:
+    """1-s, 16 kHz monaural clips with class labels, split ids and source-recording ids.
+
+    Classes (orig): speakers 0..9, music 10, background 11. `split` indexes SPLITS
+    (0 train, 1 val, 2 test); unheard splits share no `recording` with each other.
+    """
+
+    clips: Any  # [n, 16000] float32, average power 1.2
+    label: Any  # [n] int32
+    split: Any  # [n] int32
+    recording: Any  # [n] int32
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self)}

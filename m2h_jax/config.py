@@ -1,0 +1,291 @@
+"""Typed configuration: YAML files -> frozen dataclasses, with dotted command-line overrides.
+
+A config is a tree of frozen dataclasses. `load_config(path, overrides)` reads a YAML file,
+applies `key.sub=value` overrides (values parsed as YAML scalars/lists), and builds the tree,
+refusing unknown keys, wrong types and impossible values *before any work starts* with a
+one-line `ConfigError` that names the dotted key.
+
+Sections register themselves by being fields of `Config`; each section validates its own
+values in `__post_init__` through `_require`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from m2h_jax.errors import ConfigError
+from m2h_jax.errors import require as _require
+from m2h_jax.sounds.config import SoundsConfig
+
+__all__ = ["Config", "ConfigError", "RenderConfig", "SoundsConfig", "WorldConfig", "load_config"]
+
+
+# --------------------------------------------------------------------------------------------
+# Sections
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SplitCounts:
+    """Number of distinct scenes per split (train / val / test are disjoint scene sets)."""
+
+    train: int = 16
+    val: int = 4
+    test: int = 8
+
+    def __post_init__(self) -> None:
+        for name in ("train", "val", "test"):
+            _require(getattr(self, name) >= 1, name, "must be >= 1")
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Procedural apartments and their navigability graph (DESIGN §2)."""
+
+    seed: int = 0
+    num_scenes: SplitCounts = field(default_factory=SplitCounts)
+    # Footprint (metres, integers so walls fall on the integer grid and nodes on half-integers).
+    min_footprint: tuple[int, int] = (10, 12)
+    max_footprint: tuple[int, int] = (16, 20)
+    min_rooms: int = 4
+    max_rooms: int = 10
+    min_room_side: int = 3
+    wall_height: float = 2.7
+    wall_thickness: float = 0.12
+    exterior_wall_thickness: float = 0.25
+    door_width: tuple[float, float] = (0.9, 1.2)
+    door_height: float = 2.1
+    window_prob: float = 0.5
+    furniture_per_room: tuple[int, int] = (1, 4)
+    column_prob: float = 0.3
+    # Navigability (SoundSpaces semantics: 1 m grid, 4-neighbour edges).
+    grid_spacing: float = 1.0
+    agent_radius: float = 0.2
+    min_component_nodes: int = 10
+    # Episode hosting (paper §5): sources >= 8 m apart, far starts 4-12 m from the sources.
+    min_source_separation: float = 8.0
+    far_start_range: tuple[float, float] = (4.0, 12.0)
+    min_far_episodes: int = 500
+    max_redraws: int = 50
+
+    def __post_init__(self) -> None:
+        _require(self.seed >= 0, "seed", "must be >= 0")
+        for i in range(2):
+            _require(self.min_footprint[i] >= 4, f"min_footprint[{i}]", "must be >= 4 m")
+            _require(
+                self.max_footprint[i] >= self.min_footprint[i],
+                f"max_footprint[{i}]",
+                f"must be >= min_footprint[{i}] ({self.min_footprint[i]})",
+            )
+        _require(self.min_rooms >= 1, "min_rooms", "must be >= 1")
+        _require(self.max_rooms >= self.min_rooms, "max_rooms", "must be >= min_rooms")
+        _require(self.min_room_side >= 2, "min_room_side", "must be >= 2 m")
+        _require(0.5 < self.wall_height <= 10, "wall_height", "must be in (0.5, 10] m")
+        _require(0 < self.wall_thickness < 0.5, "wall_thickness", "must be in (0, 0.5) m")
+        _require(
+            0 < self.exterior_wall_thickness < 0.9,
+            "exterior_wall_thickness",
+            "must be in (0, 0.9) m",
+        )
+        lo, hi = self.door_width
+        _require(0.5 <= lo <= hi < 2.0, "door_width", "must satisfy 0.5 <= lo <= hi < 2 m")
+        _require(
+            2 * self.agent_radius < lo,
+            "door_width",
+            f"narrowest door ({lo} m) must be wider than the agent (2 x {self.agent_radius} m)",
+        )
+        _require(
+            0.5 < self.door_height <= self.wall_height,
+            "door_height",
+            "must be in (0.5, wall_height]",
+        )
+        _require(0 <= self.window_prob <= 1, "window_prob", "must be a probability")
+        _require(0 <= self.column_prob <= 1, "column_prob", "must be a probability")
+        a, b = self.furniture_per_room
+        _require(0 <= a <= b, "furniture_per_room", "must satisfy 0 <= lo <= hi")
+        _require(self.grid_spacing == 1.0, "grid_spacing", "only the 1 m SoundSpaces grid is supported")
+        _require(0 < self.agent_radius < 0.5, "agent_radius", "must be in (0, 0.5) m")
+        _require(self.min_component_nodes >= 2, "min_component_nodes", "must be >= 2")
+        _require(self.min_source_separation > 0, "min_source_separation", "must be > 0")
+        lo, hi = self.far_start_range
+        _require(0 <= lo <= hi, "far_start_range", "must satisfy 0 <= lo <= hi")
+        _require(self.min_far_episodes >= 1, "min_far_episodes", "must be >= 1")
+        _require(self.max_redraws >= 1, "max_redraws", "must be >= 1")
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Egocentric views pre-rendered for every (node, heading) (DESIGN §2)."""
+
+    width: int = 128
+    height: int = 128
+    hfov_deg: float = 90.0
+    camera_height: float = 1.5
+    max_depth: float = 20.0
+    store_depth: bool = True
+
+    def __post_init__(self) -> None:
+        _require(8 <= self.width <= 1024, "width", "must be in [8, 1024] pixels")
+        _require(8 <= self.height <= 1024, "height", "must be in [8, 1024] pixels")
+        _require(10 <= self.hfov_deg < 170, "hfov_deg", "must be in [10, 170) degrees")
+        _require(0 < self.camera_height, "camera_height", "must be > 0 m")
+        _require(self.max_depth > 0, "max_depth", "must be > 0 m")
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration tree. Sections are added here as the project grows."""
+
+    world: WorldConfig = field(default_factory=WorldConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    sounds: SoundsConfig = field(default_factory=SoundsConfig)
+
+    def __post_init__(self) -> None:
+        _require(
+            self.render.camera_height < self.world.wall_height,
+            "render.camera_height",
+            f"must be below the ceiling (world.wall_height={self.world.wall_height})",
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Building dataclasses from plain data, with key-naming errors
+# --------------------------------------------------------------------------------------------
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, key: str) -> Any:
+    """Check/convert one value against a type hint; raise ConfigError naming `key`."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        _require(isinstance(value, dict), key, f"expected a mapping for section {_type_name(tp)}")
+        return _build(tp, value, key)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(value, a, key)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(errors[0] if errors else f"{key}: bad value {value!r}")
+    if origin is typing.Literal:
+        allowed = typing.get_args(tp)
+        _require(value in allowed, key, f"expected one of {list(allowed)}, got {value!r}")
+        return value
+    if origin is tuple:
+        args = typing.get_args(tp)
+        _require(isinstance(value, list | tuple), key, f"expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        _require(len(value) == len(args), key, f"expected {len(args)} values, got {len(value)}")
+        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if tp is bool:
+        _require(isinstance(value, bool), key, f"expected true/false, got {value!r}")
+        return value
+    if tp is int:
+        _require(
+            isinstance(value, int) and not isinstance(value, bool),
+            key,
+            f"expected an integer, got {value!r}",
+        )
+        return value
+    if tp is float:
+        _require(
+            isinstance(value, int | float) and not isinstance(value, bool),
+            key,
+            f"expected a number, got {value!r}",
+        )
+        return float(value)
+    if tp is str:
+        _require(isinstance(value, str), key, f"expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{key}: unsupported config type {tp!r}")
+
+
+def _build(cls: type, data: dict, prefix: str = "") -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in names:
+            where = f"{prefix}.{k}" if prefix else str(k)
+            raise ConfigError(f"{where}: unknown key (allowed: {', '.join(sorted(names))})")
+    kwargs = {}
+    for k, v in data.items():
+        where = f"{prefix}.{k}" if prefix else k
+        kwargs[k] = _coerce(v, hints[k], where)
+    try:
+        return cls(**kwargs)
+    except ConfigError as e:
+        # Section validators name their own field; prefix it with the section path.
+        raise ConfigError(f"{prefix}.{e}" if prefix else str(e)) from None
+
+
+def apply_override(data: dict, assignment: str) -> None:
+    """Apply one `a.b.c=value` override to a nested dict in place (value parsed as YAML)."""
+    if "=" not in assignment:
+        raise ConfigError(f"{assignment}: override must look like key.sub=value")
+    key, raw = assignment.split("=", 1)
+    key = key.strip()
+    _require(bool(key) and all(key.split(".")), key or assignment, "empty key in override")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{key}: cannot parse value {raw!r} ({e.__class__.__name__})") from None
+    node = data
+    parts = key.split(".")
+    for p in parts[:-1]:
+        child = node.setdefault(p, {})
+        _require(isinstance(child, dict), key, f"{p} is a value, not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def config_from_dict(data: dict | None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    data = json.loads(json.dumps(data or {}))  # deep copy of plain data
+    for ov in overrides:
+        apply_override(data, ov)
+    return _build(Config, data)
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+    """Load a YAML config (or the defaults when `path` is None) and apply overrides."""
+    data: dict = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"{path}: config file not found")
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{path}: not valid YAML ({e})") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: top level must be a mapping of sections")
+    return config_from_dict(data, overrides)
+
+
+def to_dict(cfg: Any) -> dict:
+    """Plain-data view of a config (tuples become lists), as written to YAML/JSON."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def config_hash(*sections: Any, extra: str = "") -> str:
+    """A short stable hash of config sections (what a cached bank was baked from)."""
+    blob = json.dumps([to_dict(s) for s in sections], sort_keys=True) + extra
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -1,0 +1,1 @@
+"""m2h_jax.world"""

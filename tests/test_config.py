@@ -1,0 +1,69 @@
+"""Config loading: defaults, YAML files, dotted overrides, and refusals that name the key."""
+
+import pytest
+
+from m2h_jax.config import ConfigError, config_hash, load_config
+
+
+def test_defaults_and_overrides(tmp_path):
+    cfg = load_config(None, ["world.num_scenes.train=3", "render.width=64", "world.seed=7"])
+    assert cfg.world.num_scenes.train == 3
+    assert cfg.render.width == 64
+    assert cfg.world.seed == 7
+    assert cfg.render.height == 128  # untouched default
+    y = tmp_path / "c.yaml"
+    y.write_text("world:\n  seed: 5\n  door_width: [1.0, 1.1]\n")
+    cfg2 = load_config(y, ["world.seed=6"])
+    assert cfg2.world.seed == 6  # command line wins over the file
+    assert cfg2.world.door_width == (1.0, 1.1)
+
+
+def test_frozen():
+    cfg = load_config()
+    with pytest.raises(AttributeError):
+        cfg.world.seed = 3  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("world.nope=1", "world.nope"),
+        ("nope.seed=1", "nope"),
+        ("world.seed=abc", "world.seed"),
+        ("world.seed=1.5", "world.seed"),
+        ("render.store_depth=3", "render.store_depth"),
+        ("world.num_scenes=4", "world.num_scenes"),
+        ("world.num_scenes.val=0", "world.num_scenes.val"),
+        ("world.door_width=[1.2, 0.9]", "world.door_width"),
+        ("world.door_width=[1.0]", "world.door_width"),
+        ("world.max_rooms=2", "world.max_rooms"),
+        ("render.camera_height=9", "render.camera_height"),
+        ("world.seed", "world.seed"),
+    ],
+)
+def test_refusals_name_the_key(override, key):
+    with pytest.raises(ConfigError) as e:
+        load_config(None, [override])
+    msg = str(e.value)
+    assert msg.startswith(key + ":") or msg.startswith(key + "="), msg
+    assert "\n" not in msg
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "missing.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("world: [1, 2\n")
+    with pytest.raises(ConfigError, match="bad.yaml: not valid YAML"):
+        load_config(bad)
+    lst = tmp_path / "list.yaml"
+    lst.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        load_config(lst)
+
+
+def test_hash_tracks_content():
+    a = load_config().world
+    b = load_config(None, ["world.seed=1"]).world
+    assert config_hash(a) == config_hash(load_config().world)
+    assert config_hash(a) != config_hash(b)
