@@ -32,6 +32,7 @@ import numpy as np
 from flax import struct
 
 SCHEMA_VERSION = 1
+_EPOCH = (1980, 1, 1, 0, 0, 0)
 NUM_HEADINGS = 4
 
 
@@ -83,11 +84,12 @@ def save_bank(
     try:
         with open(tmp, "wb") as f:
             with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
-                zf.writestr("__meta__.json", json.dumps(record))
+                # Fixed timestamps: the same bank gives the same bytes (determinism tests).
+                zf.writestr(zipfile.ZipInfo("__meta__.json", _EPOCH), json.dumps(record))
                 for name, a in arrays.items():
                     buf = io.BytesIO()
                     np.lib.format.write_array(buf, a, allow_pickle=False)
-                    zf.writestr(f"{name}.npy", buf.getvalue())
+                    zf.writestr(zipfile.ZipInfo(f"{name}.npy", _EPOCH), buf.getvalue())
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -216,6 +218,7 @@ SCENE_SPECS: dict[str, FieldSpec] = {
     "box_mask": FieldSpec("bool", ("S", "B")),
     "rooms": FieldSpec("float32", ("S", "R", 4)),
     "room_mask": FieldSpec("bool", ("S", "R")),
+    "room_material": FieldSpec("int32", ("S", "R")),
     "doors": FieldSpec("float32", ("S", "D", 5)),
     "door_mask": FieldSpec("bool", ("S", "D")),
 }
@@ -245,6 +248,7 @@ class SceneBank:
       boxes [S,B,6]            axis-aligned furniture/column boxes: xmin,ymin,zmin,xmax,ymax,zmax
       box_material, box_kind   material id and furniture kind per box
       rooms [S,R,4]            room rectangles xmin,ymin,xmax,ymax
+      room_material [S,R]      floor material id per room
       doors [S,D,5]            doorways: x0,y0,x1,y1 (opening along the wall), height
     """
 
@@ -267,6 +271,7 @@ class SceneBank:
     box_mask: Any
     rooms: Any
     room_mask: Any
+    room_material: Any
     doors: Any
     door_mask: Any
 
@@ -293,7 +298,9 @@ def validate_scene_arrays(a: Mapping[str, np.ndarray], where: str) -> None:
     dims = check_specs(a, specs, where)
     n_max = dims["N"]
     num = a["num_nodes"]
-    require(bool(np.all((num >= 2) & (num <= n_max))), where, "num_nodes", f"must be in [2, {n_max}]")
+    require(
+        bool(np.all((num >= 2) & (num <= n_max))), where, "num_nodes", f"must be in [2, {n_max}]"
+    )
     idx = np.arange(n_max)[None, :]
     require(
         bool(np.array_equal(a["node_mask"], idx < num[:, None])),
@@ -302,7 +309,12 @@ def validate_scene_arrays(a: Mapping[str, np.ndarray], where: str) -> None:
         "must be True exactly for nodes 0..num_nodes-1",
     )
     nxt = a["next_node"]
-    require(bool(np.all((nxt >= 0) & (nxt < n_max))), where, "next_node", f"indices must be in [0, {n_max})")
+    require(
+        bool(np.all((nxt >= 0) & (nxt < n_max))),
+        where,
+        "next_node",
+        f"indices must be in [0, {n_max})",
+    )
     mask = a["node_mask"]
     tgt_valid = np.take_along_axis(mask, nxt.reshape(len(num), -1), axis=1).reshape(nxt.shape)
     require(
@@ -333,7 +345,7 @@ def validate_scene_arrays(a: Mapping[str, np.ndarray], where: str) -> None:
         "node_room",
         f"must be in [0, {r_max}) for valid nodes and -1 for padded ones",
     )
-    for name in ("wall_material", "box_material", "box_kind"):
+    for name in ("wall_material", "box_material", "box_kind", "room_material"):
         require(bool(np.all(a[name] >= 0)), where, name, "ids must be >= 0")
 
 
@@ -350,18 +362,14 @@ def save_scene_bank(
     return save_bank(path, "scene_bank", arrays, config_hash, meta)
 
 
-def load_scene_bank(
-    path: str | Path, expected_hash: str | None = None
-) -> tuple[SceneBank, dict]:
+def load_scene_bank(path: str | Path, expected_hash: str | None = None) -> tuple[SceneBank, dict]:
     """Load a SceneBank file; returns (bank, record) where record['meta'] has scene names."""
     arrays, record = load_bank(path, "scene_bank", SCENE_SPECS, expected_hash)
     validate_scene_arrays(arrays, str(path))
     return scene_bank_from_arrays(arrays), record
 
 
-def stack_padded(
-    items: list[np.ndarray], pad_axes: tuple[int, ...], fill: Any = 0
-) -> np.ndarray:
+def stack_padded(items: list[np.ndarray], pad_axes: tuple[int, ...], fill: Any = 0) -> np.ndarray:
     """Stack arrays along a new axis 0, padding the given axes to their max size with `fill`."""
     shape = list(items[0].shape)
     for ax in pad_axes:
@@ -370,7 +378,6 @@ def stack_padded(
     for i, it in enumerate(items):
         out[(i, *tuple(slice(0, n) for n in it.shape))] = it
     return out
-
 
 
 # --------------------------------------------------------------------------------------------
@@ -402,3 +409,77 @@ class SoundBank:
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+NUM_SOUND_CLASSES = 12  # speakers 0..9, music 10, background 11 (orig)
+SOUND_POWER = 1.2  # average power of every clip (orig)
+
+
+def validate_sound_arrays(
+    a: Mapping[str, np.ndarray], where: str, power: float = SOUND_POWER
+) -> None:
+    """Shapes, dtypes, label/split ranges, finiteness, per-clip power and split disjointness.
+
+    (The cut rule -- clip power above its recording's -- needs the recordings and is checked
+    where they exist, in the sounds tests.)
+    """
+    dims = check_specs(a, SOUND_SPECS, where)
+    require(dims["n"] >= 1, where, "clips", "must hold at least one clip")
+    label, split, rec = a["label"], a["split"], a["recording"]
+    require(
+        bool(np.all((label >= 0) & (label < NUM_SOUND_CLASSES))),
+        where,
+        "label",
+        f"must be in [0, {NUM_SOUND_CLASSES})",
+    )
+    require(bool(np.all((split >= 0) & (split < len(SPLITS)))), where, "split", "must be 0, 1 or 2")
+    require(bool(np.all(rec >= 0)), where, "recording", "ids must be >= 0")
+    clip_power = np.mean(np.square(a["clips"], dtype=np.float64), axis=1)
+    bad = np.flatnonzero(np.abs(clip_power - power) > 1e-3 * power)
+    require(
+        len(bad) == 0,
+        where,
+        "clips",
+        f"must each have average power {power} (clip {bad[:1].tolist()} has "
+        f"{clip_power[bad[:1]].tolist()})",
+    )
+    # Unheard splits: a source recording contributes to one split (and one class) only.
+    order = np.argsort(rec, kind="stable")
+    r, s, lab = rec[order], split[order], label[order]
+    same = r[1:] == r[:-1]
+    require(
+        not bool(np.any(same & (s[1:] != s[:-1]))),
+        where,
+        "split",
+        "a recording contributes clips to two splits",
+    )
+    require(
+        not bool(np.any(same & (lab[1:] != lab[:-1]))),
+        where,
+        "label",
+        "a recording is labelled with two classes",
+    )
+
+
+def sound_bank_from_arrays(a: Mapping[str, np.ndarray]) -> SoundBank:
+    return SoundBank(**{f.name: a[f.name] for f in dataclasses.fields(SoundBank)})
+
+
+def save_sound_bank(
+    path: str | Path,
+    bank: SoundBank | Mapping[str, np.ndarray],
+    config_hash: str,
+    meta: Mapping[str, Any] | None = None,
+) -> Path:
+    arrays = bank.arrays() if isinstance(bank, SoundBank) else dict(bank)
+    power = float((meta or {}).get("power", SOUND_POWER))
+    validate_sound_arrays(arrays, str(path), power)
+    return save_bank(path, "sound_bank", arrays, config_hash, meta)
+
+
+def load_sound_bank(path: str | Path, expected_hash: str | None = None) -> tuple[SoundBank, dict]:
+    """Load a SoundBank file; returns (bank, record); record['meta'] names classes/recordings."""
+    arrays, record = load_bank(path, "sound_bank", SOUND_SPECS, expected_hash)
+    power = float(record.get("meta", {}).get("power", SOUND_POWER))
+    validate_sound_arrays(arrays, str(path), power)
+    return sound_bank_from_arrays(arrays), record

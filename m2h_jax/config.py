@@ -112,7 +112,9 @@ class WorldConfig:
         _require(0 <= self.column_prob <= 1, "column_prob", "must be a probability")
         a, b = self.furniture_per_room
         _require(0 <= a <= b, "furniture_per_room", "must satisfy 0 <= lo <= hi")
-        _require(self.grid_spacing == 1.0, "grid_spacing", "only the 1 m SoundSpaces grid is supported")
+        _require(
+            self.grid_spacing == 1.0, "grid_spacing", "only the 1 m SoundSpaces grid is supported"
+        )
         _require(0 < self.agent_radius < 0.5, "agent_radius", "must be in (0, 0.5) m")
         _require(self.min_component_nodes >= 2, "min_component_nodes", "must be >= 2")
         _require(self.min_source_separation > 0, "min_source_separation", "must be > 0")
@@ -264,7 +266,9 @@ def config_from_dict(data: dict | None, overrides: list[str] | tuple[str, ...] =
     return _build(Config, data)
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> Config:
+def load_config(
+    path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()
+) -> Config:
     """Load a YAML config (or the defaults when `path` is None) and apply overrides."""
     data: dict = {}
     if path is not None:
