@@ -22,11 +22,20 @@ from typing import Any
 
 import yaml
 
+from m2h_jax.acoustics.config import AcousticsConfig
 from m2h_jax.errors import ConfigError
 from m2h_jax.errors import require as _require
 from m2h_jax.sounds.config import SoundsConfig
 
-__all__ = ["Config", "ConfigError", "RenderConfig", "SoundsConfig", "WorldConfig", "load_config"]
+__all__ = [
+    "AcousticsConfig",
+    "Config",
+    "ConfigError",
+    "RenderConfig",
+    "SoundsConfig",
+    "WorldConfig",
+    "load_config",
+]
 
 
 # --------------------------------------------------------------------------------------------
@@ -150,6 +159,7 @@ class Config:
     world: WorldConfig = field(default_factory=WorldConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     sounds: SoundsConfig = field(default_factory=SoundsConfig)
+    acoustics: AcousticsConfig = field(default_factory=AcousticsConfig)
 
     def __post_init__(self) -> None:
         _require(
