@@ -1,0 +1,221 @@
+"""Build (or load from cache) the default synthesized SoundBank.
+
+Each class needs `clips_per_class` clips; recordings give at most `clips_per_recording`
+each. Recordings 0..R-1 of every class are made in parallel (each from its own seeded
+generator, so the result does not depend on the number of workers or their order); if some
+gave fewer clips, further recordings are made. Recordings are then taken in index order until
+the class is full, and whole recordings are assigned to train/val/test (16:1:2).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from m2h_jax.sounds.clips import assign_splits
+from m2h_jax.sounds.config import NUM_CLASSES, SoundsConfig
+from m2h_jax.sounds.synth import Cut, class_names, cut_job, recording_rng
+
+# Bump when synthesis or cutting changes, so cached banks of older code are not reused.
+SYNTH_VERSION = "sounds-v1"
+
+Progress = Callable[[int], None]
+
+
+@dataclass
+class BuiltBank:
+    """Bank arrays plus what tests and the preview need (offsets, recording descriptions)."""
+
+    clips: np.ndarray  # [n, 16000] float32
+    label: np.ndarray  # [n] int32
+    split: np.ndarray  # [n] int32
+    recording: np.ndarray  # [n] int32
+    start: np.ndarray  # [n] int64 offset of each clip in its recording
+    source_index: np.ndarray  # [n] int64 recording index within its class (synth job index)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "clips": self.clips,
+            "label": self.label,
+            "split": self.split,
+            "recording": self.recording,
+        }
+
+
+def bank_hash(cfg: SoundsConfig) -> str:
+    from m2h_jax.config import config_hash
+
+    return config_hash(cfg, extra=SYNTH_VERSION)
+
+
+def default_bank_path(cfg: SoundsConfig) -> Path:
+    from m2h_jax.paths import data_dir
+
+    return data_dir() / "sounds" / bank_hash(cfg) / "sound_bank.npz"
+
+
+def default_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def _run_jobs(
+    cfg: SoundsConfig, jobs: list[tuple[int, int]], workers: int, progress: Progress | None
+) -> dict[tuple[int, int], Cut]:
+    out: dict[tuple[int, int], Cut] = {}
+    if workers <= 1 or len(jobs) < 8:
+        for label, index in jobs:
+            out[(label, index)] = cut_job(cfg, label, index)
+            if progress:
+                progress(1)
+        return out
+    import multiprocessing as mp
+
+    # spawn, not fork: the parent may have JAX (multithreaded) loaded.
+    chunk = max(1, min(16, len(jobs) // (8 * workers)))
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        cfgs = [cfg] * len(jobs)
+        labels = [j[0] for j in jobs]
+        indices = [j[1] for j in jobs]
+        for cut in pool.map(cut_job, cfgs, labels, indices, chunksize=chunk):
+            out[(cut.label, cut.index)] = cut
+            if progress:
+                progress(1)
+    return out
+
+
+def planned_recordings(cfg: SoundsConfig) -> int:
+    """Recordings per class made in the first round (10% spare for short ones)."""
+    need = math.ceil(cfg.clips_per_class / cfg.clips_per_recording)
+    return need + max(1, need // 10)
+
+
+def build_sound_bank(
+    cfg: SoundsConfig,
+    workers: int = 1,
+    progress: Progress | None = None,
+    classes: Iterable[int] = range(NUM_CLASSES),
+) -> BuiltBank:
+    """Synthesize the bank for `cfg` (deterministic: same cfg -> identical arrays)."""
+    classes = list(classes)
+    made: dict[tuple[int, int], Cut] = {}
+    next_index = dict.fromkeys(classes, 0)
+    pending = {c: cfg.clips_per_class for c in classes}
+    rounds = 0
+    while pending:
+        jobs = []
+        for c, missing in pending.items():
+            count = planned_recordings(cfg) if rounds == 0 else math.ceil(
+                1.5 * missing / cfg.clips_per_recording
+            ) + 1
+            jobs += [(c, next_index[c] + i) for i in range(count)]
+            next_index[c] += count
+        made.update(_run_jobs(cfg, jobs, workers, progress))
+        rounds += 1
+        pending = {}
+        for c in classes:
+            have = sum(len(made[(c, i)].clips) for i in range(next_index[c]))
+            if have < cfg.clips_per_class:
+                if rounds >= 20:
+                    raise RuntimeError(f"class {c}: recordings keep yielding too few clips")
+                pending[c] = cfg.clips_per_class - have
+    return _assemble(cfg, classes, made, next_index)
+
+
+def _assemble(
+    cfg: SoundsConfig,
+    classes: list[int],
+    made: dict[tuple[int, int], Cut],
+    next_index: dict[int, int],
+) -> BuiltBank:
+    clips, label, split, recording, start, descs = [], [], [], [], [], []
+    source_index = []
+    for c in classes:
+        used: list[Cut] = []
+        total = 0
+        for i in range(next_index[c]):  # index order: independent of job completion order
+            cut = made[(c, i)]
+            if len(cut.clips) == 0:
+                continue
+            take = min(len(cut.clips), cfg.clips_per_class - total)
+            used.append(Cut(c, i, cut.clips[:take], cut.starts[:take], cut.desc, cut.samples))
+            total += take
+            if total == cfg.clips_per_class:
+                break
+        counts = np.asarray([len(u.clips) for u in used])
+        splits = assign_splits(counts, cfg.split_ratio, recording_rng(cfg.seed, c, 0, stream=2))
+        for u, s in zip(used, splits, strict=True):
+            rec_id = len(descs)
+            descs.append(u.desc)
+            clips.append(u.clips)
+            k = len(u.clips)
+            label.append(np.full(k, c, np.int32))
+            split.append(np.full(k, s, np.int32))
+            recording.append(np.full(k, rec_id, np.int32))
+            start.append(u.starts)
+            source_index.append(np.full(k, u.index, np.int64))
+    meta = {
+        "source": "synthesized",
+        "synth_version": SYNTH_VERSION,
+        "classes": class_names(),
+        "recordings": descs,
+        "sample_rate": cfg.sample_rate,
+        "power": cfg.power,
+    }
+    return BuiltBank(
+        np.concatenate(clips).astype(np.float32),
+        np.concatenate(label),
+        np.concatenate(split),
+        np.concatenate(recording),
+        np.concatenate(start),
+        np.concatenate(source_index),
+        meta,
+    )
+
+
+def load_or_build(
+    cfg: SoundsConfig,
+    path: str | Path | None = None,
+    workers: int | None = None,
+    rebuild: bool = False,
+    show_progress: bool = False,
+) -> tuple[Any, dict, Path, bool]:
+    """Return (SoundBank, record, path, built) using the cache file when it is valid."""
+    from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank
+
+    path = Path(path) if path is not None else default_bank_path(cfg)
+    expected = bank_hash(cfg)
+    if path.exists() and not rebuild:
+        try:
+            bank, record = load_sound_bank(path, expected)
+            return bank, record, path, False
+        except BankError:
+            pass  # stale or damaged: rebuild below
+    bar = None
+    progress = None
+    if show_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=NUM_CLASSES * planned_recordings(cfg), unit="rec", desc="sounds")
+
+        def progress(k: int) -> None:
+            if bar.n + k > bar.total:
+                bar.total = bar.n + k
+            bar.update(k)
+
+    t0 = time.perf_counter()
+    built = build_sound_bank(cfg, workers or default_workers(), progress)
+    if bar is not None:
+        bar.close()
+    meta = dict(built.meta, build_seconds=round(time.perf_counter() - t0, 2))
+    save_sound_bank(path, built.arrays(), expected, meta)
+    bank, record = load_sound_bank(path, expected)
+    return bank, record, path, True

@@ -1,0 +1,108 @@
+"""`bake sounds` subcommand: build / import / preview the SoundBank.
+
+    python -m m2h_jax.bake sounds                      # default synthesized bank (cached)
+    python -m m2h_jax.bake sounds --from DIR           # import DIR/<class>/<file>.wav
+    python -m m2h_jax.bake sounds preview [--out DIR]  # WAVs + spectrograms.png + stats.json
+    ... --config configs/sounds_tiny.yaml --set sounds.clips_per_class=60 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_sounds_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("sounds", help="build, import or preview the sound bank")
+    p.add_argument("action", nargs="?", choices=("build", "preview"), default="build")
+    p.add_argument("--from", dest="from_dir", type=Path, help="import DIR/<class>/<file>.wav")
+    p.add_argument("--config", type=Path, help="YAML config (default: built-in defaults)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="dotted override, e.g. sounds.clips_per_class=100 (repeatable)")
+    p.add_argument("--out", type=Path,
+                   help="bank file (build) or folder (preview); default under $M2H_DATA/sounds")
+    p.add_argument("--workers", type=int, default=None, help="processes (default min(2, cores))")
+    p.add_argument("--rebuild", action="store_true", help="ignore a cached bank")
+    p.add_argument("--per-class", type=int, default=3, help="preview WAVs per class")
+    p.set_defaults(handler=run_sounds)
+    return p
+
+
+def _bank(args) -> tuple[object, dict, Path]:
+    from m2h_jax.config import load_config
+    from m2h_jax.sounds.build import load_or_build
+
+    cfg = load_config(args.config, args.overrides).sounds
+    bank_out = args.out if args.action == "build" else None
+    if args.from_dir is None:
+        bank, record, path, built = load_or_build(
+            cfg, bank_out, args.workers, args.rebuild, show_progress=True
+        )
+        print(f"{'built' if built else 'cached'} {path}", file=sys.stderr)
+        return bank, record, path
+    from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank
+    from m2h_jax.paths import data_dir
+    from m2h_jax.sounds.importer import import_folder, import_hash
+
+    key = import_hash(args.from_dir, cfg)
+    path = bank_out or data_dir() / "sounds" / f"import-{key}" / "sound_bank.npz"
+    if path.exists() and not args.rebuild:
+        try:
+            bank, record = load_sound_bank(path, key)
+            print(f"cached {path}", file=sys.stderr)
+            return bank, record, path
+        except BankError:
+            pass
+    built, report = import_folder(args.from_dir, cfg)
+    for line in report.lines():
+        print(line, file=sys.stderr)
+    save_sound_bank(path, built.arrays(), key, built.meta)
+    print(f"imported {len(report.used)} files ({len(report.skipped)} skipped) -> {path}",
+          file=sys.stderr)
+    bank, record = load_sound_bank(path, key)
+    return bank, record, path
+
+
+def run_sounds(args) -> int:
+    from m2h_jax.errors import ConfigError
+    from m2h_jax.sounds.importer import CollectionError
+
+    try:
+        bank, record, path = _bank(args)
+    except (ConfigError, CollectionError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    meta = record["meta"]
+    if args.action == "preview":
+        from m2h_jax.sounds.preview import write_preview
+
+        out = args.out or path.parent / "preview"
+        stats = write_preview(bank, meta, out, per_class=args.per_class)
+        print(json.dumps(stats["classes"], indent=1))
+        print(f"preview -> {out}", file=sys.stderr)
+    else:
+        import numpy as np
+
+        split = np.asarray(bank.split)
+        print(json.dumps({
+            "path": str(path), "clips": int(len(split)),
+            "train": int((split == 0).sum()), "val": int((split == 1).sum()),
+            "test": int((split == 2).sum()),
+            "recordings": int(len(np.unique(np.asarray(bank.recording)))),
+            "build_seconds": meta.get("build_seconds"),
+        }))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m m2h_jax.sounds.cli")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_sounds_parser(sub)
+    args = parser.parse_args(argv)
+    return args.handler(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
