@@ -67,3 +67,13 @@ def test_hash_tracks_content():
     b = load_config(None, ["world.seed=1"]).world
     assert config_hash(a) == config_hash(load_config().world)
     assert config_hash(a) != config_hash(b)
+
+
+def test_shipped_configs_load():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "configs"
+    assert load_config(root / "default.yaml") == load_config()  # the file documents defaults
+    paper = load_config(root / "paper.yaml")
+    assert (paper.world.num_scenes.train, paper.world.num_scenes.val) == (24, 8)
+    assert paper.world.num_scenes.test == 15
