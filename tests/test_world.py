@@ -13,7 +13,15 @@ from m2h_jax.config import RenderConfig, load_config
 from m2h_jax.world.floorplan import Box, Floorplan, Room, WallPiece
 from m2h_jax.world.materials import MATERIAL_ID
 from m2h_jax.world.mesh import build_mesh, export_mesh
-from m2h_jax.world.navgraph import HEADING_STEP, build_navgraph, obstacle_rects
+from m2h_jax.world.navgraph import (
+    HEADING_STEP,
+    MOVE_FORWARD,
+    TURN_LEFT,
+    TURN_RIGHT,
+    build_navgraph,
+    obstacle_rects,
+    step_pose,
+)
 from m2h_jax.world.render import render_views
 from m2h_jax.world.scene import assemble_bank, bake_scene, ensure_world, world_hash
 
@@ -120,6 +128,28 @@ def test_graph_invariants_on_generated_scenes(tiny_cfg, tiny_scenes):
         # triangle inequality over all triples (via min-plus product)
         assert np.all(geo[:, None, :] <= geo[:, :, None] + geo[None, :, :] + 1e-6)
         assert np.all(np.isfinite(geo)) and geo.max() >= w.min_source_separation
+
+
+def test_actions_follow_soundspaces_semantics(tiny_scenes):
+    g = tiny_scenes[0].graph
+    rng = np.random.default_rng(0)
+    node, heading = 0, 0
+    for _ in range(500):
+        a = int(rng.integers(3))
+        n2, h2 = step_pose(g.next_node, node, heading, a)
+        if a == MOVE_FORWARD:
+            assert h2 == heading and n2 == g.next_node[node, heading]
+            if n2 != node:  # moved exactly 1 m the way it faces
+                step = g.node_xy[n2] - g.node_xy[node]
+                np.testing.assert_allclose(step, HEADING_STEP[heading], atol=1e-6)
+        else:
+            assert n2 == node  # turning never moves
+            assert h2 == (heading + (1 if a == TURN_LEFT else -1)) % 4
+        node, heading = n2, h2
+    assert step_pose(g.next_node, 0, 3, TURN_LEFT) == (0, 0)
+    assert step_pose(g.next_node, 0, 0, TURN_RIGHT) == (0, 3)
+    with pytest.raises(ValueError, match="action"):
+        step_pose(g.next_node, 0, 0, 3)
 
 
 def test_wall_between_grid_points_removes_edge():

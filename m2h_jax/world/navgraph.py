@@ -22,6 +22,8 @@ from m2h_jax.world.floorplan import Floorplan
 
 # Unit step per heading: +x, +y, -x, -y.
 HEADING_STEP = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=np.int64)
+# Action ids (paper: MoveForward, TurnLeft, TurnRight).
+MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -143,3 +145,20 @@ def count_far_episodes(geo: np.ndarray, min_sep: float, far_lo: float, far_hi: f
     near = ((geo >= far_lo) & (geo <= far_hi)).astype(np.int64)
     starts = near.T @ near  # [a, b] -> number of starts in range of both a and b
     return int(starts[pair].sum())
+
+
+def step_pose(next_node: np.ndarray, node: int, heading: int, action: int) -> tuple[int, int]:
+    """SoundSpaces pose transition (NumPy reference of the jitted env's step).
+
+    TurnLeft/TurnRight rotate by +-90 degrees in place and always succeed; MoveForward goes
+    to `next_node[node, heading]`, which is `node` itself when the move is blocked.
+    """
+    if action == MOVE_FORWARD:
+        return int(next_node[node, heading]), heading
+    if action == TURN_LEFT:
+        return node, (heading + 1) % 4
+    if action == TURN_RIGHT:
+        return node, (heading - 1) % 4
+    raise ValueError(
+        f"action: expected 0 (MoveForward), 1 (TurnLeft) or 2 (TurnRight), got {action}"
+    )
