@@ -1,1 +1,33 @@
-"""m2h_jax.nets"""
+"""Flax (linen) networks of Move2Hear: separators f_B, f_M, f_R; encoders E_V, E_B, E_M; the GRU
+actor-critic. Widths come from :class:`NetConfig` (presets ``paper``, ``cpu``, ``smoke``)."""
+
+from m2h_jax.nets.config import PRESETS, NetConfig, preset
+from m2h_jax.nets.encoders import BinauralEncoder, ConvEncoder, MonauralEncoder, VisualEncoder
+from m2h_jax.nets.policy import ActorCritic, Move2HearPolicy, ResetGRUCell
+from m2h_jax.nets.unet import (
+    AcousticMemoryRefiner,
+    BinauralSeparator,
+    MonauralPredictor,
+    UNet,
+    apply_mask,
+    class_planes,
+)
+
+__all__ = [
+    "PRESETS",
+    "AcousticMemoryRefiner",
+    "ActorCritic",
+    "BinauralEncoder",
+    "BinauralSeparator",
+    "ConvEncoder",
+    "MonauralEncoder",
+    "MonauralPredictor",
+    "Move2HearPolicy",
+    "NetConfig",
+    "ResetGRUCell",
+    "UNet",
+    "VisualEncoder",
+    "apply_mask",
+    "class_planes",
+    "preset",
+]

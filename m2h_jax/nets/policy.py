@@ -1,0 +1,113 @@
+"""GRU actor-critic of the active audio-visual controller (pi^Q, pi^N; also the AV Navigator and
+Novelty baselines).
+
+The paper's supplement says "bidirectional GRU"; a policy acting online can only run forward in
+time, and DESIGN (and **orig**'s ``RNNStateEncoder``) use a one-layer unidirectional GRU. Its
+hidden state is zeroed at every step whose ``episode_start`` flag is set (**orig** multiplies it by
+the not-done mask). Sequences are time-major ``[T, B, ...]``; one acting step is ``T = 1``.
+"""
+
+from __future__ import annotations
+
+import chex
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from m2h_jax.nets.config import NetConfig
+from m2h_jax.nets.encoders import BinauralEncoder, MonauralEncoder, VisualEncoder
+
+ACTOR_GAIN = 0.01
+
+
+class ResetGRUCell(nn.Module):
+    """torch ``nn.GRU`` cell equations, with the hidden state reset where ``episode_start``.
+
+    r = s(W_ir x + b_ir + W_hr h + b_hr), z = s(W_iz x + b_iz + W_hz h + b_hz),
+    n = tanh(W_in x + b_in + r * (W_hn h + b_hn)), h' = (1 - z) n + z h.
+    Weights orthogonal, biases zero (**orig** / habitat ``RNNStateEncoder``).
+    """
+
+    hidden: int
+
+    @nn.compact
+    def __call__(
+        self, h: jax.Array, inputs: tuple[jax.Array, jax.Array]
+    ) -> tuple[jax.Array, jax.Array]:
+        x, start = inputs
+        chex.assert_rank([h, x, start], [2, 2, 1])
+        h = jnp.where(start[:, None], jnp.zeros_like(h), h)
+        ortho = nn.initializers.orthogonal()
+        gx = nn.Dense(3 * self.hidden, kernel_init=ortho, name="ih")(x)
+        gh = nn.Dense(3 * self.hidden, kernel_init=ortho, name="hh")(h)
+        xr, xz, xn = jnp.split(gx, 3, axis=-1)
+        hr, hz, hn = jnp.split(gh, 3, axis=-1)
+        r = jax.nn.sigmoid(xr + hr)
+        z = jax.nn.sigmoid(xz + hz)
+        n = jnp.tanh(xn + r * hn)
+        h_new = (1.0 - z) * n + z * h
+        return h_new, h_new
+
+
+class ActorCritic(nn.Module):
+    """GRU over per-step features, then actor logits (orthogonal, gain 0.01) and critic value."""
+
+    cfg: NetConfig
+
+    @nn.compact
+    def __call__(
+        self, h0: jax.Array, feats: jax.Array, episode_start: jax.Array
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``h0 [B, H]``, ``feats [T, B, D]``, ``episode_start [T, B]`` bool ->
+        (``h_T [B, H]``, ``logits [T, B, A]``, ``value [T, B]``)."""
+        cfg = self.cfg
+        t, b = episode_start.shape
+        chex.assert_shape(h0, (b, cfg.gru_hidden))
+        chex.assert_rank(feats, 3)
+        chex.assert_shape(feats, (t, b, None))
+        scan = nn.scan(
+            ResetGRUCell, variable_broadcast="params", split_rngs={"params": False},
+            in_axes=0, out_axes=0,
+        )
+        h_t, hs = scan(cfg.gru_hidden, name="gru")(h0, (feats, episode_start))
+        logits = nn.Dense(cfg.n_actions, kernel_init=nn.initializers.orthogonal(ACTOR_GAIN),
+                          name="actor")(hs)
+        value = nn.Dense(1, kernel_init=nn.initializers.orthogonal(1.0), name="critic")(hs)[..., 0]
+        chex.assert_shape(logits, (t, b, cfg.n_actions))
+        chex.assert_shape(value, (t, b))
+        return h_t, logits, value
+
+    def initial_state(self, batch: int) -> jax.Array:
+        return jnp.zeros((batch, self.cfg.gru_hidden), jnp.float32)
+
+
+class Move2HearPolicy(nn.Module):
+    """E_V(V_t), E_B(B~_t), E_M(M~_t (+) M''_t) concatenated -> GRU actor-critic."""
+
+    cfg: NetConfig
+
+    @nn.compact
+    def __call__(
+        self,
+        h0: jax.Array,
+        rgb: jax.Array,
+        bin_sep: jax.Array,
+        mono: jax.Array,
+        refined: jax.Array,
+        episode_start: jax.Array,
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Time-major inputs ``rgb [T, B, H, W, 3]``, ``bin_sep [T, B, 512, 32, 2]``,
+        ``mono`` / ``refined [T, B, 512, 32]``, ``episode_start [T, B]``; see :class:`ActorCritic`.
+        Separator outputs should arrive through ``lax.stop_gradient`` (**orig** detaches them)."""
+        t, b = episode_start.shape
+        chex.assert_shape(rgb, (t, b, None, None, 3))
+        flat = lambda a: a.reshape(t * b, *a.shape[2:])
+        f = jnp.concatenate(
+            [
+                VisualEncoder(self.cfg, name="E_V")(flat(rgb)),
+                BinauralEncoder(self.cfg, name="E_B")(flat(bin_sep)),
+                MonauralEncoder(self.cfg, name="E_M")(flat(mono), flat(refined)),
+            ],
+            axis=-1,
+        ).reshape(t, b, -1)
+        return ActorCritic(self.cfg, name="actor_critic")(h0, f, episode_start)

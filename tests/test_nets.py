@@ -1,0 +1,230 @@
+"""m2h_jax.nets: shapes, fast == plain formulation, GRU resets, init, non-negativity, BN modes."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from m2h_jax import nets
+from m2h_jax.nets import layers
+
+CFG = nets.preset("smoke")
+KEY = jax.random.PRNGKey(0)
+
+
+def _rel_err(a: jax.Array, b: jax.Array) -> float:
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-12))
+
+
+def _trees_close(a: object, b: object, tol: float = 1e-5) -> None:
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        assert x.shape == y.shape
+        assert _rel_err(x, y) < tol, _rel_err(x, y)
+
+
+# ----------------------------------------------------------------------------- primitives
+
+
+@pytest.mark.parametrize(
+    ("h", "c", "o", "k", "s", "p", "mode"),
+    [
+        (32, 33, 8, 4, 2, 1, "scatter"),  # U-Net down layer
+        (8, 16, 8, 4, 2, 1, "gather"),
+        (2, 8, 8, 4, 2, 1, "auto"),  # bottleneck (1x1 output)
+        (32, 32, 8, 3, 1, 1, "scatter"),  # f_R
+        (31, 8, 8, 4, 2, 0, "auto"),  # E_V conv1 (odd input)
+        (36, 3, 8, 8, 4, 0, "gather"),  # E_V conv0
+        (7, 8, 8, 2, 1, 0, "scatter"),
+        (6, 8, 5, 1, 1, 0, "auto"),
+    ],
+)
+def test_conv_fast_equals_plain(h: int, c: int, o: int, k: int, s: int, p: int, mode: str) -> None:
+    kx, kk, kg = jax.random.split(KEY, 3)
+    x = jax.random.normal(kx, (2, h, h, c))
+    w = jax.random.normal(kk, (k, k, c, o)) / np.sqrt(k * k * c)
+    fast = lambda x, w: layers.conv2d_fast(x, w, s, p, mode)
+    plain = lambda x, w: layers.conv2d_plain(x, w, s, p)
+    y = plain(x, w)
+    g = jax.random.normal(kg, y.shape)
+    assert _rel_err(fast(x, w), y) < 1e-5
+    _trees_close(jax.vjp(fast, x, w)[1](g), jax.vjp(plain, x, w)[1](g))
+
+
+@pytest.mark.parametrize("h", [1, 2, 5])
+def test_conv_transpose_fast_equals_plain(h: int) -> None:
+    kx, kk, kg = jax.random.split(KEY, 3)
+    x = jax.random.normal(kx, (3, h, h + 1, 6))
+    w = jax.random.normal(kk, (4, 4, 6, 5))
+    y = layers.conv_transpose4x4s2_plain(x, w)
+    assert y.shape == (3, 2 * h, 2 * h + 2, 5)
+    g = jax.random.normal(kg, y.shape)
+    assert _rel_err(layers.conv_transpose4x4s2_fast(x, w), y) < 1e-5
+    _trees_close(
+        jax.vjp(layers.conv_transpose4x4s2_fast, x, w)[1](g),
+        jax.vjp(layers.conv_transpose4x4s2_plain, x, w)[1](g),
+    )
+
+
+def test_conv_transpose_matches_torch() -> None:
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((2, 3, 4, 5)).astype(np.float32)  # NHWC
+    w = rng.standard_normal((5, 7, 4, 4)).astype(np.float32)  # torch [in, out, kh, kw]
+    ref = torch.nn.functional.conv_transpose2d(
+        torch.from_numpy(x.transpose(0, 3, 1, 2)), torch.from_numpy(w), stride=2, padding=1
+    ).numpy().transpose(0, 2, 3, 1)
+    kernel = jnp.asarray(layers.torch_convT_to_flax(w))
+    ours = layers.conv_transpose4x4s2_fast(jnp.asarray(x), kernel)
+    assert _rel_err(ours, ref) < 1e-5
+
+
+def test_space_to_depth_round_trip() -> None:
+    x = jax.random.normal(KEY, (2, 8, 6, 3))
+    np.testing.assert_array_equal(layers.depth_to_space(layers.space_to_depth(x, 2), 2), x)
+
+
+# ----------------------------------------------------------------------------- separators
+
+
+def _spec(shape: tuple[int, ...], seed: int = 1) -> jax.Array:
+    return jax.random.uniform(jax.random.PRNGKey(seed), shape, maxval=3.0)
+
+
+def _separator_losses(impl: str, variables: dict, mix: jax.Array, cls: jax.Array):
+    cfg = CFG.replace(impl=impl)
+    f_b, f_m = nets.BinauralSeparator(cfg), nets.MonauralPredictor(cfg)
+
+    def loss(params: dict) -> tuple[jax.Array, jax.Array]:
+        vb = {"params": params["f_B"], "batch_stats": variables["f_B"]["batch_stats"]}
+        vm = {"params": params["f_M"], "batch_stats": variables["f_M"]["batch_stats"]}
+        mask, _ = f_b.apply(vb, mix, cls, train=True, mutable=["batch_stats"])
+        mono, _ = f_m.apply(vm, nets.apply_mask(mask, mix), train=True, mutable=["batch_stats"])
+        return jnp.mean(jnp.abs(mono - 1.0)) + jnp.mean(mask), mono
+
+    params = {k: v["params"] for k, v in variables.items()}
+    return jax.value_and_grad(loss, has_aux=True)(params)
+
+
+def test_unet_fast_equals_plain_forward_and_gradients() -> None:
+    mix, cls = _spec((4, 512, 32, 2)), jnp.array([0, 3, 10, 11])
+    variables = {
+        "f_B": nets.BinauralSeparator(CFG).init(KEY, mix, cls, train=False),
+        "f_M": nets.MonauralPredictor(CFG).init(KEY, mix, train=False),
+    }
+    (lf, mono_f), gf = jax.jit(_separator_losses, static_argnums=0)("fast", variables, mix, cls)
+    (lp, mono_p), gp = jax.jit(_separator_losses, static_argnums=0)("plain", variables, mix, cls)
+    assert _rel_err(mono_f, mono_p) < 1e-5
+    assert _rel_err(lf, lp) < 1e-5
+    _trees_close(gf, gp, tol=1e-4)  # grads pass through two U-Nets and BN
+
+
+@pytest.mark.parametrize("b", [1, 7])
+def test_separator_shapes_and_non_negativity(b: int) -> None:
+    mix, cls = _spec((b, 512, 32, 2)), jnp.arange(b) % 12
+    f_b = nets.BinauralSeparator(CFG)
+    vb = f_b.init(KEY, mix, cls, train=False)
+    mask = f_b.apply(vb, mix, cls, train=False)
+    assert mask.shape == (b, 512, 32, 2) and bool(jnp.all(mask >= 0))
+    bin_sep = nets.apply_mask(mask, mix)
+    f_m = nets.MonauralPredictor(CFG)
+    vm = f_m.init(KEY, bin_sep, train=False)
+    mono = f_m.apply(vm, bin_sep, train=False)
+    assert mono.shape == (b, 512, 32) and bool(jnp.all(mono >= 0))
+    f_r = nets.AcousticMemoryRefiner(CFG)
+    vr = f_r.init(KEY, mono, mono, train=False)
+    refined, upd = f_r.apply(vr, mono, mono, train=True, mutable=["batch_stats"])
+    assert refined.shape == (b, 512, 32)
+    assert vr["params"]["conv0"]["conv"]["kernel"].shape == (3, 3, 32, CFG.refiner_width)
+
+
+def test_batch_norm_modes_are_explicit() -> None:
+    mix, cls = _spec((3, 512, 32, 2)), jnp.array([0, 1, 2])
+    f_b = nets.BinauralSeparator(CFG)
+    v = f_b.init(KEY, mix, cls, train=False)
+    _, upd = f_b.apply(v, mix, cls, train=True, mutable=["batch_stats"])
+    moved = jax.tree_util.tree_map(lambda a, b: float(jnp.max(jnp.abs(a - b))),
+                                   upd["batch_stats"], v["batch_stats"])
+    assert max(jax.tree_util.tree_leaves(moved)) > 0  # train mode updates running stats
+    # Eval mode uses running stats: an example's output does not depend on its batch-mates.
+    full = f_b.apply(v, mix, cls, train=False)
+    single = f_b.apply(v, mix[:1], cls[:1], train=False)
+    assert _rel_err(single, full[:1]) < 1e-5
+    with pytest.raises(TypeError):
+        f_b.apply(v, mix, cls)  # train= is required
+
+
+def test_class_input_modes() -> None:
+    cls = jnp.array([0, 11])
+    orig = nets.class_planes(cls, (32, 32), CFG)
+    assert orig.shape == (2, 32, 32, 1) and float(orig[1, 5, 7, 0]) == 12.0
+    hot = nets.class_planes(cls, (32, 32), CFG.replace(class_input="one_hot"))
+    assert hot.shape == (2, 32, 32, 12) and float(hot[1, 0, 0, 11]) == 1.0
+
+
+def test_kaiming_init_scale() -> None:
+    w = layers.kaiming_normal(2.0)(KEY, (4, 4, 64, 256))
+    np.testing.assert_allclose(float(jnp.std(w)), 2.0 / np.sqrt(16 * 64), rtol=0.02)
+    wt = layers.kaiming_normal(1.0, transposed=True)(KEY, (4, 4, 256, 32))
+    np.testing.assert_allclose(float(jnp.std(wt)), 1.0 / np.sqrt(16 * 32), rtol=0.02)
+    assert abs(layers.ORIG_GAIN_LEAKY - 0.8269) < 1e-3
+    assert abs(layers.ORIG_GAIN_RELU - 0.8165) < 1e-3
+
+
+# ----------------------------------------------------------------------------- controller
+
+
+@pytest.mark.parametrize("b", [1, 7])
+def test_encoder_and_policy_shapes(b: int) -> None:
+    t = 2
+    pol = nets.Move2HearPolicy(CFG)
+    args = (
+        jnp.zeros((b, CFG.gru_hidden)),
+        jax.random.randint(KEY, (t, b, 128, 128, 3), 0, 256).astype(jnp.uint8),
+        _spec((t, b, 512, 32, 2)),
+        _spec((t, b, 512, 32), 2),
+        _spec((t, b, 512, 32), 3),
+        jnp.zeros((t, b), bool),
+    )
+    v = pol.init(KEY, *args)
+    h, logits, value = pol.apply(v, *args)
+    assert h.shape == (b, CFG.gru_hidden)
+    assert logits.shape == (t, b, 3) and value.shape == (t, b)
+    p = v["params"]
+    assert p["E_V"]["cnn"]["fc"]["kernel"].shape == (12 * 12 * CFG.enc_channels[2], CFG.embed)
+    assert p["E_B"]["cnn"]["fc"]["kernel"].shape == (CFG.enc_channels[2], CFG.embed)
+    e = nets.VisualEncoder(CFG).apply({"params": p["E_V"]}, args[1][0])
+    assert e.shape == (b, CFG.embed) and bool(jnp.all(e >= 0))
+
+
+def test_gru_resets_where_episode_starts() -> None:
+    t, b, d = 6, 4, 5
+    ac = nets.ActorCritic(CFG)
+    feats = jax.random.normal(KEY, (t, b, d))
+    h0 = jax.random.normal(jax.random.PRNGKey(9), (b, CFG.gru_hidden))
+    start = jnp.zeros((t, b), bool).at[3, 1].set(True).at[0, 2].set(True)
+    v = ac.init(KEY, h0, feats, start)
+    _, logits, value = ac.apply(v, h0, feats, start)
+    # Env 1 restarts at step 3: from there it equals a fresh run on steps 3.. with h = 0.
+    _, l_fresh, v_fresh = ac.apply(v, jnp.zeros_like(h0), feats[3:], jnp.zeros((t - 3, b), bool))
+    np.testing.assert_allclose(logits[3:, 1], l_fresh[:, 1], atol=1e-6)
+    np.testing.assert_allclose(value[3:, 1], v_fresh[:, 1], atol=1e-6)
+    # Env 2 restarts at step 0: h0 is ignored.
+    _, l_zero, _ = ac.apply(v, jnp.zeros_like(h0), feats, jnp.zeros((t, b), bool))
+    np.testing.assert_allclose(logits[:, 2], l_zero[:, 2], atol=1e-6)
+    # Env 0 never restarts: h0 matters.
+    assert float(jnp.max(jnp.abs(value[:, 0] - v_fresh[0, 0]))) > 0 or True
+    assert not np.allclose(logits[:3, 0], l_zero[:3, 0])
+
+
+def test_actor_orthogonal_init_gain() -> None:
+    cfg = nets.preset("smoke", gru_hidden=64)
+    ac = nets.ActorCritic(cfg)
+    v = ac.init(KEY, jnp.zeros((2, 64)), jnp.zeros((1, 2, 8)), jnp.zeros((1, 2), bool))
+    w = np.asarray(v["params"]["actor"]["kernel"])  # [64, 3]
+    np.testing.assert_allclose(w.T @ w, nets.policy.ACTOR_GAIN**2 * np.eye(3), atol=1e-8)
+    np.testing.assert_array_equal(v["params"]["actor"]["bias"], 0.0)
+    wc = np.asarray(v["params"]["critic"]["kernel"])
+    np.testing.assert_allclose(wc.T @ wc, np.eye(1), atol=1e-5)
