@@ -137,6 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_config_args(ps)
     ps.set_defaults(func=cmd_show)
+    from m2h_jax.sounds.cli import add_sounds_parser
+
+    add_sounds_parser(sub).set_defaults(func=lambda a: a.handler(a))
     return p
 
 
