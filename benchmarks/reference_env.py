@@ -210,13 +210,13 @@ def _run_share(args: tuple[list[int], int]) -> int:
 
 
 class VectorReferenceEnv:
-    """B reference envs over W worker processes (fork: the banks are shared copy-on-write)."""
+    """B reference envs over W worker processes (spawned: safe beside a multithreaded JAX)."""
 
     def __init__(self, banks: RefBanks, batch: int, workers: int, **kw):
         self.batch, self.workers = batch, workers
         shares = [list(range(w, batch, workers)) for w in range(workers)]
         self.shares = [s for s in shares if s]
-        ctx = mp.get_context("fork")
+        ctx = mp.get_context("spawn")
         self.pools = [
             ctx.Pool(1, initializer=_init_worker, initargs=(banks, kw, share))
             for share in self.shares
