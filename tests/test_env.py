@@ -67,7 +67,9 @@ def test_mixture_matches_scipy_reference(banks):
     assert int(obs.target_class) == int(state.src_classes[0])
 
 
-@pytest.mark.parametrize("params", [near_params(), far_params(), far_params(num_sources=3)])
+@pytest.mark.parametrize(
+    "params", [near_params(), far_params(), far_params(num_sources=3), EnvParams(task="passive")]
+)
 def test_episode_rules_hold_over_many_episodes(banks, params):
     k = params.num_sources
 
@@ -89,6 +91,8 @@ def test_episode_rules_hold_over_many_episodes(banks, params):
     d = geo[scene[:, None], start[:, None], src]
     if params.task == "near":
         np.testing.assert_array_equal(start, src[:, 0])
+    elif params.task == "passive":
+        assert len(np.unique(start)) > 50 and np.mean(start == src[:, 0]) < 0.05
     else:
         assert np.all((d >= 4.0) & (d <= 12.0))
     assert np.all(cls[:, 0] <= 10)  # target: a speaker or music

@@ -58,7 +58,8 @@ def sample_sources_and_start(
     """Source nodes [k] (target first) and the start node, by rejection inside jit.
 
     Sources sit at distinct nodes >= `min_source_separation` apart (geodesic); near-target
-    starts at the target; far-target starts within `far_start_range` of every source (paper §5).
+    starts at the target; far-target starts within `far_start_range` of every source (paper §5);
+    passive (pretraining) starts at any node.
     """
     geo = banks.scenes.geodesic[scene]
     valid = banks.scenes.node_mask[scene]
@@ -80,6 +81,8 @@ def sample_sources_and_start(
         src = jnp.stack(nodes)
         if params.task == "near":
             start = src[0]
+        elif params.task == "passive":
+            start, _ = _choice(keys[k], valid)
         else:
             in_range = valid & jnp.all((geo[src] >= lo) & (geo[src] <= hi), axis=0)
             start, ok_s = _choice(keys[k], in_range)

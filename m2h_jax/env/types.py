@@ -20,14 +20,15 @@ F_BINS, T_FRAMES = 512, 32  # STFT of 1 s at 16 kHz, n_fft 1023, hop 512 (orig)
 class EnvParams:
     """Static episode definition (all fields static: they fix shapes and loop bounds).
 
-    task: "near" (start at the target, T = 20) or "far" (start 4-12 m from the sources,
-    T = 100); num_sources k (2 or 3); sound_split: which clips are drawn (0 train = heard,
+    task: "near" (start at the target, T = 20), "far" (start 4-12 m from the sources,
+    T = 100) or "passive" (start anywhere: the separators' pretraining data, paper supp.);
+    num_sources k (2 or 3); sound_split: which clips are drawn (0 train = heard,
     1 val, 2 test = unheard); noise_snr_db: additive microphone noise (None = clean);
     reward: "none" (quality rewards are computed by the learner from its separators) or
     "nav" (pi_N: +1 per metre of geodesic distance gained toward the target, -1 per metre lost).
     """
 
-    task: Literal["near", "far"] = struct.field(pytree_node=False, default="near")
+    task: Literal["near", "far", "passive"] = struct.field(pytree_node=False, default="near")
     num_sources: int = struct.field(pytree_node=False, default=2)
     max_steps: int = struct.field(pytree_node=False, default=20)
     sound_split: int = struct.field(pytree_node=False, default=0)
@@ -38,8 +39,10 @@ class EnvParams:
     max_sampling_tries: int = struct.field(pytree_node=False, default=64)
 
     def __post_init__(self) -> None:
-        if self.task not in ("near", "far"):
-            raise ValueError(f"EnvParams.task: expected 'near' or 'far', got {self.task!r}")
+        if self.task not in ("near", "far", "passive"):
+            raise ValueError(
+                f"EnvParams.task: expected 'near', 'far' or 'passive', got {self.task!r}"
+            )
         if self.num_sources not in (2, 3):
             raise ValueError(f"EnvParams.num_sources: expected 2 or 3, got {self.num_sources}")
         if self.max_steps < 1:

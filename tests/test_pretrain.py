@@ -1,0 +1,43 @@
+"""Passive pretraining of f_B / f_M: learning on a fixed batch, chunking = resumability."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from m2h_jax.env.types import EnvParams
+from m2h_jax.nets import preset
+from m2h_jax.rl import pretrain as pt
+
+CFG = preset("smoke")
+ENV = EnvParams(task="passive")
+
+
+def test_updates_reduce_loss_on_a_fixed_batch(banks):
+    opt = pt.make_optimizer(5e-4, 1e-5)
+    state = pt.init_separators(jax.random.PRNGKey(0), CFG, opt)
+    batch = jax.jit(pt.passive_batch, static_argnums=(1, 3))(jax.random.PRNGKey(1), ENV, banks, 4)
+    assert batch.mix_log1p.shape == (4, 512, 32, 2)
+    step = jax.jit(lambda s, b: pt.update(CFG, opt, s, b))
+    loss = jax.jit(lambda s, b: pt.losses(CFG, s.params, s.batch_stats, b, True)[0])
+    before = float(loss(state, batch))
+    state, _ = step(state, batch)
+    assert float(loss(state, batch)) < before  # one step already helps
+    for _ in range(9):
+        state, _ = step(state, batch)
+    assert int(state.step) == 10
+    assert float(loss(state, batch)) < 0.95 * before
+
+
+def test_chunks_compose_like_one_long_chunk(banks):
+    opt = pt.make_optimizer(5e-4, 1e-5)
+    s0 = pt.init_separators(jax.random.PRNGKey(0), CFG, opt)
+    key = jax.random.PRNGKey(3)
+    two = pt.make_pretrain_chunk(CFG, opt, ENV, batch=2, n_updates=2)
+    four = pt.make_pretrain_chunk(CFG, opt, ENV, batch=2, n_updates=4)
+    a, _ = two(s0, key, banks)
+    a, _ = two(a, key, banks)  # resumed from a checkpoint after 2 updates
+    b, _ = four(s0, key, banks)
+    assert int(a.step) == int(b.step) == 4
+    for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
