@@ -49,6 +49,23 @@ def parse_scene(spec: str) -> tuple[str, int]:
     raise ConfigError(f"SCENE: expected SPLIT-INDEX such as train-003 or val/2, got {spec!r}")
 
 
+def load_env_banks(cfg: Config, split: str, progress: bool = True):
+    """The env's Banks for one scene split, baking world, acoustics and sounds if needed."""
+    from m2h_jax.acoustics.bake import ensure_acoustics
+    from m2h_jax.banks import load_acoustic_bank
+    from m2h_jax.env.types import make_banks
+    from m2h_jax.sounds.build import load_or_build
+    from m2h_jax.world.scene import ensure_world
+
+    root = data_root()
+    world = ensure_world(cfg, root, (split,), progress=progress)[split]
+    acoustics = ensure_acoustics(cfg, root, (split,), progress=progress)[split]
+    scenes, _ = load_scene_bank(world, with_depth=False)
+    acoustic_bank, _ = load_acoustic_bank(acoustics)
+    sounds, _, _, _ = load_or_build(cfg.sounds, show_progress=progress)
+    return make_banks(scenes, acoustic_bank, sounds)
+
+
 def cmd_world(args: argparse.Namespace) -> int:
     from m2h_jax.world.scene import ensure_world, world_dir
 
@@ -140,6 +157,9 @@ def build_parser() -> argparse.ArgumentParser:
     from m2h_jax.sounds.cli import add_sounds_parser
 
     add_sounds_parser(sub).set_defaults(func=lambda a: a.handler(a))
+    from m2h_jax.world.importers.soundspaces import add_soundspaces_parser
+
+    add_soundspaces_parser(sub)
     return p
 
 

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from flax import struct
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 _EPOCH = (1980, 1, 1, 0, 0, 0)
 NUM_HEADINGS = 4
 
@@ -53,13 +53,16 @@ class FieldSpec:
 # --------------------------------------------------------------------------------------------
 
 
-def _checksum(arrays: Mapping[str, np.ndarray]) -> str:
-    h = hashlib.sha256()
-    for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name])
-        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(memoryview(a).cast("B"))
+def _array_digest(name: str, a: np.ndarray) -> str:
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+    h.update(memoryview(a).cast("B"))
     return h.hexdigest()
+
+
+def _checksums(arrays: Mapping[str, np.ndarray]) -> dict[str, str]:
+    """sha256 per array (so a partial load, e.g. without depth, still verifies what it reads)."""
+    return {name: _array_digest(name, arrays[name]) for name in sorted(arrays)}
 
 
 def save_bank(
@@ -77,7 +80,7 @@ def save_bank(
         "kind": kind,
         "schema_version": SCHEMA_VERSION,
         "config_hash": config_hash,
-        "checksum": _checksum(arrays),
+        "checksums": _checksums(arrays),
         "meta": dict(meta or {}),
     }
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -118,8 +121,9 @@ def load_bank(
     kind: str,
     specs: Mapping[str, FieldSpec],
     expected_hash: str | None = None,
+    skip: tuple[str, ...] = (),
 ) -> tuple[dict[str, np.ndarray], dict]:
-    """Load and validate a bank file; return (arrays, record)."""
+    """Load and validate a bank file; return (arrays, record). Fields in `skip` are not read."""
     path = Path(path)
     record = read_bank_meta(path)
     if record.get("kind") != kind:
@@ -140,7 +144,7 @@ def load_bank(
             for field_name in specs:
                 if field_name not in names:
                     raise BankError(f"{path}: field {field_name!r} is missing")
-            for name in sorted(names):
+            for name in sorted(names - set(skip)):
                 with zf.open(f"{name}.npy") as f:
                     arrays[name] = np.lib.format.read_array(
                         io.BytesIO(f.read()), allow_pickle=False
@@ -151,8 +155,10 @@ def load_bank(
         raise BankError(
             f"{path}: not a valid bank file (truncated or corrupt: {e.__class__.__name__}: {e})"
         ) from None
-    if _checksum(arrays) != record.get("checksum"):
-        raise BankError(f"{path}: checksum mismatch (file was modified or damaged)")
+    sums = record.get("checksums") or {}
+    for name, a in arrays.items():
+        if sums.get(name) != _array_digest(name, a):
+            raise BankError(f"{path}: field {name!r} checksum mismatch (file modified or damaged)")
     check_specs(arrays, specs, str(path))
     return arrays, record
 
@@ -362,9 +368,15 @@ def save_scene_bank(
     return save_bank(path, "scene_bank", arrays, config_hash, meta)
 
 
-def load_scene_bank(path: str | Path, expected_hash: str | None = None) -> tuple[SceneBank, dict]:
-    """Load a SceneBank file; returns (bank, record) where record['meta'] has scene names."""
-    arrays, record = load_bank(path, "scene_bank", SCENE_SPECS, expected_hash)
+def load_scene_bank(
+    path: str | Path, expected_hash: str | None = None, with_depth: bool = True
+) -> tuple[SceneBank, dict]:
+    """Load a SceneBank file; returns (bank, record) where record['meta'] has scene names.
+
+    `with_depth=False` skips reading the depth images (the agent sees RGB only).
+    """
+    skip = () if with_depth else ("depth",)
+    arrays, record = load_bank(path, "scene_bank", SCENE_SPECS, expected_hash, skip=skip)
     validate_scene_arrays(arrays, str(path))
     return scene_bank_from_arrays(arrays), record
 

@@ -18,7 +18,7 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
@@ -153,6 +153,49 @@ class RenderConfig:
 
 
 @dataclass(frozen=True)
+class NetsConfig:
+    """Which network widths (m2h_jax.nets presets) and conv formulation to use."""
+
+    preset: Literal["paper", "cpu", "smoke"] = "cpu"
+    impl: Literal["fast", "plain"] = "fast"
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """Passive pretraining of f_B and f_M (paper supplement; Adam 5e-4, eps 1e-5, batch 64)."""
+
+    steps: int = 3000
+    batch_size: int = 64
+    lr: float = 5e-4
+    adam_eps: float = 1e-5
+    chunk: int = 25  # updates per jitted call (one progress-bar tick)
+    eval_every: int = 250
+    eval_batches: int = 4
+    ckpt_every: int = 500
+    num_sources: int = 2
+    seed: int = 0
+    samples: int = 4  # val examples drawn as PNG and written as WAV at the end
+
+    def __post_init__(self) -> None:
+        _require(self.steps >= 1, "steps", "must be >= 1")
+        _require(self.batch_size >= 2, "batch_size", "must be >= 2 (BatchNorm statistics)")
+        _require(self.lr > 0, "lr", "must be > 0")
+        _require(self.adam_eps > 0, "adam_eps", "must be > 0")
+        _require(self.chunk >= 1, "chunk", "must be >= 1")
+        for name in ("steps", "eval_every", "ckpt_every"):
+            _require(
+                getattr(self, name) % self.chunk == 0,
+                name,
+                f"must be a multiple of chunk ({self.chunk})",
+            )
+        _require(self.eval_every >= 1, "eval_every", "must be >= 1")
+        _require(self.eval_batches >= 1, "eval_batches", "must be >= 1")
+        _require(self.ckpt_every >= 1, "ckpt_every", "must be >= 1")
+        _require(self.num_sources in (2, 3), "num_sources", "must be 2 or 3")
+        _require(0 <= self.samples <= 16, "samples", "must be in [0, 16]")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration tree. Sections are added here as the project grows."""
 
@@ -160,6 +203,8 @@ class Config:
     render: RenderConfig = field(default_factory=RenderConfig)
     sounds: SoundsConfig = field(default_factory=SoundsConfig)
     acoustics: AcousticsConfig = field(default_factory=AcousticsConfig)
+    nets: NetsConfig = field(default_factory=NetsConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
 
     def __post_init__(self) -> None:
         _require(
@@ -276,21 +321,38 @@ def config_from_dict(data: dict | None, overrides: list[str] | tuple[str, ...] =
     return _build(Config, data)
 
 
+def _merge(base: dict, top: dict) -> dict:
+    """Deep-merge plain dicts: `top` wins."""
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def load_config(
-    path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()
+    path: str | Path | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+    base_overrides: list[str] | tuple[str, ...] = (),
 ) -> Config:
-    """Load a YAML config (or the defaults when `path` is None) and apply overrides."""
+    """Load a YAML config (or the defaults when `path` is None) and apply overrides.
+
+    Precedence, lowest first: built-in defaults, `base_overrides` (e.g. a --preset), the file,
+    then `overrides` (--set).
+    """
     data: dict = {}
+    for ov in base_overrides:
+        apply_override(data, ov)
     if path is not None:
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"{path}: config file not found")
         try:
-            data = yaml.safe_load(path.read_text()) or {}
+            file_data = yaml.safe_load(path.read_text()) or {}
         except yaml.YAMLError as e:
             raise ConfigError(f"{path}: not valid YAML ({e})") from None
-        if not isinstance(data, dict):
+        if not isinstance(file_data, dict):
             raise ConfigError(f"{path}: top level must be a mapping of sections")
+        data = _merge(data, file_data)
     return config_from_dict(data, overrides)
 
 

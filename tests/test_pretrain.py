@@ -41,3 +41,25 @@ def test_chunks_compose_like_one_long_chunk(banks):
     assert int(a.step) == int(b.step) == 4
     for x, y in zip(jax.tree.leaves(a.params), jax.tree.leaves(b.params)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+def test_checkpoint_restores_identical_state(tmp_path):
+    from m2h_jax.runlog import Checkpoints
+
+    opt = pt.make_optimizer(5e-4, 1e-5)
+    state = pt.init_separators(jax.random.PRNGKey(0), CFG, opt).replace(step=np.int32(7))
+    ck = Checkpoints(tmp_path / "ckpt")
+    ck.save(7, state)
+    fresh = pt.init_separators(jax.random.PRNGKey(1), CFG, opt)
+    back = Checkpoints(tmp_path / "ckpt").restore(fresh)
+    assert int(back.step) == 7 and ck.latest_step() == 7
+    for x, y in zip(jax.tree.leaves(back), jax.tree.leaves(state)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_mixture_baseline_is_scaled_like_the_target():
+    import jax.numpy as jnp
+
+    m = jnp.ones((2, 512, 32)) * jnp.array([3.0, 0.1])[:, None, None]
+    out = pt.scale_to_rms(m)
+    np.testing.assert_allclose(np.sqrt(np.mean(np.asarray(out) ** 2, axis=(1, 2))), 1.2, rtol=1e-6)

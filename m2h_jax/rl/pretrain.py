@@ -159,13 +159,20 @@ def make_pretrain_chunk(
     return jax.jit(chunk)
 
 
+def scale_to_rms(mag: chex.Array, rms: float = 1.2) -> chex.Array:
+    """Scale each [..., F, T] magnitude to the GT mono convention (RMS 1.2 over bins, orig)."""
+    cur = jnp.sqrt(jnp.mean(mag**2, axis=(-2, -1), keepdims=True))
+    return mag * (rms / jnp.maximum(cur, 1e-8))
+
+
 def evaluate_batch(cfg: NetConfig, state: SeparatorState, b: PassiveBatch) -> dict:
     """Losses and separation metrics (GT mono phase) of the separators and of the mixture
-    baseline (the mixture's mean-channel magnitude used as the prediction)."""
+    baseline: the mixture's mean-channel magnitude, scaled to the GT's RMS 1.2 convention,
+    used as the prediction. STFT distance is the original code's (the paper's tables)."""
     _, (l_b, l_m, _, mono) = losses(cfg, state.params, state.batch_stats, b, False)
-    pred = dsp.separation_metrics(mono, b.target_mono_mag, b.target_mono_phase)
-    mix = jnp.mean(b.mix_bin_mag, axis=-1)
-    base = dsp.separation_metrics(mix, b.target_mono_mag, b.target_mono_phase)
+    pred = dsp.separation_metrics(mono, b.target_mono_mag, b.target_mono_phase, stft_kind="orig")
+    mix = scale_to_rms(jnp.mean(b.mix_bin_mag, axis=-1))
+    base = dsp.separation_metrics(mix, b.target_mono_mag, b.target_mono_phase, stft_kind="orig")
     return {
         "L_B": l_b,
         "L_M": l_m,

@@ -1,0 +1,80 @@
+"""Run-directory plumbing for the drivers: checkpoints, TensorBoard, atomic JSON (not jitted).
+
+Checkpoints are orbax `CheckpointManager` steps (each written to a temporary folder and
+renamed, so a run killed mid-save keeps its previous checkpoint). Restores go into the
+structure of a freshly initialised state, so a resumed run continues with identical arrays.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+
+def atomic_write_text(path: Path, text: str) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path
+
+
+def atomic_write_json(path: Path, obj: Any) -> Path:
+    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_plain) + "\n")
+
+
+def _plain(x: Any) -> Any:
+    if isinstance(x, np.generic | np.ndarray) or hasattr(x, "__array__"):
+        return np.asarray(x).tolist()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+class Checkpoints:
+    """Numbered checkpoints of one pytree under `folder` (orbax)."""
+
+    def __init__(self, folder: Path, max_to_keep: int = 3):
+        import orbax.checkpoint as ocp
+
+        self._ocp = ocp
+        self.folder = Path(folder).absolute()
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.mngr = ocp.CheckpointManager(
+            self.folder,
+            options=ocp.CheckpointManagerOptions(
+                max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
+            ),
+        )
+
+    def latest_step(self) -> int | None:
+        return self.mngr.latest_step()
+
+    def save(self, step: int, tree: Any) -> None:
+        self.mngr.save(
+            int(step), args=self._ocp.args.StandardSave(jax.device_get(tree)), force=True
+        )
+        self.mngr.wait_until_finished()
+
+    def restore(self, like: Any, step: int | None = None) -> Any:
+        step = self.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"{self.folder}: no checkpoint to restore")
+        abstract = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype), like
+        )
+        return self.mngr.restore(step, args=self._ocp.args.StandardRestore(abstract))
+
+    def close(self) -> None:
+        self.mngr.close()
+
+
+def tensorboard(folder: Path):
+    """A TensorBoard scalar writer (tensorboardX) under `folder`."""
+    from tensorboardX import SummaryWriter
+
+    return SummaryWriter(str(folder))

@@ -1,0 +1,233 @@
+"""Training entry point: `python -m m2h_jax.train --stage pretrain [--preset cpu] ...`.
+
+Stage `pretrain` trains the separators f_B and f_M passively (paper supplement) on data the
+jitted env samples from the train scenes, validates on the val scenes, and writes into the run
+directory: orbax checkpoints (`ckpt/`, resumable with --resume), TensorBoard scalars (`tb/`),
+`pretrain_metrics.json`, a PNG of predicted vs true spectrograms and WAVs of the separated
+target (GT phase) next to the mixture and the true target (`samples/`).
+
+On first use the world, acoustics and sound bank are baked and cached (see m2h_jax.bake).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+from m2h_jax.config import Config, ConfigError, config_hash, load_config
+
+# Presets: config overrides applied below --config and --set.
+PRESETS: dict[str, tuple[str, ...]] = {
+    # Minutes on a laptop CPU: a tiny world, tiny nets, a few updates. For CI and trying out.
+    "smoke": (
+        "world.num_scenes.train=2",
+        "world.num_scenes.val=1",
+        "world.num_scenes.test=1",
+        "world.min_footprint=[10, 12]",
+        "world.max_footprint=[11, 13]",
+        "world.max_rooms=5",
+        "render.width=32",
+        "render.height=32",
+        "sounds.clips_per_class=12",
+        "nets.preset=smoke",
+        "pretrain.steps=20",
+        "pretrain.batch_size=4",
+        "pretrain.chunk=5",
+        "pretrain.eval_every=10",
+        "pretrain.eval_batches=1",
+        "pretrain.ckpt_every=10",
+        "pretrain.samples=2",
+    ),
+    # The default: the 16/4/8-scene world, half-width separators, a CPU-sized budget.
+    "cpu": ("nets.preset=cpu",),
+    # The paper's widths and scale (24/8/15 scenes, ~23.7k clips); a GPU-sized budget.
+    "paper": (
+        "nets.preset=paper",
+        "world.num_scenes.train=24",
+        "world.num_scenes.val=8",
+        "world.num_scenes.test=15",
+        "sounds.clips_per_class=1973",
+        "pretrain.steps=40000",
+    ),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m m2h_jax.train",
+        description="Train Move2Hear's separators (passive pretraining of f_B, f_M).",
+    )
+    p.add_argument(
+        "--stage",
+        choices=["pretrain"],
+        default="pretrain",
+        help="what to train: pretrain = passive pretraining of f_B and f_M",
+    )
+    p.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="cpu",
+        help="smoke: tiny world and nets (minutes); cpu: the default world, CPU "
+        "budget; paper: the paper's widths and scale",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="YAML config applied over the preset (see configs/default.yaml)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one config value, e.g. --set pretrain.steps=500 (repeatable)",
+    )
+    p.add_argument(
+        "--run-dir",
+        type=Path,
+        default=None,
+        help="where checkpoints, logs and samples go (default: "
+        "runs/separators-<preset>-<config hash>)",
+    )
+    p.add_argument(
+        "--resume", action="store_true", help="continue from the run directory's latest checkpoint"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def default_run_dir(cfg: Config, preset: str) -> Path:
+    h = config_hash(cfg.world, cfg.render, cfg.acoustics, cfg.sounds, cfg.nets, cfg.pretrain)
+    return Path("runs") / f"separators-{preset}-{h[:8]}"
+
+
+def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True) -> dict:
+    """Passive pretraining loop around jitted chunks; returns the final validation metrics."""
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from m2h_jax.bake import load_env_banks
+    from m2h_jax.env.types import EnvParams
+    from m2h_jax.nets import preset
+    from m2h_jax.rl import pretrain as pt
+    from m2h_jax.runlog import Checkpoints, atomic_write_json, tensorboard
+
+    pc = cfg.pretrain
+    net_cfg = preset(cfg.nets.preset, impl=cfg.nets.impl)
+    ckpts = Checkpoints(run_dir / "ckpt")
+    if ckpts.latest_step() is not None and not resume:
+        raise ConfigError(
+            f"--run-dir: {run_dir} already holds checkpoints (latest step "
+            f"{ckpts.latest_step()}); pass --resume to continue or choose another --run-dir"
+        )
+    train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
+    val_banks = jax.device_put(load_env_banks(cfg, "val", progress))
+    env_train = EnvParams(task="passive", num_sources=pc.num_sources, sound_split=0)
+    env_val = EnvParams(task="passive", num_sources=pc.num_sources, sound_split=1)
+    opt = pt.make_optimizer(pc.lr, pc.adam_eps)
+    base = jax.random.PRNGKey(pc.seed)
+    state = pt.init_separators(jax.random.fold_in(base, 1), net_cfg, opt)
+    if resume and ckpts.latest_step() is not None:
+        state = ckpts.restore(state)
+        print(f"resumed from step {int(state.step)} in {ckpts.folder}")
+    chunk = pt.make_pretrain_chunk(net_cfg, opt, env_train, pc.batch_size, pc.chunk)
+    evaluate = pt.make_evaluator(net_cfg, env_val, pc.batch_size)
+    data_key = jax.random.fold_in(base, 2)
+    eval_keys = [jax.random.fold_in(base, 1000 + i) for i in range(pc.eval_batches)]
+    writer = tensorboard(run_dir / "tb")
+
+    def validate(step: int) -> dict:
+        ms = [jax.device_get(evaluate(state, k, val_banks)) for k in eval_keys]
+        m = {k: float(np.mean([x[k] for x in ms])) for k in ms[0]}
+        for k, v in m.items():
+            writer.add_scalar(f"val/{k}", v, step)
+        return m
+
+    step = int(state.step)
+    bar = tqdm(
+        total=pc.steps,
+        initial=step,
+        desc="pretrain f_B,f_M",
+        unit="upd",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
+    t0, n0, val = time.perf_counter(), step, {}
+    while step < pc.steps:
+        new_state, m = chunk(state, data_key, train_banks)
+        m = {k: float(v) for k, v in jax.device_get(m).items()}
+        if not all(math.isfinite(v) for v in m.values()):
+            bar.close()
+            raise FloatingPointError(
+                f"non-finite pretraining loss at step {step} ({m}); the last good checkpoint "
+                f"is kept in {ckpts.folder} (latest step {ckpts.latest_step()})"
+            )
+        state, step = new_state, int(new_state.step)
+        for k, v in m.items():
+            writer.add_scalar(f"train/{k}", v, step)
+        rate = (step - n0) / (time.perf_counter() - t0)
+        bar.set_postfix(L_B=f"{m['L_B']:.3f}", L_M=f"{m['L_M']:.3f}", upd_s=f"{rate:.2f}")
+        bar.update(step - bar.n)
+        if step % pc.eval_every == 0 or step == pc.steps:
+            val = validate(step)
+            bar.write(
+                f"step {step}: val SI-SDR {val['si_sdr']:.2f} dB (mixture "
+                f"{val['mixture_si_sdr']:.2f}), STFT {val['stft_distance']:.3f} "
+                f"(mixture {val['mixture_stft_distance']:.3f})"
+            )
+        if step % pc.ckpt_every == 0 or step == pc.steps:
+            ckpts.save(step, state)
+    bar.close()
+    if not val:
+        val = validate(step)
+    writer.close()
+    wall = time.perf_counter() - t0
+    out = {
+        "step": step,
+        "val": val,
+        "wall_seconds_this_session": wall,
+        "net_preset": cfg.nets.preset,
+        "batch_size": pc.batch_size,
+    }
+    if pc.samples:
+        from m2h_jax.viz import save_separation_samples
+
+        b = jax.jit(pt.passive_batch, static_argnums=(1, 3))(
+            eval_keys[0], env_val, val_banks, pc.batch_size
+        )
+        _, mono = jax.jit(lambda s, bb: pt.predict_batch(net_cfg, s, bb))(state, b)
+        out["samples"] = save_separation_samples(run_dir / "samples", b, mono, pc.samples)
+    atomic_write_json(run_dir / "pretrain_metrics.json", out)
+    ckpts.close()
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = load_config(args.config, args.overrides, base_overrides=PRESETS[args.preset])
+        run_dir = args.run_dir or default_run_dir(cfg, args.preset)
+        out = run_pretrain(cfg, run_dir, args.resume, progress=not args.no_progress)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except FloatingPointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 3
+    v = out["val"]
+    print(f"pretraining done at step {out['step']} -> {run_dir}")
+    print(
+        f"  val SI-SDR {v['si_sdr']:.2f} dB vs mixture {v['mixture_si_sdr']:.2f} dB; "
+        f"STFT distance {v['stft_distance']:.3f} vs mixture {v['mixture_stft_distance']:.3f}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
