@@ -23,7 +23,10 @@ class DenseRIRBank:
     """rir [S, N, 4, N, 2, L] float32: (scene, receiver node, heading, source node, ear, t).
 
     Ear 0 is the left ear. RIRs longer than 1 s are folded modulo 16000 samples at load, since
-    a periodic 1-s source only ever sees the RIR modulo its period.
+    a periodic 1-s source only ever sees the RIR modulo its period. `rir` may also be stored
+    as float16 (half the memory; imported SoundSpaces banks use it) and with any L, e.g.
+    truncated to the energy-decay length: each gathered RIR is cast to float32 and
+    zero-padded to 1 s before its FFT.
     """
 
     rir: Any
@@ -42,7 +45,7 @@ def dense_rir_spectrum(
     bank: DenseRIRBank, scene: chex.Array, node: chex.Array, heading: chex.Array, src: chex.Array
 ) -> chex.Array:
     """Binaural RIR spectrum [2, 8001] complex64 for one (scene, node, heading, source node)."""
-    r = bank.rir[scene, node, heading, src]  # [2, L]
+    r = bank.rir[scene, node, heading, src].astype(jnp.float32)  # [2, L]; float16 storage ok
     spec = jnp.fft.rfft(fold_rir(r), n=N_SAMPLES, axis=-1).astype(jnp.complex64)
     chex.assert_shape(spec, (2, N_SAMPLES // 2 + 1))
     return spec
