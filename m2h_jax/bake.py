@@ -160,6 +160,9 @@ def build_parser() -> argparse.ArgumentParser:
     from m2h_jax.world.importers.soundspaces import add_soundspaces_parser
 
     add_soundspaces_parser(sub)
+    from m2h_jax.acoustics.cli import add_acoustics_parser
+
+    add_acoustics_parser(sub)
     return p
 
 

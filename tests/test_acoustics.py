@@ -103,9 +103,7 @@ def test_synthesized_rir_matches_pyroomacoustics_rir():
     """Order-2 omni RIR vs pra's (ISM, same order): arrivals at the same samples after pra's
     fractional-delay offset (40 samples), direct peak and early energy within 1 dB."""
     flat = np.full(7, 0.2)
-    cfg = AcousticsConfig(
-        hrtf="omni", late_tail=False, diffraction=False, ear_height=1.5, source_height=1.5
-    )
+    cfg = AcousticsConfig(hrtf="omni", late_tail=False, diffraction=False, max_paths=32)
     xy = np.array([[1.5, 1.5], [4.5, 2.5]])
     _, bank = omni_bank(shoebox(), xy, cfg, tab=uniform_tables(flat))
     ours = np.asarray(synth.binaural_rir(bank, 0, 0, 0, 1))[0]
