@@ -45,6 +45,18 @@ def periodic_convolve(clip: np.ndarray, rir: np.ndarray) -> np.ndarray:
     return full[(reps - 1) * N : reps * N]
 
 
+@dataclass(frozen=True)
+class MemmapSpec:
+    """Dense RIRs in a raw file (e.g. under /dev/shm): every worker maps the same pages."""
+
+    path: str
+    shape: tuple[int, ...]
+    dtype: str
+
+    def open(self) -> np.ndarray:
+        return np.memmap(self.path, dtype=self.dtype, mode="r", shape=self.shape)
+
+
 @dataclass
 class RefBanks:
     """Plain NumPy banks: next_node [S,N,4], geodesic [S,N,N], num_nodes [S], rgb,
@@ -168,7 +180,7 @@ class ReferenceEnv:
         waves = []
         for i, src in enumerate(s["src"]):
             clip = b.clips[s["clips"][i]]
-            rir = b.rir[s["scene"], s["node"], s["heading"], src]  # [2, L]
+            rir = np.asarray(b.rir[s["scene"], s["node"], s["heading"], src], np.float32)  # [2, L]
             waves.append(np.stack([periodic_convolve(clip, rir[ear]) for ear in (0, 1)]))
         mix = np.mean(waves, axis=0)
         mix_mag = np.log1p(stft_mag(mix))  # [2, 512, 32]
@@ -190,6 +202,8 @@ _WORKER: dict = {}
 
 
 def _init_worker(banks: RefBanks, kw: dict, seeds: list[int]) -> None:
+    if isinstance(banks.rir, MemmapSpec):
+        banks.rir = banks.rir.open()
     _WORKER["envs"] = {sd: ReferenceEnv(banks, seed=sd, **kw) for sd in seeds}
 
 

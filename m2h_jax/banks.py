@@ -381,6 +381,20 @@ def load_scene_bank(
     return scene_bank_from_arrays(arrays), record
 
 
+def select_scenes(bank: Any, idx: Any, specs: Mapping[str, FieldSpec]) -> Any:
+    """The sub-bank of scenes `idx` (a list of indices): fields whose spec starts with the
+    scene axis "S" are indexed, scene-independent tables (e.g. HRTFs) are kept whole."""
+    idx = np.asarray(idx)
+    out = {}
+    for f in dataclasses.fields(bank):
+        v = getattr(bank, f.name)
+        spec = specs.get(f.name) or (SCENE_DEPTH_SPEC if f.name == "depth" else None)
+        out[f.name] = (
+            v[idx] if v is not None and spec is not None and spec.shape[:1] == ("S",) else v
+        )
+    return type(bank)(**out)
+
+
 def stack_padded(items: list[np.ndarray], pad_axes: tuple[int, ...], fill: Any = 0) -> np.ndarray:
     """Stack arrays along a new axis 0, padding the given axes to their max size with `fill`."""
     shape = list(items[0].shape)
