@@ -44,6 +44,8 @@ Initializer = Callable[..., jax.Array]
 
 # Output maps at least this many pixels use the scatter form (measured crossover on XLA:CPU).
 SCATTER_MIN_OUT_PIXELS = 64
+# Transposed convs on at least this many input pixels use the hand-written backward.
+CUSTOM_VJP_MIN_IN_PIXELS = 16
 
 
 # ----------------------------------------------------------------------------- initializers
@@ -155,27 +157,80 @@ def conv2d_fast(
     return _taps_conv(xp, k, ho, wo, mode)
 
 
+def _convT_phases(x: chex.Array, kr: chex.Array) -> chex.Array:
+    """Forward of :func:`conv_transpose4x4s2_fast` given the tap-flipped kernel ``kr``."""
+    b, h, w, c = x.shape
+    o = kr.shape[-1]
+    xm = x.reshape(-1, c)
+    out = None
+    for a in range(2):
+        for bb in range(2):
+            # Output phase (a, bb) at (m, n) sums input (m - 1 + a + ey, n - 1 + bb + ex) at tap
+            # ky' = 3 - a - 2 ey, kx' = 3 - bb - 2 ex: one [M, C] @ [C, 4 O] matmul per phase
+            # keeps every intermediate 4x smaller than a 16-tap one (large XLA:CPU buffers are
+            # mmapped afresh on every call and page-fault).
+            kp = jnp.stack([jnp.stack([kr[3 - a - 2 * ey, 3 - bb - 2 * ex] for ex in range(2)])
+                            for ey in range(2)])  # [2, 2, C, O]
+            z = (xm @ kp.transpose(2, 0, 1, 3).reshape(c, 4 * o)).reshape(b, h, w, 2, 2, o)
+            zp = jnp.pad(z, ((0, 0), (1, 1), (1, 1), (0, 0), (0, 0), (0, 0)))
+            ph = None
+            for ey in range(2):
+                for ex in range(2):
+                    term = zp[:, a + ey : a + ey + h, bb + ex : bb + ex + w, ey, ex]
+                    ph = term if ph is None else ph + term
+            # Interleave by padding into the phase slot and summing (one fused loop; XLA:CPU
+            # concatenates slowly).
+            ph = jnp.pad(ph[:, :, None, :, None],
+                         ((0, 0), (0, 0), (a, 1 - a), (0, 0), (bb, 1 - bb), (0, 0)))
+            out = ph if out is None else out + ph
+    return out.reshape(b, 2 * h, 2 * w, o)
+
+
+@jax.custom_vjp
+def _convT_fast(x: chex.Array, kr: chex.Array) -> chex.Array:
+    return _convT_phases(x, kr)
+
+
+def _convT_fwd(x: chex.Array, kr: chex.Array) -> tuple[chex.Array, tuple[chex.Array, chex.Array]]:
+    return _convT_phases(x, kr), (x, kr)
+
+
+def _convT_bwd(
+    res: tuple[chex.Array, chex.Array], dy: chex.Array
+) -> tuple[chex.Array, chex.Array]:
+    """Adjoint by hand: input pixel i feeds output 2i - 1 + ky' through kr[ky'], so
+    dx = conv(dy, kr^T, stride 2, pad 1) and dkr[ky'] = sum_i x[i]^T dy[2i - 1 + ky'], the latter
+    as 4 matmuls over the space-to-depth of the padded dy (ky' = 2 ey + py)."""
+    x, kr = res
+    b, h, w, c = x.shape
+    o = kr.shape[-1]
+    dx = conv2d_fast(dy, kr.transpose(0, 1, 3, 2), 2, 1)
+    dys = space_to_depth(jnp.pad(dy, ((0, 0), (1, 1), (1, 1), (0, 0))), 2)  # [B, h+1, w+1, 4O]
+    xt = x.reshape(-1, c).T
+    blocks = [[xt @ dys[:, ey : ey + h, ex : ex + w].reshape(-1, 4 * o) for ex in range(2)]
+              for ey in range(2)]  # [C, (py, px, O)] per (ey, ex)
+    g = jnp.stack([jnp.stack(r) for r in blocks]).reshape(2, 2, c, 2, 2, o)  # ey ex c py px o
+    dkr = g.transpose(0, 3, 1, 4, 2, 5).reshape(4, 4, c, o)
+    return dx, dkr
+
+
+_convT_fast.defvjp(_convT_fwd, _convT_bwd)
+
+
 def conv_transpose4x4s2_fast(x: chex.Array, k: chex.Array) -> chex.Array:
     """``nn.ConvTranspose(k, (4, 4), (2, 2), ((2, 2), (2, 2)))``: ``[B,H,W,C] -> [B,2H,2W,O]``.
 
-    Input pixel ``i`` feeds output ``2i - 1 + ky'`` with ``ky' = 3 - ky`` (torch order). All 16 tap
-    contributions come from one matmul; output phase ``a`` at row ``m`` sums the contributions of
-    input rows ``m - 1 + sy`` (``sy`` in 0..2) at tap ``ky' = 3 - 2 sy + a`` when that exists.
-    Padding the tap axes by one zero makes each of the 9 (sy, sx) terms a plain slice.
+    Sub-pixel form: input pixel ``i`` feeds output ``2i - 1 + ky'`` with ``ky' = 3 - ky`` (torch
+    order), so each of the 4 output phases is a 2x2-tap stride-1 conv of the input (scatter form,
+    one matmul per phase), interleaved by depth-to-space. The backward is written by hand
+    (custom VJP): a fast strided conv for the input gradient and 4 matmuls for the kernel.
     """
-    b, h, w, c = x.shape
-    kh, kw, _, o = k.shape
-    chex.assert_equal((kh, kw), (4, 4))
-    kr = k[::-1, ::-1].transpose(2, 0, 1, 3).reshape(c, 16 * o)
-    t = (x.reshape(-1, c) @ kr).reshape(b, h, w, 4, 4, o)
-    tp = jnp.pad(t, ((0, 0), (1, 1), (1, 1), (1, 1), (1, 1), (0, 0)))
-    d = None
-    for sy in range(3):
-        for sx in range(3):
-            term = tp[:, sy : sy + h, sx : sx + w, 4 - 2 * sy : 6 - 2 * sy, 4 - 2 * sx : 6 - 2 * sx]
-            d = term if d is None else d + term
-    # d: [B, H, W, 2 (row phase), 2 (col phase), O] -> interleave (depth-to-space).
-    return d.transpose(0, 1, 3, 2, 4, 5).reshape(b, 2 * h, 2 * w, o)
+    chex.assert_rank([x, k], 4)
+    chex.assert_equal(k.shape[:2], (4, 4))
+    kr = k[::-1, ::-1]
+    if x.shape[1] * x.shape[2] < CUSTOM_VJP_MIN_IN_PIXELS:
+        return _convT_phases(x, kr)  # tiny maps: autodiff's pads beat a strided-conv backward
+    return _convT_fast(x, kr)
 
 
 def conv2d_plain(x: chex.Array, k: chex.Array, stride: int = 1, padding: int = 0) -> chex.Array:
