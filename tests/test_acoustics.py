@@ -304,8 +304,22 @@ def test_brown_duda_itd_and_shadow():
     np.testing.assert_allclose(g[0, el0, 0], g[0, el0, 1])  # front: symmetric
 
 
-def test_sofa_loader_roundtrip(tmp_path):
-    """A SOFA file written here (netCDF-3, SimpleFreeFieldHRIR) with known delays and gains."""
+def _write_sofa_hdf5(path, ir, pos, fs):
+    """A netCDF-4/HDF5 SOFA file (the format MIT KEMAR and most measured sets ship in)."""
+    h5py = pytest.importorskip("h5py")
+    with h5py.File(path, "w") as f:
+        f.attrs["Conventions"] = "SOFA"
+        f.attrs["SOFAConventions"] = "SimpleFreeFieldHRIR"
+        f.create_dataset("Data.IR", data=ir)
+        d = f.create_dataset("SourcePosition", data=pos)
+        d.attrs["Type"] = "spherical"
+        f.create_dataset("Data.SamplingRate", data=np.array([float(fs)]))
+    return path
+
+
+@pytest.mark.parametrize("fmt", ["netcdf3", "hdf5"])
+def test_sofa_loader_roundtrip(tmp_path, fmt):
+    """A SOFA file written here (SimpleFreeFieldHRIR, netCDF-3 or HDF5) with known delays."""
     az = np.arange(0, 360, 30.0)
     pos = np.stack([az, np.zeros_like(az), np.ones_like(az)], 1)
     fs_in = 32000
@@ -315,7 +329,10 @@ def test_sofa_loader_roundtrip(tmp_path):
     for m in range(len(az)):
         for e in range(2):
             ir[m, e, int(round(lag[m, e]))] = gains[m, e]
-    path = hrtf.write_sofa_netcdf3(tmp_path / "tiny.sofa", ir, pos, fs_in)
+    if fmt == "netcdf3":
+        path = hrtf.write_sofa_netcdf3(tmp_path / "tiny.sofa", ir, pos, fs_in)
+    else:
+        path = _write_sofa_hdf5(tmp_path / "tiny.sofa", ir, pos, fs_in)
     g, d = hrtf.sofa_table(path, 30.0, 30.0, FS)
     el0 = 3  # -90, -60, -30, 0
     itd = d[:, el0, 1] - d[:, el0, 0]
