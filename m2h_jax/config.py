@@ -196,6 +196,113 @@ class PretrainConfig:
 
 
 @dataclass(frozen=True)
+class PPOConfig:
+    """Policy training: PPO with cyclic f_R training (paper §3.3, supplement; DESIGN §7).
+
+    Units: an *update* is one rollout of `rollout` steps over `num_envs` envs followed by one
+    PPO update of the policy; a *cycle* is `cycle` (U) updates followed by U refiner updates on
+    the cycle's stored rollouts (**orig**). A jitted chunk runs `chunk_cycles` cycles.
+    """
+
+    num_envs: int = 16
+    rollout: int = 20  # paper: trajectory rollouts of 20 steps
+    near_steps: int = 20  # T, near-target (paper)
+    far_steps: int = 100  # T, far-target (paper)
+    num_sources: int = 2
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.1  # orig clip_param
+    clip_value_loss: bool = True  # orig (habitat PPO)
+    normalize_advantage: bool = True  # orig
+    epochs: int = 4
+    minibatches: int = 1  # orig num_mini_batch; splits the env axis (GRU sequences kept whole)
+    value_coef: float = 0.5
+    # None: 0.01 for pi_Q, 0.2 for pi_N (paper supplement)
+    entropy_coef: float | None = None
+    lr: float = 1e-4
+    refiner_lr: float = 5e-4
+    adam_eps: float = 1e-5
+    max_grad_norm: float = 0.5
+    linear_decay: bool = True  # orig: lr and clip decay linearly to 0 over `updates`
+    cycle: int = 6  # U
+    refiner_epochs: int = 4  # orig (ppo_epoch): passes over the cycle's rollouts per update
+    refiner_minibatches: int = 1  # orig num_mini_batch
+    # 0: every stored step (orig); n > 0: each pass uses a random n of them (CPU budgets)
+    refiner_batch: int = 0
+    reward: Literal["l1", "nmse"] = "l1"  # L^R: paper L1, or orig normalized MSE
+    terminal_coef: float = 10.0  # the -10 L^R_T term
+    updates: int = 600  # PPO updates in total (env steps = updates * rollout * num_envs)
+    chunk_cycles: int = 1  # cycles per jitted call
+    eval_every: int = 60  # updates between val evaluations (multiple of the chunk)
+    ckpt_every: int = 60  # updates between checkpoints (multiple of the chunk)
+    seed: int = 0
+
+    @property
+    def chunk_updates(self) -> int:
+        return self.cycle * self.chunk_cycles
+
+    def __post_init__(self) -> None:
+        _require(self.num_envs >= 2, "num_envs", "must be >= 2 (BatchNorm statistics of f_R)")
+        _require(self.rollout >= 1, "rollout", "must be >= 1")
+        for name in ("near_steps", "far_steps"):
+            _require(
+                getattr(self, name) % self.rollout == 0,
+                name,
+                f"must be a multiple of rollout ({self.rollout}): episodes end at rollout ends",
+            )
+        _require(self.num_sources in (2, 3), "num_sources", "must be 2 or 3")
+        _require(0 < self.gamma <= 1, "gamma", "must be in (0, 1]")
+        _require(0 <= self.gae_lambda <= 1, "gae_lambda", "must be in [0, 1]")
+        _require(0 < self.clip < 1, "clip", "must be in (0, 1)")
+        _require(self.epochs >= 1, "epochs", "must be >= 1")
+        _require(self.minibatches >= 1, "minibatches", "must be >= 1")
+        _require(
+            self.num_envs % self.minibatches == 0,
+            "minibatches",
+            f"must divide num_envs ({self.num_envs})",
+        )
+        _require(self.value_coef >= 0, "value_coef", "must be >= 0")
+        _require(
+            self.entropy_coef is None or self.entropy_coef >= 0, "entropy_coef", "must be >= 0"
+        )
+        for name in ("lr", "refiner_lr", "adam_eps", "max_grad_norm"):
+            _require(getattr(self, name) > 0, name, "must be > 0")
+        _require(self.cycle >= 1, "cycle", "must be >= 1")
+        _require(self.refiner_epochs >= 1, "refiner_epochs", "must be >= 1")
+        _require(self.refiner_minibatches >= 1, "refiner_minibatches", "must be >= 1")
+        _require(self.refiner_batch >= 0, "refiner_batch", "must be >= 0")
+        _require(self.terminal_coef >= 0, "terminal_coef", "must be >= 0")
+        _require(self.chunk_cycles >= 1, "chunk_cycles", "must be >= 1")
+        for name in ("updates", "eval_every", "ckpt_every"):
+            v = getattr(self, name)
+            _require(
+                v >= 1 and v % self.chunk_updates == 0,
+                name,
+                f"must be a positive multiple of cycle * chunk_cycles ({self.chunk_updates})",
+            )
+
+
+@dataclass(frozen=True)
+class PolicyEvalConfig:
+    """Evaluation of the policies on the val split (curves during training, the final table)."""
+
+    episodes: int = 64  # val episodes per evaluation (a multiple of ppo.num_envs)
+    final_episodes: int = 128  # val episodes of the final table
+    deterministic: bool = False  # argmax actions instead of sampling (orig samples)
+    switch_step: int = 80  # T_N of the far-target composite policy (paper)
+    # Refiner updates that adapt each baseline's own f_R (initialised from Move2Hear's) on its
+    # own trajectories before the final table (paper: every agent trains its own f_R).
+    baseline_refiner_updates: int = 24
+    seed: int = 12345
+
+    def __post_init__(self) -> None:
+        _require(self.episodes >= 1, "episodes", "must be >= 1")
+        _require(self.final_episodes >= 1, "final_episodes", "must be >= 1")
+        _require(self.switch_step >= 0, "switch_step", "must be >= 0")
+        _require(self.baseline_refiner_updates >= 0, "baseline_refiner_updates", "must be >= 0")
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration tree. Sections are added here as the project grows."""
 
@@ -205,6 +312,8 @@ class Config:
     acoustics: AcousticsConfig = field(default_factory=AcousticsConfig)
     nets: NetsConfig = field(default_factory=NetsConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    policy_eval: PolicyEvalConfig = field(default_factory=PolicyEvalConfig)
 
     def __post_init__(self) -> None:
         _require(

@@ -1,4 +1,19 @@
-"""Training entry point: `python -m m2h_jax.train --stage pretrain [--preset cpu] ...`.
+"""Training entry point: `python -m m2h_jax.train --env near|far [--preset cpu] ...` and
+`python -m m2h_jax.train --stage pretrain`.
+
+`--env near` trains the quality policy pi_Q (near-target episodes, quality reward) with its
+acoustic memory refiner f_R (cyclic PPO / refiner training, m2h_jax.rl.move2hear); `--env far`
+trains the navigation policy pi_N on far-target episodes (training pi_Q first if no near run
+exists) and evaluates the composite (pi_N for T_N steps, then pi_Q). Both first pretrain the
+separators f_B, f_M when no finished pretraining run exists in their default location
+(`runs/separators-<preset>-<hash>`, shared by near and far runs), then freeze them. The policy
+run directory holds orbax checkpoints (`ckpt/`, `--resume`), TensorBoard scalars (`tb/`),
+`history.json` and `curve.png` (val separation over training) and `final_eval.json`, whose
+table against Stand In-Place and Random is printed at the end.
+
+Multi-device: the env batch is sharded over all local devices (`--devices N` to use fewer);
+for several hosts call `jax.distributed.initialize()` first (set M2H_DISTRIBUTED=1): the mesh
+then spans every process's devices and each process feeds its share of the envs.
 
 Stage `pretrain` trains the separators f_B and f_M passively (paper supplement) on data the
 jitted env samples from the train scenes, validates on the val scenes, and writes into the run
@@ -13,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -29,8 +45,6 @@ PRESETS: dict[str, tuple[str, ...]] = {
         "world.min_footprint=[10, 12]",
         "world.max_footprint=[11, 13]",
         "world.max_rooms=5",
-        "render.width=32",
-        "render.height=32",
         "sounds.clips_per_class=12",
         "nets.preset=smoke",
         "pretrain.steps=20",
@@ -40,9 +54,36 @@ PRESETS: dict[str, tuple[str, ...]] = {
         "pretrain.eval_batches=1",
         "pretrain.ckpt_every=10",
         "pretrain.samples=2",
+        "render.width=40",  # E_V's 8/4 -> 4/2 -> 3/1 convs need >= 36 px
+        "render.height=40",
+        "ppo.num_envs=2",
+        "ppo.cycle=2",
+        "ppo.updates=4",
+        "ppo.eval_every=2",
+        "ppo.ckpt_every=2",
+        "ppo.far_steps=40",
+        "ppo.refiner_epochs=1",
+        "ppo.refiner_batch=16",
+        "policy_eval.episodes=2",
+        "policy_eval.final_episodes=2",
+        "policy_eval.switch_step=20",
+        "policy_eval.baseline_refiner_updates=1",
     ),
     # The default: the 16/4/8-scene world, half-width separators, a CPU-sized budget.
-    "cpu": ("nets.preset=cpu",),
+    "cpu": (
+        "nets.preset=cpu",
+        "pretrain.steps=1500",
+        "pretrain.batch_size=32",
+        "ppo.num_envs=16",
+        "ppo.updates=360",
+        "ppo.eval_every=36",
+        "ppo.ckpt_every=12",
+        "ppo.refiner_epochs=1",
+        "ppo.refiner_batch=512",
+        "policy_eval.episodes=64",
+        "policy_eval.final_episodes=128",
+        "policy_eval.baseline_refiner_updates=12",
+    ),
     # The paper's widths and scale (24/8/15 scenes, ~23.7k clips); a GPU-sized budget.
     "paper": (
         "nets.preset=paper",
@@ -51,6 +92,14 @@ PRESETS: dict[str, tuple[str, ...]] = {
         "world.num_scenes.test=15",
         "sounds.clips_per_class=1973",
         "pretrain.steps=40000",
+        "ppo.num_envs=64",
+        "ppo.updates=29700",  # 38M steps / (20 x 64)
+        "ppo.chunk_cycles=5",
+        "ppo.eval_every=990",
+        "ppo.ckpt_every=330",
+        "policy_eval.episodes=128",
+        "policy_eval.final_episodes=1024",
+        "policy_eval.baseline_refiner_updates=120",
     ),
 }
 
@@ -58,13 +107,25 @@ PRESETS: dict[str, tuple[str, ...]] = {
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m m2h_jax.train",
-        description="Train Move2Hear's separators (passive pretraining of f_B, f_M).",
+        description="Train Move2Hear: separators f_B, f_M (passive pretraining), then the "
+        "policy and its refiner f_R (PPO with cyclic refiner training).",
+    )
+    p.add_argument(
+        "--env",
+        choices=["near", "far"],
+        default=None,
+        help="near: pi_Q on near-target episodes; far: pi_N on far-target episodes and the "
+        "composite pi_N -> pi_Q (trains pi_Q first if needed). Implies --stage all.",
     )
     p.add_argument(
         "--stage",
-        choices=["pretrain"],
-        default="pretrain",
-        help="what to train: pretrain = passive pretraining of f_B and f_M",
+        choices=["pretrain", "policy", "all"],
+        default=None,
+        help="pretrain: f_B, f_M only; policy / all: the policy (pretraining first if no "
+        "separator checkpoint exists). Default: all with --env, else pretrain",
+    )
+    p.add_argument(
+        "--devices", type=int, default=None, help="shard the env batch over this many devices"
     )
     p.add_argument(
         "--preset",
@@ -77,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--config",
         type=Path,
         default=None,
-        help="YAML config applied over the preset (see configs/default.yaml)",
+        help="YAML config applied over the preset (default with --env: configs/<env>.yaml)",
     )
     p.add_argument(
         "--set",
@@ -92,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=None,
         help="where checkpoints, logs and samples go (default: "
-        "runs/separators-<preset>-<config hash>)",
+        "runs/separators-<preset>-<hash> or runs/<env>-<preset>-<hash>)",
     )
     p.add_argument(
         "--resume", action="store_true", help="continue from the run directory's latest checkpoint"
@@ -208,10 +269,61 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     return out
 
 
+def policy_run_dir(cfg: Config, preset: str, env: str) -> Path:
+    h = config_hash(
+        cfg.world, cfg.render, cfg.acoustics, cfg.sounds, cfg.nets, cfg.pretrain, cfg.ppo,
+        cfg.policy_eval, extra=env,
+    )
+    return Path("runs") / f"{env}-{preset}-{h[:8]}"
+
+
+def ensure_separators(cfg: Config, preset: str, progress: bool):
+    """The frozen f_B, f_M: restored from the default pretraining run, pretrained if needed."""
+    import jax
+
+    from m2h_jax.nets import preset as net_preset
+    from m2h_jax.rl import pretrain as pt
+    from m2h_jax.runlog import Checkpoints
+
+    sep_dir = default_run_dir(cfg, preset)
+    ckpts = Checkpoints(sep_dir / "ckpt")
+    latest = ckpts.latest_step()
+    if latest is None or latest < cfg.pretrain.steps:
+        print(f"pretraining separators f_B, f_M -> {sep_dir}")
+        ckpts.close()
+        run_pretrain(cfg, sep_dir, resume=latest is not None, progress=progress)
+        ckpts = Checkpoints(sep_dir / "ckpt")
+    net = net_preset(cfg.nets.preset, impl=cfg.nets.impl)
+    like = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
+    state = ckpts.restore(like)
+    ckpts.close()
+    print(f"separators f_B, f_M: step {int(state.step)} from {sep_dir}")
+    return pt.SeparatorState(params=state.params, batch_stats=state.batch_stats,
+                             opt_state=None, step=state.step)  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    stage = args.stage or ("all" if args.env else "pretrain")
+    if stage != "pretrain" and args.env is None:
+        args.env = "near"
     try:
-        cfg = load_config(args.config, args.overrides, base_overrides=PRESETS[args.preset])
+        config = args.config
+        if config is None and args.env is not None:
+            default = Path(__file__).resolve().parent.parent / "configs" / f"{args.env}.yaml"
+            config = default if default.is_file() else None
+        cfg = load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
+        if stage != "pretrain":
+            from m2h_jax.train_policy import run_policy
+
+            run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env)
+            out = run_policy(
+                cfg, args.preset, args.env, run_dir, args.resume,
+                progress=not args.no_progress, devices=args.devices,
+            )  # fmt: skip
+            print(out["table"])
+            print(f"policy training done -> {run_dir}")
+            return 0
         run_dir = args.run_dir or default_run_dir(cfg, args.preset)
         out = run_pretrain(cfg, run_dir, args.resume, progress=not args.no_progress)
     except ConfigError as e:
@@ -230,4 +342,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    if os.environ.get("M2H_DISTRIBUTED") == "1":
+        import jax
+
+        jax.distributed.initialize()
     sys.exit(main())

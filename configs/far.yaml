@@ -1,0 +1,7 @@
+# Far-target (python -m m2h_jax.train --env far): pi_N with the navigation reward (+1 per
+# metre gained), starting 4-12 m away, T = 100 (5 rollouts of 20 steps per episode); the
+# composite policy runs pi_N for T_N steps, then pi_Q (trained on near-target first if needed).
+# Values here equal the built-in defaults (cycle U = 6, far_steps T = 100, switch_step
+# T_N = 80 are left to the presets: the smoke preset shrinks them).
+ppo:
+  rollout: 20

@@ -1,0 +1,291 @@
+"""Policy-training driver (not jitted): the Python loop around jitted Move2Hear chunks.
+
+Per chunk: TensorBoard scalars, a non-finite check (stop with a message; the last good
+checkpoint stays), val evaluation every `ppo.eval_every` updates (history.json, curve.png),
+checkpoints every `ppo.ckpt_every` updates. At the end: the final table on val against Stand
+In-Place and Random, whose f_R start from Move2Hear's and are adapted on their own episodes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+from m2h_jax.config import Config, ConfigError
+
+
+def _plot_curve(path: Path, history: list[dict], baselines: dict, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    xs = [h["env_steps"] for h in history]
+    ax.plot(xs, [h["si_sdr"] for h in history], "o-", label="Move2Hear M''_T (val)")
+    ax.plot(xs, [h["si_sdr_passive"] for h in history], "x--", label="f_M alone M~_T (val)")
+    for i, (name, v) in enumerate(baselines.items()):
+        ax.axhline(v, color=f"C{i + 2}", ls=":", label=name)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("final-step SI-SDR (dB)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def format_table(rows: dict[str, dict], episodes: int) -> str:
+    lines = [
+        f"final-step separation on val ({episodes} episodes, GT phase)",
+        f"{'agent':<28}{'SI-SDR dB':>11}{'STFT dist':>11}{'f_M SI-SDR':>12}{'dist m':>8}",
+    ]
+    for name, m in rows.items():
+        lines.append(
+            f"{name:<28}{m['si_sdr']:>11.2f}{m['stft_distance']:>11.3f}"
+            f"{m['si_sdr_passive']:>12.2f}{m['distance_to_target']:>8.2f}"
+        )
+    return "\n".join(lines)
+
+
+def train_policy(
+    cfg: Config,
+    task: str,
+    run_dir: Path,
+    resume: bool,
+    seps,
+    train_banks,
+    val_banks,
+    progress: bool = True,
+    devices: int | None = None,
+    max_chunks: int | None = None,
+):
+    """Train pi_Q (task near) or pi_N (task far) with its f_R; returns (state, spec, history).
+
+    `max_chunks` stops early (tests: a run "killed" after a checkpoint)."""
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from m2h_jax.agents.policies import Agent
+    from m2h_jax.nets import preset
+    from m2h_jax.rl import evaluate as ev
+    from m2h_jax.rl import move2hear as mh
+    from m2h_jax.rl import sharding
+    from m2h_jax.runlog import Checkpoints, atomic_write_json, tensorboard
+
+    pc = cfg.ppo
+    net = preset(cfg.nets.preset, impl=cfg.nets.impl)
+    spec = mh.spec_from_config(cfg, task, net)
+    mesh = sharding.make_mesh(devices)
+    if spec.num_envs % mesh.size:
+        raise ConfigError(f"ppo.num_envs: {spec.num_envs} is not divisible by {mesh.size} devices")
+    ckpts = Checkpoints(run_dir / "ckpt")
+    if ckpts.latest_step() is not None and not resume:
+        raise ConfigError(
+            f"--run-dir: {run_dir} already holds checkpoints (latest update "
+            f"{ckpts.latest_step()}); pass --resume to continue or choose another --run-dir"
+        )
+    base = jax.random.PRNGKey(pc.seed)
+    seps = sharding.replicate(seps, mesh)
+    train_banks = sharding.replicate(train_banks, mesh)
+    state = mh.init_train_state(jax.random.fold_in(base, 0), spec, seps, train_banks)
+    hist_path = run_dir / "history.json"
+    history: list[dict] = []
+    if resume and ckpts.latest_step() is not None:
+        state = ckpts.restore(state)
+        if hist_path.is_file():
+            history = [h for h in json.loads(hist_path.read_text())
+                       if h["update"] <= int(state.update)]  # fmt: skip
+        print(f"resumed {task} policy from update {int(state.update)} in {ckpts.folder}")
+    state = sharding.place_train_state(state, mesh)
+    chunk = mh.make_chunk(spec, sharding.make_constrain(mesh))
+    run_key = jax.random.fold_in(base, 1)
+
+    val_spec = dataclasses.replace(spec, env=spec.env.replace(sound_split=1))
+    agent = Agent("move2hear", net, deterministic=cfg.policy_eval.deterministic)
+    n_eval = min(spec.num_envs, cfg.policy_eval.episodes)
+    evaluate = ev.make_evaluator(val_spec, agent, n_eval)
+    n_eval_batches = max(1, cfg.policy_eval.episodes // n_eval)
+    eval_key = jax.random.PRNGKey(cfg.policy_eval.seed)
+    writer = tensorboard(run_dir / "tb")
+    steps_per_update = spec.rollout * spec.num_envs
+    label = "pi_Q" if spec.kind == "quality" else "pi_N"
+
+    def validate(update: int) -> dict:
+        m = ev.evaluate_many(
+            evaluate, eval_key, n_eval_batches, {"pi": state.policy.params}, state.refiner,
+            seps, val_banks,
+        )  # fmt: skip
+        rec = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
+        rec.update(update=update, env_steps=update * steps_per_update,
+                   wall_s=time.perf_counter() - t0)  # fmt: skip
+        for k, v in rec.items():
+            writer.add_scalar(f"val/{k}", v, rec["env_steps"])
+        history.append(rec)
+        atomic_write_json(hist_path, history)
+        return rec
+
+    update = int(state.update)
+    t0 = time.perf_counter()
+    if update == 0 and not history:
+        v = validate(0)
+        print(f"update 0: val SI-SDR {v['si_sdr']:.2f} dB (f_M alone {v['si_sdr_passive']:.2f})")
+    bar = tqdm(total=pc.updates, initial=update, desc=f"train {label}", unit="upd",
+               disable=not progress, dynamic_ncols=True)  # fmt: skip
+    n0, tc, chunks = update, time.perf_counter(), 0
+    while update < pc.updates:
+        new_state, m = chunk(state, run_key, seps, train_banks)
+        m = {k: float(v) for k, v in jax.device_get(m).items()}
+        if m.pop("all_finite") < 1.0 or not all(math.isfinite(v) for v in m.values()):
+            bar.close()
+            raise FloatingPointError(
+                f"non-finite {label} training at update {update} ({m}); the last good "
+                f"checkpoint is kept in {ckpts.folder} (latest update {ckpts.latest_step()})"
+            )
+        state, update = new_state, int(new_state.update)
+        chunks += 1
+        env_steps = update * steps_per_update
+        for k, v in m.items():
+            writer.add_scalar(f"train/{k}", v, env_steps)
+        rate = (update - n0) * steps_per_update / (time.perf_counter() - tc)
+        bar.set_postfix(ret=f"{m['episode_return']:.2f}", L_R=f"{m['episode_L_R']:.3f}",
+                        sdr=f"{m['episode_si_sdr']:.2f}", sps=f"{rate:.0f}")  # fmt: skip
+        bar.update(update - bar.n)
+        if update % pc.eval_every == 0 or update == pc.updates:
+            v = validate(update)
+            bar.write(
+                f"update {update} ({env_steps} steps): val SI-SDR {v['si_sdr']:.2f} dB "
+                f"(f_M alone {v['si_sdr_passive']:.2f}), L_R {v['L_R']:.3f}, "
+                f"return {v['return']:.3f}"
+            )
+        if update % pc.ckpt_every == 0 or update == pc.updates:
+            ckpts.save(update, jax.device_get(state))
+        if max_chunks is not None and chunks >= max_chunks:
+            break
+    bar.close()
+    writer.close()
+    ckpts.close()
+    return state, spec, history
+
+
+def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks):
+    """The final state of a finished policy run, or None."""
+    import jax
+
+    from m2h_jax.nets import preset
+    from m2h_jax.rl import move2hear as mh
+    from m2h_jax.runlog import Checkpoints
+
+    ck = Checkpoints(run_dir / "ckpt")
+    try:
+        if ck.latest_step() != cfg.ppo.updates:
+            return None
+        spec = mh.spec_from_config(cfg, task, preset(cfg.nets.preset, impl=cfg.nets.impl))
+        like = mh.init_train_state(jax.random.PRNGKey(0), spec, seps, train_banks)
+        return ck.restore(like), spec
+    finally:
+        ck.close()
+
+
+def final_table(cfg: Config, task: str, states: dict, spec, seps, train_banks, val_banks,
+                progress: bool = True) -> tuple[dict, str]:  # fmt: skip
+    """Move2Hear vs Stand In-Place and Random on val; each baseline adapts its own f_R
+    (from Move2Hear's) for `policy_eval.baseline_refiner_updates` updates on train episodes."""
+    import jax
+
+    from m2h_jax.agents.policies import Agent, describe
+    from m2h_jax.rl import evaluate as ev
+
+    pe = cfg.policy_eval
+    net = spec.net
+    if task == "near":
+        main = Agent("move2hear", net, deterministic=pe.deterministic)
+        params = {"pi": states["near"].policy.params}
+        refiner = states["near"].refiner
+    else:
+        main = Agent("composite", net, switch_step=pe.switch_step, deterministic=pe.deterministic)
+        params = {"pi_N": states["far"].policy.params, "pi_Q": states["near"].policy.params}
+        refiner = states["far"].refiner  # f_R trained on far-target episodes
+    val_spec = dataclasses.replace(spec, env=spec.env.replace(sound_split=1))
+    n = min(spec.num_envs, pe.final_episodes)
+    batches = max(1, pe.final_episodes // n)
+    key = jax.random.PRNGKey(pe.seed + 1)
+    rows = {}
+    for agent in (main, Agent("stand", net), Agent("random", net)):
+        r = refiner
+        if agent.kind in ("stand", "random") and pe.baseline_refiner_updates:
+            adapt = ev.make_refiner_adapter(spec, agent)
+            r = ev.fresh_refiner_opt(spec, refiner)
+            for i in range(pe.baseline_refiner_updates):
+                r, _ = adapt(jax.random.fold_in(key, 10_000 + i), {}, r, seps, train_banks)
+        evaluate = ev.make_evaluator(val_spec, agent, n)
+        m = ev.evaluate_many(evaluate, key, batches, params if agent.policies else {}, r, seps,
+                             val_banks)  # fmt: skip
+        rows[describe(agent.kind)] = {
+            k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in m.items()
+        }
+        if progress:
+            print(f"  evaluated {describe(agent.kind)}: SI-SDR {float(m['si_sdr']):.2f} dB")
+    return rows, format_table(rows, batches * n)
+
+
+def run_policy(
+    cfg: Config,
+    preset_name: str,
+    task: str,
+    run_dir: Path,
+    resume: bool,
+    progress: bool = True,
+    devices: int | None = None,
+    max_chunks: int | None = None,
+) -> dict:
+    """`--env near|far`: separators (pretrained if needed), policy training, final table."""
+    import jax
+
+    from m2h_jax.bake import load_env_banks
+    from m2h_jax.runlog import atomic_write_json
+    from m2h_jax.train import ensure_separators, policy_run_dir
+
+    seps = ensure_separators(cfg, preset_name, progress)
+    train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
+    val_banks = jax.device_put(load_env_banks(cfg, "val", progress))
+    run_dir = Path(run_dir)
+    states: dict = {}
+    t0 = time.perf_counter()
+    if task == "far":
+        near_dir = policy_run_dir(cfg, preset_name, "near")
+        done = load_finished(cfg, "near", near_dir, seps, train_banks)
+        if done is None:
+            print(f"far-target needs pi_Q: training it first in {near_dir}")
+            near_resume = (near_dir / "ckpt").is_dir() and any((near_dir / "ckpt").iterdir())
+            states["near"], _, _ = train_policy(
+                cfg, "near", near_dir, near_resume, seps, train_banks, val_banks, progress,
+                devices,
+            )  # fmt: skip
+        else:
+            states["near"] = done[0]
+    state, spec, history = train_policy(
+        cfg, task, run_dir, resume, seps, train_banks, val_banks, progress, devices, max_chunks
+    )
+    states[task] = state
+    out: dict = {"task": task, "update": int(state.update), "history": history}
+    if int(state.update) < cfg.ppo.updates:
+        out["table"] = f"stopped at update {int(state.update)} of {cfg.ppo.updates}"
+        return out
+    rows, table = final_table(cfg, task, states, spec, seps, train_banks, val_banks, progress)
+    out.update(
+        final=rows,
+        table=table,
+        env_steps=int(state.update) * spec.rollout * spec.num_envs,
+        wall_seconds_this_session=time.perf_counter() - t0,
+    )
+    if history:
+        base = {k: v["si_sdr"] for k, v in rows.items() if not k.startswith("Move2Hear")}
+        _plot_curve(run_dir / "curve.png", history, base, f"{task}-target, {preset_name} preset")
+    atomic_write_json(run_dir / "final_eval.json", out)
+    return out
