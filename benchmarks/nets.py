@@ -30,6 +30,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from m2h_jax import nets
 
@@ -66,8 +67,9 @@ def measure_peak(reps: int = 5) -> float:
     best = 0.0
     mm = jax.jit(lambda a, b: a @ b)
     for n in (1024, 2048, 3072):
-        a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
-        b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
+        rng = np.random.default_rng(n)
+        a = jnp.asarray(rng.standard_normal((n, n), np.float32))
+        b = jnp.asarray(rng.standard_normal((n, n), np.float32))
         mm(a, b).block_until_ready()
         for _ in range(reps):
             t = time.perf_counter()
@@ -82,10 +84,11 @@ def measure_peak(reps: int = 5) -> float:
 def jax_fns(cfg: nets.NetConfig, batch: int) -> tuple[Callable[[], Any], Callable[[], Any], float]:
     """(forward call, forward+backward call, compile seconds) for our f_B."""
     f_b = nets.BinauralSeparator(cfg)
-    key = jax.random.PRNGKey(0)
-    mix = jax.random.uniform(key, (batch, N_BINS, N_FRAMES, N_CH), maxval=3.0)
+    key = jax.random.key(0, impl="rbg")  # threefry compiles very slowly on XLA:CPU
+    rng = np.random.default_rng(0)
+    mix = jnp.asarray(rng.uniform(0, 3, (batch, N_BINS, N_FRAMES, N_CH)).astype(np.float32))
     cls = jnp.arange(batch) % 11
-    target = jax.random.uniform(jax.random.PRNGKey(1), mix.shape)
+    target = jnp.asarray(rng.uniform(0, 1, mix.shape).astype(np.float32))
     variables = jax.jit(lambda: f_b.init(key, mix, cls, train=False))()
 
     @jax.jit
