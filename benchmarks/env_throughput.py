@@ -1,11 +1,11 @@
 """Benchmark: env-steps/s of our jitted env vs the reference (original-style) env, same run.
 
 Both envs run the same scene, sounds and semantics. The scene is the smallest scene of the
-default world's val split (so its dense RIRs fit in memory):
+default world's test split (so its dense RIRs fit in memory):
 * ours (path tables): the production env, binaural RIRs synthesized from path tables per step;
 * ours (dense): the same jitted env reading the dense RIRs the reference uses;
-* reference: NumPy/SciPy/librosa, dense RIRs exported from our bake (1 s, float16, shared by
-  the workers through /dev/shm), fftconvolve per source and ear, one process per core.
+* reference: NumPy/SciPy/librosa, dense RIRs exported from our bake (first 0.5 s, float16,
+  shared by the workers through /dev/shm), fftconvolve per source and ear, one process per core.
 Random actions, batch sizes 1/16/64/256, k = 2 and 3. Prints a table and one JSON line.
 
     python benchmarks/env_throughput.py [--batches 1 16 64 256] [--seconds 3]
@@ -49,20 +49,20 @@ def nbytes(tree) -> int:
     return int(sum(np.prod(x.shape) * np.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree)))
 
 
-def export_dense(acoustics, n: int, path: Path, chunk: int = 256) -> MemmapSpec:
-    """All binaural RIRs [N, 4, N, 2, 16000] of scene 0 (float16) into a raw file."""
-    spec = MemmapSpec(str(path), (1, n, 4, n, 2, 16000), "float16")
+def export_dense(acoustics, n: int, path: Path, length: int, chunk: int = 256) -> MemmapSpec:
+    """All binaural RIRs [N, 4, N, 2, length] of scene 0 (float16) into a raw file."""
+    spec = MemmapSpec(str(path), (1, n, 4, n, 2, length), "float16")
     out = np.memmap(spec.path, dtype=spec.dtype, mode="w+", shape=spec.shape)
     idx = np.stack(np.meshgrid(np.arange(n), np.arange(4), np.arange(n), indexing="ij"), -1)
     idx = idx.reshape(-1, 3)
     fn = jax.jit(jax.vmap(binaural_rir, in_axes=(None, None, 0, 0, 0)))
-    flat = out.reshape(-1, 2, 16000)
+    flat = out.reshape(-1, 2, length)
     for s in range(0, len(idx), chunk):
         i = idx[s : s + chunk]
         pad = chunk - len(i)
         ii = np.pad(i, ((0, pad), (0, 0)))
         r = np.asarray(fn(acoustics, jnp.int32(0), ii[:, 0], ii[:, 1], ii[:, 2]))[: len(i)]
-        flat[s : s + len(i)] = r.astype(np.float16)
+        flat[s : s + len(i)] = r[..., :length].astype(np.float16)
     out.flush()
     return spec
 
@@ -139,10 +139,23 @@ def main() -> None:
     p.add_argument("--ks", type=int, nargs="+", default=[2, 3])
     p.add_argument("--seconds", type=float, default=3.0, help="measurement time per cell")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument(
+        "--split",
+        default="test",
+        choices=["train", "val", "test"],
+        help="split whose smallest scene is used (default: test)",
+    )
+    p.add_argument(
+        "--rir-length",
+        type=int,
+        default=8000,
+        help="samples of each dense RIR kept for the reference (default 0.5 s: "
+        "beyond the default rooms' RT60; the path-table env keeps the full 1 s)",
+    )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args()
     cfg = load_config(None, args.overrides)
-    full = load_env_banks(cfg, "val", progress=True)
+    full = load_env_banks(cfg, args.split, progress=True)
     s = int(np.argmin(np.asarray(full.scenes.num_nodes)))
     n = int(np.asarray(full.scenes.num_nodes)[s])
     scenes = select_scenes(full.scenes, [s], SCENE_SPECS)
@@ -164,7 +177,7 @@ def main() -> None:
     shm = Path("/dev/shm") if Path("/dev/shm").is_dir() else Path(tempfile.gettempdir())
     rir_path = shm / f"m2h_dense_rir_{os.getpid()}.f16"
     t0 = time.perf_counter()
-    spec = export_dense(ours.acoustics, n, rir_path)
+    spec = export_dense(ours.acoustics, n, rir_path, args.rir_length)
     export_s = time.perf_counter() - t0
     try:
         dense_rir = jnp.asarray(spec.open())
@@ -224,6 +237,8 @@ def main() -> None:
         result = {
             "benchmark": "env_throughput",
             "scene_nodes": n,
+            "split": args.split,
+            "dense_rir_length": args.rir_length,
             "rows": rows,
             "batch64_k2_ratio": next(
                 (r["ratio_path_tables"] for r in rows if r["k"] == 2 and r["batch"] == 64), None
@@ -231,12 +246,12 @@ def main() -> None:
             "target_ratio": 5.0,
             "step_parts_batch64": {k: round(v, 2) for k, v in parts.items()},
             "memory_mb": {
-                "default_val_banks": {
+                f"default_{args.split}_banks": {
                     "scenes": round(nbytes(full.scenes) / 2**20, 1),
                     "acoustics": round(nbytes(full.acoustics) / 2**20, 1),
                     "sounds": round(nbytes(full.sounds) / 2**20, 1),
                 },
-                "dense_rirs_one_scene": round(np.prod(spec.shape) * 2 / 2**20, 1),
+                "dense_rirs_one_scene": round(float(np.prod(spec.shape)) * 2 / 2**20, 1),
                 "batch64_state": round(state_bytes / 2**20, 2),
                 "batch64_observation": round(obs_bytes / 2**20, 2),
             },
