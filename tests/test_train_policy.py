@@ -1,0 +1,178 @@
+"""Move2Hear policy training on the tiny fixture world: the chunk compiles once, a smoke run
+finishes, a stopped run resumes to the same parameters, a non-finite update keeps the last
+good checkpoint, and 1 vs 2 devices agree (subprocess)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from m2h_jax.config import load_config
+from m2h_jax.nets import preset
+from m2h_jax.rl import move2hear as mh
+from m2h_jax.rl import pretrain as pt
+
+jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+SMOKE = [
+    "nets.preset=smoke",
+    "ppo.num_envs=2",
+    "ppo.cycle=2",
+    "ppo.updates=4",
+    "ppo.eval_every=2",
+    "ppo.ckpt_every=2",
+    "ppo.refiner_epochs=1",
+    "ppo.refiner_batch=16",
+    "policy_eval.episodes=2",
+]
+
+
+def upscale_rgb(banks):
+    """The fixture renders 16x12; E_V's conv stack needs >= 36 px."""
+    rgb = np.asarray(banks.scenes.rgb).repeat(3, -3).repeat(3, -2)
+    return banks.replace(scenes=banks.scenes.replace(rgb=jnp.asarray(rgb)))
+
+
+@pytest.fixture(scope="module")
+def world(banks):
+    net = preset("smoke")
+    st = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
+    seps = pt.SeparatorState(params=st.params, batch_stats=st.batch_stats, opt_state=None,
+                             step=st.step)  # fmt: skip
+    return upscale_rgb(banks), seps
+
+
+def _params(state):
+    return [np.asarray(x) for x in jax.tree.leaves((state.policy.params, state.refiner))]
+
+
+def test_quality_reward_telescopes(world):
+    """Return of an episode = L^R_0 - (1 + 10) L^R_T (paper reward, our index convention)."""
+    banks, seps = world
+    cfg = load_config(None, SMOKE)
+    spec = mh.spec_from_config(cfg, "near", preset("smoke"))
+    state = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
+    l0 = state.carry.sep.loss_r
+    carry, trs, done = jax.jit(
+        lambda s: mh.rollout(
+            jax.random.PRNGKey(2), spec, s.policy.params, s.refiner, seps, banks, s.carry
+        )  # fmt: skip
+    )(state)
+    lt = carry.sep.loss_r
+    np.testing.assert_allclose(trs.reward.sum(0), l0 - 11.0 * lt, rtol=1e-4, atol=1e-5)
+    assert bool(done[-1]) and not bool(done[:-1].any())
+    assert bool(trs.episode_start[0].all()) and not bool(trs.episode_start[1:].any())
+
+
+def test_chunk_compiles_once_and_smoke_trains(world, tmp_path):
+    from m2h_jax.train_policy import train_policy
+
+    banks, seps = world
+    cfg = load_config(None, SMOKE)
+    t0 = time.perf_counter()
+    state, spec, history = train_policy(
+        cfg, "near", tmp_path / "run", False, seps, banks, banks, progress=False
+    )
+    wall = time.perf_counter() - t0
+    assert int(state.update) == 4
+    assert [h["update"] for h in history] == [0, 2, 4]
+    assert all(np.isfinite(h["si_sdr"]) for h in history)
+    assert wall < 600, wall  # a hang guard only: timings belong to benchmarks (DESIGN §9)
+    chunk = mh.make_chunk(spec)
+    s1, _ = chunk(state, jax.random.PRNGKey(0), seps, banks)
+    chunk(s1, jax.random.PRNGKey(0), seps, banks)
+    assert chunk._cache_size() == 1
+
+
+@pytest.mark.slow
+def test_resume_equals_uninterrupted_and_nan_keeps_checkpoint(world, tmp_path, monkeypatch):
+    from m2h_jax import train_policy as tp
+    from m2h_jax.runlog import Checkpoints
+
+    banks, seps = world
+    cfg = load_config(None, SMOKE)
+    full, _, _ = tp.train_policy(cfg, "near", tmp_path / "a", False, seps, banks, banks, False)
+    # "Killed" after its first chunk (checkpoint at update 2), then resumed.
+    part, _, _ = tp.train_policy(cfg, "near", tmp_path / "b", False, seps, banks, banks, False,
+                                 max_chunks=1)  # fmt: skip
+    assert int(part.update) == 2
+    resumed, _, hist = tp.train_policy(cfg, "near", tmp_path / "b", True, seps, banks, banks,
+                                       False)  # fmt: skip
+    assert int(resumed.update) == 4
+    assert [h["update"] for h in hist] == [0, 2, 4]
+    for a, b in zip(_params(full), _params(resumed), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+    # A non-finite update stops training and leaves the last good checkpoint in place.
+    real = mh.make_chunk
+
+    def poisoned(spec, constrain=None, jit=True):
+        inner = real(spec, constrain or (lambda t, a: t), jit=False)
+
+        def chunk(state, key, s, b):
+            st, m = inner(state, key, s, b)
+            p = jax.tree.map(lambda x: x * jnp.nan, st.policy.params)
+            return st.replace(policy=st.policy.replace(params=p)), {**m, "all_finite": 0.0}
+
+        return jax.jit(chunk)
+
+    monkeypatch.setattr(mh, "make_chunk", poisoned)
+    cfg6 = load_config(None, [*SMOKE, "ppo.updates=6"])
+    with pytest.raises(FloatingPointError, match="last good checkpoint"):
+        tp.train_policy(cfg6, "near", tmp_path / "b", True, seps, banks, banks, False)
+    ck = Checkpoints(tmp_path / "b" / "ckpt")
+    assert ck.latest_step() == 4
+    ck.close()
+
+
+_TWO_DEVICES = r"""
+import os, sys
+sys.path.insert(0, {tests!r})
+import jax, jax.numpy as jnp, numpy as np
+assert jax.device_count() == 2, jax.devices()
+import conftest
+from test_train_policy import upscale_rgb, SMOKE
+from m2h_jax.config import load_config
+from m2h_jax.nets import preset
+from m2h_jax.rl import move2hear as mh, pretrain as pt, sharding
+banks = upscale_rgb(conftest.banks.__wrapped__())
+net = preset("smoke")
+st = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
+seps = pt.SeparatorState(params=st.params, batch_stats=st.batch_stats, opt_state=None, step=st.step)
+cfg = load_config(None, SMOKE + ["ppo.minibatches=2"])
+spec = mh.spec_from_config(cfg, "near", net)
+state0 = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
+out = []
+for n in (1, 2):
+    mesh = sharding.make_mesh(n)
+    s = sharding.place_train_state(state0, mesh)
+    chunk = mh.make_chunk(spec, sharding.make_constrain(mesh))
+    s, m = chunk(s, jax.random.PRNGKey(2), sharding.replicate(seps, mesh),
+                 sharding.replicate(banks, mesh))
+    if n == 2:
+        assert len(s.carry.h.sharding.device_set) == 2
+    out.append(jax.device_get((s.policy.params, s.refiner.params, m)))
+for a, b in zip(jax.tree.leaves(out[0]), jax.tree.leaves(out[1])):
+    np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-5)
+print("OK")
+"""
+
+
+@pytest.mark.slow
+def test_one_vs_two_devices_same_update():
+    tests = str(Path(__file__).resolve().parent)
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    r = subprocess.run(
+        [sys.executable, "-c", _TWO_DEVICES.format(tests=tests)],
+        env=env, capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert r.returncode == 0 and "OK" in r.stdout, r.stdout[-2000:] + r.stderr[-4000:]
