@@ -11,27 +11,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.machine import machine_info  # noqa: E402
 from m2h_jax.banks import SPLITS, load_scene_bank
 from m2h_jax.config import load_config
 from m2h_jax.world.scene import ensure_world
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:
@@ -80,11 +71,7 @@ def main() -> None:
         "bank_mb": round(size / 2**20, 1),
         "render": f"{cfg.render.width}x{cfg.render.height}",
         "store_depth": cfg.render.store_depth,
-        "machine": {
-            "cpu": cpu_name(),
-            "cores": os.cpu_count(),
-            "python": platform.python_version(),
-        },
+        "machine": machine_info(),
     }
     print(
         f"baked {n_scenes} scenes in {seconds:.1f} s ({seconds / n_scenes:.2f} s/scene), "

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -27,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.machine import machine_info  # noqa: E402
 from benchmarks.reference_env import MemmapSpec, RefBanks, VectorReferenceEnv  # noqa: E402
 from m2h_jax.acoustics.dense import DenseRIRBank  # noqa: E402
 from m2h_jax.acoustics.synth import binaural_rir  # noqa: E402
@@ -35,13 +35,6 @@ from m2h_jax.banks import ACOUSTIC_SPECS, SCENE_SPECS, select_scenes  # noqa: E4
 from m2h_jax.config import load_config  # noqa: E402
 from m2h_jax.env import core  # noqa: E402
 from m2h_jax.env.types import EnvParams  # noqa: E402
-
-
-def cpu_name() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor()
 
 
 def nbytes(tree) -> int:
@@ -256,7 +249,7 @@ def main() -> None:
                 "batch64_observation": round(obs_bytes / 2**20, 2),
             },
             "dense_export_seconds": round(export_s, 1),
-            "machine": {"cpu": cpu_name(), "cores": os.cpu_count(), "jax": jax.__version__},
+            "machine": machine_info(),
         }
         print(json.dumps(result))
     finally:

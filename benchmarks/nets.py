@@ -23,6 +23,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -32,19 +33,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.machine import machine_info  # noqa: E402
 from m2h_jax import nets
 
 N_BINS, N_FRAMES, N_CH = 512, 32, 2
 
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def unet_flops(widths: tuple[int, ...], c_in: int = 33, c_out: int = 32, hw: int = 32) -> int:
@@ -246,7 +240,8 @@ def main() -> None:
         peak = max(peak, measure_peak(reps=2))  # peak re-measured between rounds as well
 
     results: dict[str, Any] = {}
-    print(f"machine: {cpu_name()}, {os.cpu_count()} cores; matmul peak {peak / 1e9:.1f} GFLOP/s")
+    cpu = machine_info()["cpu"]
+    print(f"machine: {cpu}, {os.cpu_count()} cores; matmul peak {peak / 1e9:.1f} GFLOP/s")
     if torch_note:
         print(f"note: {torch_note}")
     hdr = f"{'preset':6s} {'batch':>5s} {'mode':8s} {'impl':6s} {'samples/s':>10s} "
@@ -291,10 +286,8 @@ def main() -> None:
         "compile_s": compile_s,
         "torch": torch_version,
         "note": torch_note,
-        "machine": {
-            "cpu": cpu_name(), "cores": os.cpu_count(), "platform": platform.platform(),
-            "jax": jax.__version__, "backend": jax.default_backend(),
-        },
+        "machine": {**machine_info(), "platform": platform.platform(),
+                    "backend": jax.default_backend()},
         "rounds": args.rounds, "reps": args.reps,
     }))
 
