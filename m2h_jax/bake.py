@@ -50,19 +50,28 @@ def parse_scene(spec: str) -> tuple[str, int]:
 
 
 def load_env_banks(cfg: Config, split: str, progress: bool = True):
-    """The env's Banks for one scene split, baking world, acoustics and sounds if needed."""
+    """The env's Banks for one scene split, baking world, acoustics and sounds if needed.
+
+    With `soundspaces.root` set, the split's imported SoundSpaces scenes are used instead.
+    """
     from m2h_jax.acoustics.bake import ensure_acoustics
     from m2h_jax.banks import load_acoustic_bank
     from m2h_jax.env.types import make_banks
     from m2h_jax.sounds.build import load_or_build
     from m2h_jax.world.scene import ensure_world
 
+    sounds, _, _, _ = load_or_build(cfg.sounds, show_progress=progress)
+    if cfg.soundspaces.root:  # real SoundSpaces scenes: dense RIRs behind the same interface
+        from m2h_jax.acoustics.dense import DenseRIRBank
+        from m2h_jax.world.importers.soundspaces import load_soundspaces
+
+        ss = load_soundspaces(cfg.soundspaces.root, getattr(cfg.soundspaces, split))
+        return make_banks(ss.scenes, DenseRIRBank(rir=ss.rir), sounds)
     root = data_root()
     world = ensure_world(cfg, root, (split,), progress=progress)[split]
     acoustics = ensure_acoustics(cfg, root, (split,), progress=progress)[split]
     scenes, _ = load_scene_bank(world, with_depth=False)
     acoustic_bank, _ = load_acoustic_bank(acoustics)
-    sounds, _, _, _ = load_or_build(cfg.sounds, show_progress=progress)
     return make_banks(scenes, acoustic_bank, sounds)
 
 

@@ -303,6 +303,29 @@ class PolicyEvalConfig:
 
 
 @dataclass(frozen=True)
+class SoundSpacesConfig:
+    """Train/evaluate on imported SoundSpaces 1.0 scenes instead of the procedural world.
+
+    `root` is the folder `python -m m2h_jax.bake soundspaces --out` wrote (empty: use the
+    procedural world); each split lists the imported scene names it uses.
+    """
+
+    root: str = ""
+    train: tuple[str, ...] = ()
+    val: tuple[str, ...] = ()
+    test: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.root:
+            for split in ("train", "val", "test"):
+                _require(
+                    len(getattr(self, split)) > 0,
+                    split,
+                    "list the imported scenes of this split (root is set)",
+                )
+
+
+@dataclass(frozen=True)
 class Config:
     """The whole configuration tree. Sections are added here as the project grows."""
 
@@ -314,6 +337,7 @@ class Config:
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     policy_eval: PolicyEvalConfig = field(default_factory=PolicyEvalConfig)
+    soundspaces: SoundSpacesConfig = field(default_factory=SoundSpacesConfig)
 
     def __post_init__(self) -> None:
         _require(

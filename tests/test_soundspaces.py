@@ -89,6 +89,7 @@ def data(tmp_path_factory):
         "small": ss.load_soundspaces(small, SCENES),
         "reports": reports,
         "exact_dir": exact,
+        "small_dir": small,
     }
 
 
@@ -355,3 +356,28 @@ def test_dense_rir_bank_file_round_trip_and_validation(tmp_path):
     a, rec = load_dense_rir_bank(tmp_path / "ok.npz", "h")
     np.testing.assert_array_equal(a["rir"], rir)
     assert a["rir"].dtype == np.float16 and rec["meta"]["x"] == 1
+
+
+def test_training_banks_come_from_the_imported_scenes(data, tmp_path, monkeypatch):
+    """`soundspaces.root` makes train/eval load the imported scenes (same env, dense RIRs)."""
+    from m2h_jax.acoustics.dense import DenseRIRBank
+    from m2h_jax.bake import load_env_banks
+    from m2h_jax.config import ConfigError, load_config
+
+    monkeypatch.setenv("M2H_DATA", str(tmp_path))
+    tiny_sounds = [
+        "sounds.clips_per_class=6",
+        "sounds.clips_per_recording=2",
+        "sounds.sentences_per_recording=[1, 2]",
+        "sounds.music_seconds=4.0",
+        "sounds.background_seconds=4.0",
+    ]
+    split_scenes = [f"soundspaces.{k}=[{SCENES[0]}, {SCENES[1]}]" for k in ("train", "val", "test")]
+    cfg = load_config(None, [f"soundspaces.root={data['small_dir']}", *split_scenes, *tiny_sounds])
+    banks = load_env_banks(cfg, "train", progress=False)
+    assert isinstance(banks.acoustics, DenseRIRBank)
+    np.testing.assert_array_equal(banks.scenes.num_nodes, data["small"].scenes.num_nodes)
+    np.testing.assert_array_equal(banks.acoustics.rir, data["small"].rir)
+    assert banks.scenes.depth is None  # the agent sees RGB only
+    with pytest.raises(ConfigError, match="soundspaces.val: list the imported scenes"):
+        load_config(None, [f"soundspaces.root={data['small_dir']}", split_scenes[0]])
