@@ -24,7 +24,7 @@ import io
 import json
 import os
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -161,6 +161,37 @@ def load_bank(
             raise BankError(f"{path}: field {name!r} checksum mismatch (file modified or damaged)")
     check_specs(arrays, specs, str(path))
     return arrays, record
+
+
+def cached_bank(
+    path: Path,
+    kind: str,
+    expected_hash: str,
+    bake: Callable[[], tuple[Any, dict]],
+    save: Callable[[Path, Any, str, dict], Any],
+) -> Path:
+    """`path` if it holds a `kind` bank of this schema baked from `expected_hash`; otherwise
+    bake it (`bake() -> (bank, meta)`) and save it. Only the metadata is read here: the full
+    validation happens when the bank is loaded for use."""
+    path = Path(path)
+    if path.exists():
+        try:
+            rec = read_bank_meta(path)
+            if (rec.get("kind"), rec.get("schema_version"), rec.get("config_hash")) == (
+                kind,
+                SCHEMA_VERSION,
+                expected_hash,
+            ):
+                return path
+            print(
+                f"re-baking {path}: stale (config {rec.get('config_hash')}, "
+                f"schema {rec.get('schema_version')})"
+            )
+        except BankError as e:
+            print(f"re-baking: {e}")
+    bank, meta = bake()
+    save(path, bank, expected_hash, meta)
+    return path
 
 
 def check_specs(

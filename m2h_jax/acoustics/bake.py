@@ -55,7 +55,7 @@ from m2h_jax.acoustics.synth import band_kernel_table, band_weights
 from m2h_jax.banks import (
     SPLITS,
     AcousticBank,
-    load_acoustic_bank,
+    cached_bank,
     load_scene_bank,
     save_acoustic_bank,
     stack_padded,
@@ -396,19 +396,16 @@ def ensure_acoustics(
     from m2h_jax.world.scene import ensure_world
 
     world = ensure_world(cfg, data_root, splits, progress=progress, workers=workers)
-    folder = acoustics_dir(data_root, cfg)
-    h = acoustics_hash(cfg)
+    folder, h = acoustics_dir(data_root, cfg), acoustics_hash(cfg)
     out = {}
     for split in splits:
-        path = folder / f"{split}.npz"
-        if path.exists():
-            try:
-                load_acoustic_bank(path, expected_hash=h)
-                out[split] = path
-                continue
-            except ValueError as e:
-                print(f"re-baking: {e}")
-        bank, meta = bake_acoustics_split(cfg, world[split], workers=workers, progress=progress)
-        save_acoustic_bank(path, bank, h, meta)
-        out[split] = path
+        out[split] = cached_bank(
+            folder / f"{split}.npz",
+            "acoustic_bank",
+            h,
+            lambda split=split: bake_acoustics_split(
+                cfg, world[split], workers=workers, progress=progress
+            ),
+            save_acoustic_bank,
+        )
     return out

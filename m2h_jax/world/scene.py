@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from m2h_jax.banks import SPLITS, SceneBank, load_scene_bank, save_scene_bank, stack_padded
+from m2h_jax.banks import SPLITS, SceneBank, cached_bank, save_scene_bank, stack_padded
 from m2h_jax.config import Config, config_hash, to_dict
 from m2h_jax.world.floorplan import Floorplan, floorplan_arrays, generate_floorplan
 from m2h_jax.world.mesh import build_mesh
@@ -197,19 +197,14 @@ def ensure_world(
     workers: int | None = None,
 ) -> dict[str, Path]:
     """Bake (if not cached) the scene bank of each split; return their paths."""
+    folder, h = world_dir(data_root, cfg), world_hash(cfg)
     out = {}
-    folder = world_dir(data_root, cfg)
-    h = world_hash(cfg)
     for split in splits:
-        path = folder / f"{split}.npz"
-        if path.exists():
-            try:
-                load_scene_bank(path, expected_hash=h)  # validate the cached file
-                out[split] = path
-                continue
-            except ValueError as e:
-                print(f"re-baking: {e}")
-        bank, meta = bake_split(cfg, split, workers=workers, progress=progress)
-        save_scene_bank(path, bank, h, meta)
-        out[split] = path
+        out[split] = cached_bank(
+            folder / f"{split}.npz",
+            "scene_bank",
+            h,
+            lambda split=split: bake_split(cfg, split, workers=workers, progress=progress),
+            save_scene_bank,
+        )
     return out
