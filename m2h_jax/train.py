@@ -189,8 +189,13 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
         )
     train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
     val_banks = jax.device_put(load_env_banks(cfg, "val", progress))
-    env_train = EnvParams(task="passive", num_sources=pc.num_sources, sound_split=0)
-    env_val = EnvParams(task="passive", num_sources=pc.num_sources, sound_split=1)
+    rules = dict(
+        num_sources=pc.num_sources,
+        min_source_separation=cfg.world.min_source_separation,
+        far_start_range=tuple(cfg.world.far_start_range),
+    )
+    env_train = EnvParams(task="passive", sound_split=0, **rules)
+    env_val = EnvParams(task="passive", sound_split=1, **rules)
     opt = pt.make_optimizer(pc.lr, pc.adam_eps)
     base = jax.random.PRNGKey(pc.seed)
     state = pt.init_separators(jax.random.fold_in(base, 1), net_cfg, opt)
@@ -271,8 +276,15 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
 
 def policy_run_dir(cfg: Config, preset: str, env: str) -> Path:
     h = config_hash(
-        cfg.world, cfg.render, cfg.acoustics, cfg.sounds, cfg.nets, cfg.pretrain, cfg.ppo,
-        cfg.policy_eval, extra=env,
+        cfg.world,
+        cfg.render,
+        cfg.acoustics,
+        cfg.sounds,
+        cfg.nets,
+        cfg.pretrain,
+        cfg.ppo,
+        cfg.policy_eval,
+        extra=env,
     )
     return Path("runs") / f"{env}-{preset}-{h[:8]}"
 

@@ -176,3 +176,12 @@ def test_one_vs_two_devices_same_update():
         env=env, capture_output=True, text=True, timeout=900,
     )  # fmt: skip
     assert r.returncode == 0 and "OK" in r.stdout, r.stdout[-2000:] + r.stderr[-4000:]
+
+
+def test_episode_rules_follow_the_world_config():
+    """The env samples episodes under the same rules the world accepted its scenes with."""
+    cfg = load_config(None, ["world.min_source_separation=5.0", "world.far_start_range=[3, 9]"])
+    for task in ("near", "far"):
+        spec = mh.spec_from_config(cfg, task, preset("smoke"))
+        assert spec.env.min_source_separation == 5.0
+        assert spec.env.far_start_range == (3.0, 9.0)

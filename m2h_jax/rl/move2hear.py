@@ -191,10 +191,16 @@ def spec_from_config(cfg, task: Literal["near", "far"], net: NetConfig) -> Learn
     """pi_Q trains on near-target episodes, pi_N on far-target ones (paper §3.2)."""
     p = cfg.ppo
     kind = "quality" if task == "near" else "nav"
+    # The episode rules come from the world config that the scenes were accepted under.
+    rules = dict(
+        num_sources=p.num_sources,
+        min_source_separation=cfg.world.min_source_separation,
+        far_start_range=tuple(cfg.world.far_start_range),
+    )
     env = (
-        EnvParams(task="near", max_steps=p.near_steps, num_sources=p.num_sources, reward="none")
+        EnvParams(task="near", max_steps=p.near_steps, reward="none", **rules)
         if task == "near"
-        else EnvParams(task="far", max_steps=p.far_steps, num_sources=p.num_sources, reward="nav")
+        else EnvParams(task="far", max_steps=p.far_steps, reward="nav", **rules)
     )
     ent = p.entropy_coef if p.entropy_coef is not None else (0.01 if kind == "quality" else 0.2)
     return LearnerSpec(
