@@ -239,3 +239,10 @@ def test_actor_orthogonal_init_gain() -> None:
     np.testing.assert_array_equal(v["params"]["actor"]["bias"], 0.0)
     wc = np.asarray(v["params"]["critic"]["kernel"])
     np.testing.assert_allclose(wc.T @ wc, np.eye(1), atol=1e-5)
+
+
+def test_visual_encoder_refuses_too_small_views_clearly():
+    with pytest.raises(ValueError, match="at least 36 x 36 pixels"):
+        nets.VisualEncoder(nets.preset("smoke")).init(
+            jax.random.key(0, impl="rbg"), jnp.zeros((1, 32, 32, 3), jnp.uint8)
+        )

@@ -33,6 +33,11 @@ class ConvEncoder(nn.Module):
         b = x.shape[0]
         for i, (width, k, s) in enumerate(zip(cfg.enc_channels, self.kernels, self.strides,
                                               strict=True)):
+            if min(x.shape[1:3]) < k:  # a clear error instead of an empty conv deep in init
+                raise ValueError(
+                    f"{self.name}: input {tuple(x.shape[1:3])} too small for conv{i} (kernel {k}, "
+                    f"stride {s}); E_V needs views of at least 36 x 36 pixels (render.width/height)"
+                )
             x = Conv(width, k, s, 0, gain=cfg.gain_relu, impl=cfg.impl, name=f"conv{i}")(x)
             if i < 2 or self.relu_last_conv:
                 x = nn.relu(x)
