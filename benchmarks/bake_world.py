@@ -21,21 +21,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.machine import machine_info  # noqa: E402
 from m2h_jax.banks import SPLITS, load_scene_bank
-from m2h_jax.config import load_config
+from m2h_jax.config import add_config_args, load_config
 from m2h_jax.world.scene import ensure_world
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--config", type=Path, default=None, help="YAML config (default: built-in)")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config override (repeatable)",
-    )
+    add_config_args(p)
     p.add_argument(
         "--data",
         type=Path,

@@ -32,7 +32,7 @@ from m2h_jax.acoustics.dense import DenseRIRBank  # noqa: E402
 from m2h_jax.acoustics.synth import binaural_rir  # noqa: E402
 from m2h_jax.bake import load_env_banks  # noqa: E402
 from m2h_jax.banks import ACOUSTIC_SPECS, SCENE_SPECS, select_scenes  # noqa: E402
-from m2h_jax.config import load_config  # noqa: E402
+from m2h_jax.config import add_config_args, load_config  # noqa: E402
 from m2h_jax.env import core  # noqa: E402
 from m2h_jax.env.types import EnvParams  # noqa: E402
 
@@ -145,9 +145,9 @@ def main() -> None:
         help="samples of each dense RIR kept for the reference (default 0.5 s: "
         "beyond the default rooms' RT60; the path-table env keeps the full 1 s)",
     )
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    add_config_args(p)
     args = p.parse_args()
-    cfg = load_config(None, args.overrides)
+    cfg = load_config(args.config, args.overrides)
     full = load_env_banks(cfg, args.split, progress=True)
     s = int(np.argmin(np.asarray(full.scenes.num_nodes)))
     n = int(np.asarray(full.scenes.num_nodes)[s])

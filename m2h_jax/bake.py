@@ -14,25 +14,8 @@ import time
 from pathlib import Path
 
 from m2h_jax.banks import SPLITS, BankError, load_scene_bank
-from m2h_jax.config import Config, ConfigError, load_config
+from m2h_jax.config import Config, ConfigError, add_config_args, load_config
 from m2h_jax.paths import data_dir as data_root
-
-
-def add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="YAML config file (default: built-in defaults, see configs/default.yaml)",
-    )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override one config value, e.g. --set world.num_scenes.train=4 (repeatable)",
-    )
 
 
 def config_from_args(args: argparse.Namespace) -> Config:

@@ -489,6 +489,24 @@ def load_config(
     return config_from_dict(data, overrides)
 
 
+def add_config_args(
+    parser: Any,
+    config_help: str = "YAML config file (default: built-in defaults, see configs/default.yaml)",
+    example: str = "world.num_scenes.train=4",
+) -> None:
+    """The `--config FILE` and repeatable `--set KEY=VALUE` flags every command line shares
+    (read back with `load_config(args.config, args.overrides)`)."""
+    parser.add_argument("--config", type=Path, default=None, help=config_help)
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"override one config value, e.g. --set {example} (repeatable)",
+    )
+
+
 def to_dict(cfg: Any) -> dict:
     """Plain-data view of a config (tuples become lists), as written to YAML/JSON."""
     return json.loads(json.dumps(dataclasses.asdict(cfg)))

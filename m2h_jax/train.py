@@ -33,7 +33,7 @@ import sys
 import time
 from pathlib import Path
 
-from m2h_jax.config import Config, ConfigError, config_hash, load_config
+from m2h_jax.config import Config, ConfigError, add_config_args, config_hash, load_config
 
 # Presets: config overrides applied below --config and --set.
 PRESETS: dict[str, tuple[str, ...]] = {
@@ -134,19 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="smoke: tiny world and nets (minutes); cpu: the default world, CPU "
         "budget; paper: the paper's widths and scale",
     )
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="YAML config applied over the preset (default with --env: configs/<env>.yaml)",
-    )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override one config value, e.g. --set pretrain.steps=500 (repeatable)",
+    add_config_args(
+        p,
+        "YAML config applied over the preset (default with --env: configs/<env>.yaml)",
+        "pretrain.steps=500",
     )
     p.add_argument(
         "--run-dir",

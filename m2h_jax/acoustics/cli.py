@@ -20,7 +20,7 @@ from m2h_jax.banks import SPLITS
 
 
 def add_acoustics_parser(sub) -> argparse.ArgumentParser:
-    from m2h_jax.bake import add_config_args
+    from m2h_jax.config import add_config_args
 
     pa = sub.add_parser("acoustics", help="bake / show / export the acoustic path tables")
     pa.add_argument("--split", choices=[*SPLITS, "all"], default="all")

@@ -15,12 +15,12 @@ from pathlib import Path
 
 
 def add_sounds_parser(subparsers) -> argparse.ArgumentParser:
+    from m2h_jax.config import add_config_args
+
     p = subparsers.add_parser("sounds", help="build, import or preview the sound bank")
     p.add_argument("action", nargs="?", choices=("build", "preview"), default="build")
     p.add_argument("--from", dest="from_dir", type=Path, help="import DIR/<class>/<file>.wav")
-    p.add_argument("--config", type=Path, help="YAML config (default: built-in defaults)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="dotted override, e.g. sounds.clips_per_class=100 (repeatable)")
+    add_config_args(p, example="sounds.clips_per_class=100")
     p.add_argument("--out", type=Path,
                    help="bank file (build) or folder (preview); default under $M2H_DATA/sounds")
     p.add_argument("--workers", type=int, default=None, help="processes (default min(2, cores))")
