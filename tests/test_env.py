@@ -76,12 +76,13 @@ def test_episode_rules_hold_over_many_episodes(banks, params):
     def sample(key, banks):
         k1, k2, k3 = jax.random.split(key, 3)
         scene = jax.random.randint(k1, (), 0, 2)
-        src, start = core.sample_sources_and_start(k2, params, banks, scene)
-        return scene, src, start, core.sample_classes(k3, k)
+        src, start, ok = core.sample_sources_and_start(k2, params, banks, scene)
+        return scene, src, start, core.sample_classes(k3, k), ok
 
     keys = jax.random.split(jax.random.PRNGKey(0), 3000)
-    scene, src, start, cls = jax.jit(jax.vmap(sample, in_axes=(0, None)))(keys, banks)
-    scene, src, start, cls = map(np.asarray, (scene, src, start, cls))
+    scene, src, start, cls, ok = jax.jit(jax.vmap(sample, in_axes=(0, None)))(keys, banks)
+    scene, src, start, cls, ok = map(np.asarray, (scene, src, start, cls, ok))
+    assert ok.all()
     geo = np.asarray(banks.scenes.geodesic)
     num = np.asarray(banks.scenes.num_nodes)
     assert np.all(src < num[scene, None]) and np.all(start < num[scene])
@@ -194,3 +195,16 @@ def test_gymnax_wrapper_autoresets_under_log_wrapper(banks):
         assert bool(trunc) == ((t + 1) % 3 == 0)
     assert t_seen == [1, 2, 0, 1, 2, 0, 1]  # auto-reset after T = 3 steps
     assert env.observation_space(params).spaces["rgb"].shape == (12, 16, 3)
+
+
+def test_impossible_rules_are_reported_not_hidden(banks):
+    """A scene too small for the rules yields episode_valid False (never a silent violation)."""
+    params = EnvParams(task="far", min_source_separation=1000.0, max_sampling_tries=4)
+    _, _, info = jax.jit(core.reset_with_info, static_argnums=1)(
+        jax.random.PRNGKey(0), params, banks
+    )
+    assert not bool(info["episode_valid"])
+    _, _, info = jax.jit(core.reset_with_info, static_argnums=1)(
+        jax.random.PRNGKey(0), far_params(), banks
+    )
+    assert bool(info["episode_valid"])

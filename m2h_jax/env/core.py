@@ -55,7 +55,9 @@ def _choice(key: chex.PRNGKey, mask: chex.Array) -> tuple[chex.Array, chex.Array
 def sample_sources_and_start(
     key: chex.PRNGKey, params: EnvParams, banks: Banks, scene: chex.Array
 ) -> tuple[chex.Array, chex.Array, chex.Array]:
-    """Source nodes [k] (target first) and the start node, by rejection inside jit.
+    """Source nodes [k] (target first), the start node, and whether the rules were met, by
+    rejection inside jit (False only if `max_sampling_tries` draws all failed: a scene too
+    small for the rules; reset reports it as info["episode_valid"]).
 
     Sources sit at distinct nodes >= `min_source_separation` apart (geodesic); near-target
     starts at the target; far-target starts within `far_start_range` of every source (paper §5);
@@ -99,8 +101,8 @@ def sample_sources_and_start(
         return key, src, start, ok, tries + 1
 
     init = (key, jnp.zeros(k, jnp.int32), jnp.int32(0), jnp.bool_(False), jnp.int32(0))
-    _, src, start, _, _ = jax.lax.while_loop(cond, body, init)
-    return src, start
+    _, src, start, ok, _ = jax.lax.while_loop(cond, body, init)
+    return src, start, ok
 
 
 def sample_classes(key: chex.PRNGKey, k: int) -> chex.Array:
@@ -208,7 +210,7 @@ def reset_with_info(key: chex.PRNGKey, params: EnvParams, banks: Banks):
     k_scene, k_src, k_cls, k_clip, k_head, k_obs = jax.random.split(key, 6)
     n_scenes = banks.scenes.num_nodes.shape[0]
     scene = jax.random.randint(k_scene, (), 0, n_scenes)
-    src, start = sample_sources_and_start(k_src, params, banks, scene)
+    src, start, valid = sample_sources_and_start(k_src, params, banks, scene)
     classes = sample_classes(k_cls, params.num_sources)
     clips_idx = sample_clips(k_clip, params, banks, classes)
     clips = banks.sounds.clips[clips_idx]  # [k, N]
@@ -229,7 +231,7 @@ def reset_with_info(key: chex.PRNGKey, params: EnvParams, banks: Banks):
         prev_distance=dist,
     )
     obs, info = observe(k_obs, state, params, banks)
-    return obs, state, info
+    return obs, state, {**info, "episode_valid": valid}
 
 
 def transition(state: EnvState, action: chex.Array, banks: Banks) -> EnvState:
