@@ -1,0 +1,1 @@
+"""Evaluation suite: episodes, metrics, tables, figures and media (paper Sec. 5)."""

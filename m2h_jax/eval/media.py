@@ -1,0 +1,305 @@
+"""Listenable and visual outputs of one evaluated episode (paper Fig. 5 / supplementary video).
+
+:func:`save_episode_media` writes, for one :class:`EpisodeRecord`:
+
+* ``<prefix>_mix_start.wav`` / ``<prefix>_mix_end.wav``: the binaural mixture heard at the
+  start and final pose (stereo, 16 kHz);
+* ``<prefix>_pred.wav`` / ``<prefix>_target.wav``: the final prediction M''_T and the true
+  target M^G as waveforms (iSTFT with the GT mono phase, as the paper's evaluation, via
+  :func:`m2h_jax.viz._wave`);
+* ``<prefix>_trajectory.png``: top-down plan with the sources (target starred), the path with
+  heading arrows, and each pose coloured by that step's SI-SDR;
+* ``<prefix>_views.gif`` (when the record has views): the egocentric RGB per step, captioned
+  with the step and SI-SDR.
+
+WAV scaling: one gain per *pair* (start/end mixtures share one, prediction/target share one),
+``0.9 / peak`` over both files and channels, so loudness differences inside a pair (moving
+toward the target; an over- or under-scaled prediction) stay audible and nothing clips. The
+gains are returned, so ``wav = gain * signal`` up to 16-bit quantisation.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from m2h_jax.eval.plots import new_figure, save_figure
+
+SAMPLE_RATE = 16000
+PEAK = 0.9
+HEADING_XY = np.array([(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)])  # h = 0..3 (+x, +y, ..)
+_FLOORPLAN_KEYS = (
+    "footprint",
+    "wall_height",
+    "walls",
+    "wall_material",
+    "wall_mask",
+    "boxes",
+    "box_material",
+    "box_kind",
+    "box_mask",
+    "rooms",
+    "room_mask",
+    "room_material",
+    "doors",
+    "door_mask",
+)
+
+
+@dataclass
+class EpisodeRecord:
+    """What the evaluation keeps of one episode for media. Source 0 is the target (env).
+
+    scene; nodes / headings [T+1] (pose after each step, step 0 = start); src_nodes /
+    src_classes [k]; si_sdr_per_step [T+1]; mix_start / mix_end [2, 16000] binaural
+    waveforms; pred_mag / target_mag / target_phase [F, T'] (final M''_T, GT mono magnitude
+    and phase); views [T+1, H, W, 3] uint8 or None.
+    """
+
+    scene: int
+    nodes: np.ndarray
+    headings: np.ndarray
+    src_nodes: np.ndarray
+    src_classes: np.ndarray
+    si_sdr_per_step: np.ndarray
+    mix_start: np.ndarray
+    mix_end: np.ndarray
+    pred_mag: np.ndarray
+    target_mag: np.ndarray
+    target_phase: np.ndarray
+    views: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        steps = len(np.asarray(self.nodes))
+        for name in ("headings", "si_sdr_per_step"):
+            if len(np.asarray(getattr(self, name))) != steps:
+                raise ValueError(f"EpisodeRecord: {name} has not len(nodes) = {steps} entries")
+        if len(np.asarray(self.src_nodes)) != len(np.asarray(self.src_classes)):
+            raise ValueError("EpisodeRecord: src_nodes and src_classes differ in length")
+        for name in ("mix_start", "mix_end"):
+            if np.asarray(getattr(self, name)).ndim != 2 or np.shape(getattr(self, name))[0] != 2:
+                raise ValueError(f"EpisodeRecord: {name} must be [2, samples]")
+        if not np.shape(self.pred_mag) == np.shape(self.target_mag) == np.shape(self.target_phase):
+            raise ValueError("EpisodeRecord: pred_mag, target_mag, target_phase shapes differ")
+        if self.views is not None and len(np.asarray(self.views)) != steps:
+            raise ValueError(f"EpisodeRecord: views must have {steps} frames")
+
+    @property
+    def num_steps(self) -> int:
+        """T (the record holds T+1 poses)."""
+        return len(np.asarray(self.nodes)) - 1
+
+
+@dataclass(frozen=True)
+class EpisodeMedia:
+    """Paths written by :func:`save_episode_media` and the WAV gains (wav = gain * signal)."""
+
+    mix_start_wav: Path
+    mix_end_wav: Path
+    pred_wav: Path
+    target_wav: Path
+    trajectory_png: Path
+    views_gif: Path | None
+    mix_gain: float
+    target_gain: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: (str(v) if isinstance(v, Path) else v) for k, v in self.__dict__.items()}
+
+
+def pair_gain(*signals: np.ndarray, peak: float = PEAK) -> float:
+    """One gain bringing the largest |sample| of all ``signals`` to ``peak`` (1 if silent)."""
+    top = max(float(np.max(np.abs(s))) if np.size(s) else 0.0 for s in signals)
+    return peak / top if top > 0 else 1.0
+
+
+def write_wav(path: str | Path, x: np.ndarray, gain: float = 1.0) -> Path:
+    """16 kHz 16-bit WAV of ``gain * x`` (``[N]`` mono or ``[C, N]``), written atomically."""
+    import soundfile as sf
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    y = np.asarray(x, np.float64) * gain
+    if y.ndim == 2:
+        y = y.T  # soundfile wants [frames, channels]
+    if np.max(np.abs(y), initial=0.0) > 1.0:
+        raise ValueError(f"write_wav: {path.name} would clip (peak {np.max(np.abs(y)):.3f})")
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.wav")
+    sf.write(tmp, y.astype(np.float32), SAMPLE_RATE, subtype="PCM_16", format="WAV")
+    os.replace(tmp, path)
+    return path
+
+
+def scene_floorplan(scenes: Any, scene: int):
+    """The :class:`~m2h_jax.world.floorplan.Floorplan` of one scene of a SceneBank."""
+    from m2h_jax.world.floorplan import floorplan_from_arrays
+
+    return floorplan_from_arrays(
+        {k: np.asarray(getattr(scenes, k))[scene] for k in _FLOORPLAN_KEYS}
+    )
+
+
+def _class_names(names: Sequence[str] | None) -> Sequence[str]:
+    if names is not None:
+        return names
+    from m2h_jax.sounds.synth import class_names
+
+    return class_names()
+
+
+def save_trajectory_png(
+    path: str | Path,
+    record: EpisodeRecord,
+    scenes: Any,
+    class_names: Sequence[str] | None = None,
+    title: str = "",
+    size: tuple[float, float] = (8.0, 7.0),
+    dpi: int = 100,
+) -> Path:
+    """Top-down plan of the episode (as Fig. 5): sources (target = red star, distractors =
+    blue crosses, with class names), the path with heading arrows, and every pose coloured by
+    its step's SI-SDR (colour bar)."""
+    from m2h_jax.world.plot import draw_floorplan
+
+    names = _class_names(class_names)
+    s = int(record.scene)
+    n_valid = int(np.asarray(scenes.num_nodes)[s])
+    node_xy = np.asarray(scenes.node_xy)[s, :n_valid]
+    next_node = np.asarray(scenes.next_node)[s, :n_valid]
+    fig = new_figure(size)
+    ax = fig.add_subplot()
+    draw_floorplan(ax, scene_floorplan(scenes, s), node_xy, next_node)
+    src = np.asarray(record.src_nodes)
+    cls = np.asarray(record.src_classes)
+    for i, (n, c) in enumerate(zip(src, cls)):
+        x, y = node_xy[int(n)]
+        target = i == 0
+        ax.scatter(
+            [x],
+            [y],
+            s=260 if target else 120,
+            marker="*" if target else "X",
+            c="tab:red" if target else "tab:blue",
+            edgecolors="k",
+            zorder=6,
+            label="target" if target else ("distractor" if i == 1 else None),
+        )
+        label = names[int(c)] if 0 <= int(c) < len(names) else f"class {int(c)}"
+        right = x > node_xy[:, 0].mean()  # label toward the plan's centre
+        ax.annotate(
+            ("target: " if target else "") + label,
+            (x, y),
+            xytext=(-6 if right else 6, 6),
+            textcoords="offset points",
+            ha="right" if right else "left",
+            fontsize=8,
+            zorder=7,
+            color="tab:red" if target else "tab:blue",
+        )
+    nodes = np.asarray(record.nodes).astype(int)
+    heads = np.asarray(record.headings).astype(int) % 4
+    sdr = np.asarray(record.si_sdr_per_step, np.float64)
+    xy = node_xy[nodes]
+    ax.plot(xy[:, 0], xy[:, 1], color="0.3", lw=1.2, zorder=4)
+    d = HEADING_XY[heads] * 0.35
+    ax.quiver(
+        xy[:, 0],
+        xy[:, 1],
+        d[:, 0],
+        d[:, 1],
+        angles="xy",
+        scale_units="xy",
+        scale=1,
+        width=0.004,
+        color="0.2",
+        zorder=5,
+    )
+    pts = ax.scatter(
+        xy[:, 0], xy[:, 1], c=sdr, cmap="viridis", s=45, edgecolors="k", linewidths=0.5, zorder=6
+    )
+    ax.annotate("start", xy[0], xytext=(-8, -12), textcoords="offset points", fontsize=8)
+    ax.annotate("end", xy[-1], xytext=(-8, 8), textcoords="offset points", fontsize=8)
+    fig.colorbar(pts, cax=ax.inset_axes((1.02, 0.0, 0.03, 1.0)), label="SI-SDR (dB) at step")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(
+        title or f"scene {s}: SI-SDR {sdr[0]:.2f} → {sdr[-1]:.2f} dB over {record.num_steps} steps"
+    )
+    return save_figure(fig, path, dpi)
+
+
+def save_views_gif(
+    path: str | Path,
+    views: np.ndarray,
+    si_sdr_per_step: np.ndarray,
+    min_width: int = 256,
+    frame_ms: int = 400,
+) -> Path:
+    """Animated GIF of the egocentric views [T+1, H, W, 3] (supplementary video), upscaled
+    (nearest) to at least ``min_width`` pixels, each captioned "step t  SI-SDR x dB"."""
+    from PIL import Image, ImageDraw
+
+    v = np.asarray(views)
+    if v.ndim != 4 or v.shape[-1] != 3:
+        raise ValueError(f"save_views_gif: views must be [T+1, H, W, 3], got {v.shape}")
+    sdr = np.asarray(si_sdr_per_step, np.float64)
+    scale = max(1, -(-min_width // v.shape[2]))
+    w, h = v.shape[2] * scale, v.shape[1] * scale
+    bar = 18
+    frames = []
+    for t, img in enumerate(v.astype(np.uint8)):
+        frame = Image.new("RGB", (w, h + bar), "black")
+        frame.paste(Image.fromarray(img).resize((w, h), Image.NEAREST), (0, 0))
+        ImageDraw.Draw(frame).text((4, h + 3), f"step {t}  SI-SDR {sdr[t]:.2f} dB", fill="white")
+        frames.append(frame)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.gif")
+    frames[0].save(
+        tmp, format="GIF", save_all=True, append_images=frames[1:], duration=frame_ms, loop=0
+    )
+    os.replace(tmp, path)
+    return path
+
+
+def save_episode_media(
+    folder: str | Path,
+    record: EpisodeRecord,
+    scenes: Any,
+    prefix: str = "episode",
+    class_names: Sequence[str] | None = None,
+    gif: bool = True,
+) -> EpisodeMedia:
+    """Write the WAVs, trajectory PNG and (with views) GIF of one episode (module docstring).
+
+    ``scenes`` is a :class:`~m2h_jax.banks.SceneBank` (NumPy or device arrays). The target
+    waveforms need :mod:`m2h_jax.dsp` (JAX) for the iSTFT.
+    """
+    from m2h_jax.viz import _wave  # iSTFT(polar(mag, GT phase)), shared with pretraining media
+
+    folder = Path(folder)
+    mix_gain = pair_gain(record.mix_start, record.mix_end)
+    pred = _wave(np.asarray(record.pred_mag, np.float32), np.asarray(record.target_phase))
+    true = _wave(np.asarray(record.target_mag, np.float32), np.asarray(record.target_phase))
+    target_gain = pair_gain(pred, true)
+    gif_path = None
+    if gif and record.views is not None:
+        gif_path = save_views_gif(
+            folder / f"{prefix}_views.gif", record.views, record.si_sdr_per_step
+        )
+    return EpisodeMedia(
+        mix_start_wav=write_wav(folder / f"{prefix}_mix_start.wav", record.mix_start, mix_gain),
+        mix_end_wav=write_wav(folder / f"{prefix}_mix_end.wav", record.mix_end, mix_gain),
+        pred_wav=write_wav(folder / f"{prefix}_pred.wav", pred, target_gain),
+        target_wav=write_wav(folder / f"{prefix}_target.wav", true, target_gain),
+        trajectory_png=save_trajectory_png(
+            folder / f"{prefix}_trajectory.png", record, scenes, class_names
+        ),
+        views_gif=gif_path,
+        mix_gain=mix_gain,
+        target_gain=target_gain,
+    )
