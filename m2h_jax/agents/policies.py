@@ -1,11 +1,18 @@
 """Agents for evaluation: the learned Move2Hear policy (pi_Q), the far-target composite
-(pi_N for the first T_N steps, then pi_Q; paper §3.2), and the Stand In-Place and Random
-baselines (paper §4). Pure functions over batched envs, usable inside jit.
+(pi_N for the first T_N steps, then pi_Q; paper §3.2), the Stand In-Place and Random baselines
+and the heuristic baselines of m2h_jax.agents.heuristics (Rotate In-Place, DoA, Proximity Prior,
+paper §4; Move Forward, supp. AV navigation). Pure functions over batched envs, usable inside
+jit.
 
-An agent acts on the carried observation: `act(agent, key, params, memory, carry, t) ->
-(action [N], memory)`; `memory` is the agent's recurrent state (a dict of GRU states).
-Stand In-Place outputs NOOP (-1), which the env's transition treats as neither a move nor a
-turn, so the pose stays; f_A still runs every step.
+An agent acts on the carried observation: `act(agent, key, params, memory, carry, t, banks) ->
+(action [N], memory)`; `memory` is the agent's per-env state (a dict: GRU states of learned
+policies, DoA's phase); `banks` gives the heuristics the scene graph. Stand In-Place outputs
+NOOP (-1), which the env's transition treats as neither a move nor a turn, so the pose stays;
+f_A still runs every step.
+
+Adding a kind: list it in AgentKind and `describe`; a learned one names its parameter sets in
+`Agent.policies` (and its step in `_learned_actions`), a heuristic one gets a branch in
+`_heuristic_actions` (and its memory in `init_memory`).
 """
 
 from __future__ import annotations
@@ -17,24 +24,30 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from m2h_jax.env.types import NUM_ACTIONS
+from m2h_jax.agents import heuristics
+from m2h_jax.agents.heuristics import NOOP
+from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvState
 from m2h_jax.nets import NetConfig
 from m2h_jax.rl import ppo
 from m2h_jax.rl.move2hear import EnvCarry, policy_step
 
-NOOP = -1
-AgentKind = Literal["move2hear", "composite", "stand", "random"]
+AgentKind = Literal[
+    "move2hear", "composite", "stand", "random", "rotate", "doa", "proximity", "forward"
+]
+HEURISTIC_KINDS = ("stand", "random", "rotate", "doa", "proximity", "forward")
 
 
 @dataclass(frozen=True)
 class Agent:
     """Static agent description. `params`: {"pi": ...} (move2hear) or {"pi_N", "pi_Q"}
-    (composite); baselines take no parameters."""
+    (composite); heuristic baselines take no parameters (pass {}). `radius`: Proximity Prior's
+    circle around the target (m; paper: 2 m, selected via validation)."""
 
     kind: AgentKind
     net: NetConfig
     switch_step: int = 80  # T_N
     deterministic: bool = False
+    radius: float = 2.0
 
     @property
     def policies(self) -> tuple[str, ...]:
@@ -42,18 +55,55 @@ class Agent:
 
 
 def init_memory(agent: Agent, n: int) -> dict:
-    return {p: jnp.zeros((n, agent.net.gru_hidden), jnp.float32) for p in agent.policies}
+    """Per-env memory at an episode's start: zero GRU states of learned policies, DoA's phase."""
+    memory = {p: jnp.zeros((n, agent.net.gru_hidden), jnp.float32) for p in agent.policies}
+    if agent.kind == "doa":
+        memory.update(heuristics.doa_init_memory(n))
+    return memory
 
 
 def act(
-    agent: Agent, key: chex.PRNGKey, params: dict, memory: dict, carry: EnvCarry, t: chex.Array
+    agent: Agent,
+    key: chex.PRNGKey,
+    params: dict,
+    memory: dict,
+    carry: EnvCarry,
+    t: chex.Array,
+    banks: Banks,
 ) -> tuple[chex.Array, dict]:
-    """Actions for the current observation at episode step t."""
-    n = carry.rgb.shape[0]
+    """Actions [N] for the current observation at episode step t, and the new memory.
+
+    Heuristic kinds read only `carry.env_state` (and `banks`), so a carry with placeholder
+    observation fields serves them."""
+    if agent.kind in HEURISTIC_KINDS:
+        return _heuristic_actions(agent, key, memory, carry.env_state, banks)
+    return _learned_actions(agent, key, params, memory, carry, t)
+
+
+def _heuristic_actions(
+    agent: Agent, key: chex.PRNGKey, memory: dict, state: EnvState, banks: Banks
+) -> tuple[chex.Array, dict]:
+    n = state.node.shape[0]
     if agent.kind == "stand":
         return jnp.full((n,), NOOP, jnp.int32), memory
     if agent.kind == "random":
         return jax.random.randint(key, (n,), 0, NUM_ACTIONS).astype(jnp.int32), memory
+    if agent.kind == "rotate":
+        return heuristics.rotate(state, banks), memory
+    if agent.kind == "doa":
+        return heuristics.doa(state, banks, memory)
+    if agent.kind == "proximity":
+        return heuristics.proximity(key, state, banks, agent.radius), memory
+    if agent.kind == "forward":
+        return heuristics.move_forward(state, banks), memory
+    raise ValueError(f"not a heuristic agent kind: {agent.kind!r}")
+
+
+def _learned_actions(
+    agent: Agent, key: chex.PRNGKey, params: dict, memory: dict, carry: EnvCarry, t: chex.Array
+) -> tuple[chex.Array, dict]:
+    if agent.kind not in ("move2hear", "composite"):
+        raise ValueError(f"unknown agent kind: {agent.kind!r}")
     actions, new = {}, {}
     keys = jax.random.split(key, len(agent.policies))
     for k, name in zip(keys, agent.policies, strict=True):
@@ -72,6 +122,10 @@ def describe(kind: str) -> str:
         "composite": "Move2Hear (pi_N -> pi_Q)",
         "stand": "Stand In-Place",
         "random": "Random",
+        "rotate": "Rotate In-Place",
+        "doa": "DoA",
+        "proximity": "Proximity Prior",
+        "forward": "Move Forward",
     }[kind]
 
 

@@ -50,7 +50,7 @@ def agent_episode(
         k, t = xs
         carry, memory = c
         k_act, k_env = jax.random.split(k)
-        action, memory = act(agent, k_act, params, memory, carry, t)
+        action, memory = act(agent, k_act, params, memory, carry, t, banks)
         prev = carry.sep
         carry, _, _ = env_step(k_env, spec, seps, refiner, banks, carry, action)
         return (carry, memory), (prev.mono, prev.prev_refined, prev.loss_r)
