@@ -64,10 +64,31 @@ class Checkpoints:
         step = self.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"{self.folder}: no checkpoint to restore")
-        abstract = jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype), like
-        )
-        return self.mngr.restore(step, args=self._ocp.args.StandardRestore(abstract))
+        # Restored as saved (nested dicts of arrays), then matched to `like` leaf by leaf: optional
+        # fields that are None in `like` (absent on disk) need no special case, and a missing or
+        # reshaped leaf is a clear error.
+        raw = self.mngr.restore(step, args=self._ocp.args.StandardRestore())
+        paths, treedef = jax.tree_util.tree_flatten_with_path(like)
+        leaves = []
+        for path, want in paths:
+            node = raw
+            for k in path:
+                name = getattr(k, "name", getattr(k, "key", getattr(k, "idx", None)))
+                if isinstance(node, list | tuple):
+                    node = node[int(name)]
+                elif isinstance(node, dict) and (name in node or str(name) in node):
+                    node = node[name] if name in node else node[str(name)]
+                else:
+                    raise ValueError(f"{self.folder}: checkpoint {step} lacks "
+                                     f"{jax.tree_util.keystr(path)}")  # fmt: skip
+            got = np.asarray(node)
+            if got.shape != np.shape(want):
+                raise ValueError(
+                    f"{self.folder}: checkpoint {step} has {jax.tree_util.keystr(path)} of shape "
+                    f"{got.shape}, expected {np.shape(want)}"
+                )
+            leaves.append(got.astype(np.asarray(want).dtype, copy=False))
+        return jax.tree_util.tree_unflatten(treedef, leaves)
 
     def close(self) -> None:
         self.mngr.close()

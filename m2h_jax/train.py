@@ -125,6 +125,14 @@ def build_parser() -> argparse.ArgumentParser:
         "separator checkpoint exists). Default: all with --env, else pretrain",
     )
     p.add_argument(
+        "--learner",
+        choices=["move2hear", "novelty", "avnav"],
+        default="move2hear",
+        help="which policy to train with --env: move2hear (pi_Q / pi_N and f_R), or a learned "
+        "baseline with its own f_R: novelty (count reward 1/sqrt(n(s)), vision only) or avnav "
+        "(AV Navigator: mixture + class, Stop action, navigation reward; far-target)",
+    )
+    p.add_argument(
         "--devices", type=int, default=None, help="shard the env batch over this many devices"
     )
     p.add_argument(
@@ -265,7 +273,7 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     return out
 
 
-def policy_run_dir(cfg: Config, preset: str, env: str) -> Path:
+def policy_run_dir(cfg: Config, preset: str, env: str, learner: str = "move2hear") -> Path:
     h = config_hash(
         cfg.world,
         cfg.render,
@@ -275,9 +283,10 @@ def policy_run_dir(cfg: Config, preset: str, env: str) -> Path:
         cfg.pretrain,
         cfg.ppo,
         cfg.policy_eval,
-        extra=env,
+        extra=env if learner == "move2hear" else f"{env}/{learner}",
     )
-    return Path("runs") / f"{env}-{preset}-{h[:8]}"
+    name = env if learner == "move2hear" else f"{learner}-{env}"
+    return Path("runs") / f"{name}-{preset}-{h[:8]}"
 
 
 def ensure_separators(cfg: Config, preset: str, progress: bool):
@@ -319,10 +328,10 @@ def main(argv: list[str] | None = None) -> int:
         if stage != "pretrain":
             from m2h_jax.train_policy import run_policy
 
-            run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env)
+            run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env, args.learner)
             out = run_policy(
                 cfg, args.preset, args.env, run_dir, args.resume,
-                progress=not args.no_progress, devices=args.devices,
+                progress=not args.no_progress, devices=args.devices, learner=args.learner,
             )  # fmt: skip
             print(out["table"])
             print(f"policy training done -> {run_dir}")

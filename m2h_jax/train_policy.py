@@ -63,8 +63,10 @@ def train_policy(
     progress: bool = True,
     devices: int | None = None,
     max_chunks: int | None = None,
+    learner: str = "move2hear",
 ):
-    """Train pi_Q (task near) or pi_N (task far) with its f_R; returns (state, spec, history).
+    """Train pi_Q (task near) or pi_N (task far) with its f_R, or a learned baseline
+    (`learner` novelty / avnav) with its own f_R; returns (state, spec, history).
 
     `max_chunks` stops early (tests: a run "killed" after a checkpoint)."""
     import jax
@@ -80,7 +82,7 @@ def train_policy(
 
     pc = cfg.ppo
     net = preset(cfg.nets.preset, impl=cfg.nets.impl)
-    spec = mh.spec_from_config(cfg, task, net)
+    spec = mh.spec_from_config(cfg, task, net, learner)
     mesh = sharding.make_mesh(devices)
     if spec.num_envs % mesh.size:
         raise ConfigError(f"ppo.num_envs: {spec.num_envs} is not divisible by {mesh.size} devices")
@@ -107,14 +109,15 @@ def train_policy(
     run_key = jax.random.fold_in(base, 1)
 
     val_spec = dataclasses.replace(spec, env=spec.env.replace(sound_split=1))
-    agent = Agent("move2hear", net, deterministic=cfg.policy_eval.deterministic)
+    agent = Agent("move2hear" if learner == "move2hear" else learner, net,
+                  deterministic=cfg.policy_eval.deterministic)  # fmt: skip
     n_eval = min(spec.num_envs, cfg.policy_eval.episodes)
     evaluate = ev.make_evaluator(val_spec, agent, n_eval)
     n_eval_batches = max(1, cfg.policy_eval.episodes // n_eval)
     eval_key = jax.random.PRNGKey(cfg.policy_eval.seed)
     writer = tensorboard(run_dir / "tb")
     steps_per_update = spec.rollout * spec.num_envs
-    label = "pi_Q" if spec.kind == "quality" else "pi_N"
+    label = {"quality": "pi_Q", "nav": "pi_N"}.get(spec.kind, learner)
 
     def validate(update: int) -> dict:
         m = ev.evaluate_many(
@@ -243,8 +246,11 @@ def run_policy(
     progress: bool = True,
     devices: int | None = None,
     max_chunks: int | None = None,
+    learner: str = "move2hear",
 ) -> dict:
-    """`--env near|far`: separators (pretrained if needed), policy training, final table."""
+    """`--env near|far`: separators (pretrained if needed), policy training, final table.
+    A learned baseline (`learner` novelty / avnav) trains alone; `python -m m2h_jax.eval`
+    compares it with the others."""
     import jax
 
     from m2h_jax.bake import load_env_banks
@@ -257,7 +263,7 @@ def run_policy(
     run_dir = Path(run_dir)
     states: dict = {}
     t0 = time.perf_counter()
-    if task == "far":
+    if task == "far" and learner == "move2hear":
         near_dir = policy_run_dir(cfg, preset_name, "near")
         done = load_finished(cfg, "near", near_dir, seps, train_banks)
         if done is None:
@@ -270,12 +276,21 @@ def run_policy(
         else:
             states["near"] = done[0]
     state, spec, history = train_policy(
-        cfg, task, run_dir, resume, seps, train_banks, val_banks, progress, devices, max_chunks
-    )
+        cfg, task, run_dir, resume, seps, train_banks, val_banks, progress, devices, max_chunks,
+        learner,
+    )  # fmt: skip
     states[task] = state
-    out: dict = {"task": task, "update": int(state.update), "history": history}
+    out: dict = {"task": task, "learner": learner, "update": int(state.update),
+                 "history": history}  # fmt: skip
     if int(state.update) < cfg.ppo.updates:
         out["table"] = f"stopped at update {int(state.update)} of {cfg.ppo.updates}"
+        return out
+    if learner != "move2hear":
+        last = history[-1] if history else {}
+        sdr = last.get("si_sdr", float("nan"))
+        out["table"] = f"{learner} ({task}): final val SI-SDR {sdr:.2f} dB (see m2h_jax.eval)"
+        out["env_steps"] = int(state.update) * spec.rollout * spec.num_envs
+        atomic_write_json(run_dir / "final_eval.json", out)
         return out
     rows, table = final_table(cfg, task, states, spec, seps, train_banks, val_banks, progress)
     out.update(

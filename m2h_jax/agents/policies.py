@@ -32,9 +32,11 @@ from m2h_jax.rl import ppo
 from m2h_jax.rl.move2hear import EnvCarry, policy_step
 
 AgentKind = Literal[
-    "move2hear", "composite", "stand", "random", "rotate", "doa", "proximity", "forward"
+    "move2hear", "composite", "novelty", "avnav", "stand", "random", "rotate", "doa", "proximity",
+    "forward",
 ]
 HEURISTIC_KINDS = ("stand", "random", "rotate", "doa", "proximity", "forward")
+LEARNED_KINDS = ("move2hear", "composite", "novelty", "avnav")
 
 
 @dataclass(frozen=True)
@@ -51,7 +53,20 @@ class Agent:
 
     @property
     def policies(self) -> tuple[str, ...]:
-        return {"move2hear": ("pi",), "composite": ("pi_N", "pi_Q")}.get(self.kind, ())
+        if self.kind in LEARNED_KINDS:
+            return ("pi_N", "pi_Q") if self.kind == "composite" else ("pi",)
+        return ()
+
+    def policy_kind(self, name: str) -> str:
+        """The LearnerSpec kind (m2h_jax.rl.move2hear) of one of `policies`."""
+        if self.kind == "composite":
+            return "nav" if name == "pi_N" else "quality"
+        return {"move2hear": "quality"}.get(self.kind, self.kind)
+
+    @property
+    def policy_net(self) -> NetConfig:
+        """The AV Navigator has a fourth action, Stop."""
+        return self.net.replace(n_actions=NUM_ACTIONS + 1) if self.kind == "avnav" else self.net
 
 
 def init_memory(agent: Agent, n: int) -> dict:
@@ -102,16 +117,17 @@ def _heuristic_actions(
 def _learned_actions(
     agent: Agent, key: chex.PRNGKey, params: dict, memory: dict, carry: EnvCarry, t: chex.Array
 ) -> tuple[chex.Array, dict]:
-    if agent.kind not in ("move2hear", "composite"):
+    if agent.kind not in LEARNED_KINDS:
         raise ValueError(f"unknown agent kind: {agent.kind!r}")
     actions, new = {}, {}
     keys = jax.random.split(key, len(agent.policies))
     for k, name in zip(keys, agent.policies, strict=True):
         # Every policy observes every step (its GRU keeps up); the switch picks who acts.
-        h, logits, _ = policy_step(agent.net, params[name], carry.replace(h=memory[name]))
+        c = carry.replace(h=memory[name])
+        h, logits, _ = policy_step(agent.policy_net, params[name], c, agent.policy_kind(name))
         actions[name], _ = ppo.sample_action(k, logits, agent.deterministic)
         new[name] = h
-    if agent.kind == "move2hear":
+    if agent.kind != "composite":
         return actions["pi"], new
     return jnp.where(t < agent.switch_step, actions["pi_N"], actions["pi_Q"]), new
 
@@ -120,6 +136,8 @@ def describe(kind: str) -> str:
     return {
         "move2hear": "Move2Hear (pi_Q)",
         "composite": "Move2Hear (pi_N -> pi_Q)",
+        "novelty": "Novelty",
+        "avnav": "AV Navigator",
         "stand": "Stand In-Place",
         "random": "Random",
         "rotate": "Rotate In-Place",

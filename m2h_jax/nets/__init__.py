@@ -3,7 +3,13 @@ actor-critic. Widths come from :class:`NetConfig` (presets ``paper``, ``cpu``, `
 
 from m2h_jax.nets.config import PRESETS, NetConfig, preset
 from m2h_jax.nets.encoders import BinauralEncoder, ConvEncoder, MonauralEncoder, VisualEncoder
-from m2h_jax.nets.policy import ActorCritic, Move2HearPolicy, ResetGRUCell
+from m2h_jax.nets.policy import (
+    ActorCritic,
+    AVNavigatorPolicy,
+    Move2HearPolicy,
+    NoveltyPolicy,
+    ResetGRUCell,
+)
 from m2h_jax.nets.unet import (
     AcousticMemoryRefiner,
     BinauralSeparator,
@@ -17,12 +23,14 @@ __all__ = [
     "PRESETS",
     "AcousticMemoryRefiner",
     "ActorCritic",
+    "AVNavigatorPolicy",
     "BinauralEncoder",
     "BinauralSeparator",
     "ConvEncoder",
     "MonauralEncoder",
     "MonauralPredictor",
     "Move2HearPolicy",
+    "NoveltyPolicy",
     "NetConfig",
     "ResetGRUCell",
     "UNet",

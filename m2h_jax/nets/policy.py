@@ -14,8 +14,15 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from m2h_jax import dsp
 from m2h_jax.nets.config import NetConfig
-from m2h_jax.nets.encoders import BinauralEncoder, MonauralEncoder, VisualEncoder
+from m2h_jax.nets.encoders import (
+    BinauralEncoder,
+    ConvEncoder,
+    MonauralEncoder,
+    VisualEncoder,
+)
+from m2h_jax.nets.unet import class_planes
 
 ACTOR_GAIN = 0.01
 
@@ -107,6 +114,56 @@ class Move2HearPolicy(nn.Module):
                 VisualEncoder(self.cfg, name="E_V")(flat(rgb)),
                 BinauralEncoder(self.cfg, name="E_B")(flat(bin_sep)),
                 MonauralEncoder(self.cfg, name="E_M")(flat(mono), flat(refined)),
+            ],
+            axis=-1,
+        ).reshape(t, b, -1)
+        return ActorCritic(self.cfg, name="actor_critic")(h0, f, episode_start)
+
+
+class NoveltyPolicy(nn.Module):
+    """Novelty baseline (paper §4, after Bellemare et al. 2016): a visual exploration agent,
+    E_V(V_t) -> GRU actor-critic (same E_V architecture as Move2Hear, supplement)."""
+
+    cfg: NetConfig
+
+    @nn.compact
+    def __call__(
+        self, h0: jax.Array, rgb: jax.Array, episode_start: jax.Array
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``rgb [T, B, H, W, 3]``, ``episode_start [T, B]``; see :class:`ActorCritic`."""
+        t, b = episode_start.shape
+        chex.assert_shape(rgb, (t, b, None, None, 3))
+        f = VisualEncoder(self.cfg, name="E_V")(rgb.reshape(t * b, *rgb.shape[2:]))
+        return ActorCritic(self.cfg, name="actor_critic")(h0, f.reshape(t, b, -1), episode_start)
+
+
+class AVNavigatorPolicy(nn.Module):
+    """AV Navigator baseline (Chen et al. 2020, adapted in the paper's supplement): E_V(V_t) and
+    an audio encoder on the *mixture* with the target class as an extra channel (the input space
+    of f_B: sliced log1p|B_mix| (+) G^y) -> GRU actor-critic. ``cfg.n_actions`` includes Stop."""
+
+    cfg: NetConfig
+
+    @nn.compact
+    def __call__(
+        self,
+        h0: jax.Array,
+        rgb: jax.Array,
+        mix_log1p: jax.Array,
+        target_class: jax.Array,
+        episode_start: jax.Array,
+    ) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """``rgb [T, B, H, W, 3]``, ``mix_log1p [T, B, 512, 32, 2]``, ``target_class [T, B]``."""
+        t, b = episode_start.shape
+        chex.assert_shape(mix_log1p, (t, b, dsp.N_BINS, dsp.N_FRAMES, 2))
+        chex.assert_shape(target_class, (t, b))
+        flat = lambda a: a.reshape(t * b, *a.shape[2:])
+        x = dsp.slice_freq(flat(mix_log1p))
+        x = jnp.concatenate([x, class_planes(flat(target_class), x.shape[1:3], self.cfg)], -1)
+        f = jnp.concatenate(
+            [
+                VisualEncoder(self.cfg, name="E_V")(flat(rgb)),
+                ConvEncoder(self.cfg, (8, 4, 2), name="E_A")(x),
             ],
             axis=-1,
         ).reshape(t, b, -1)

@@ -15,6 +15,13 @@ prediction is on the T-th observation, after T - 1 moves), we keep it, and the f
 on observation T. L^R is the paper's L1 (mean over bins) or, with `reward="nmse"`, the original
 code's MSE(M'', M^G) / mean(M^G^2). pi_N gets the env's navigation reward (+1 per metre gained).
 
+The learned baselines (paper §4, supplement "Baselines") train here too, each with its own f_R
+on its own episodes: kind "novelty" (E_V-only policy, reward 1/sqrt(n(s_{t+1})) with n the visit
+count of the grid node within the episode, counted after the visit) and kind "avnav" (AV
+Navigator: E_V + an encoder of the mixture (+) target class, a fourth action Stop, reward +10 for
+Stop on the target's node, +-0.25 per metre of geodesic progress, -0.01 per executed action;
+after Stop the agent holds its pose, gets no reward, and its actions are ignored).
+
 Cyclic training (paper §3.3, orig): a cycle is U rollouts, each followed by one PPO update of the
 policy, then U refiner updates on the cycle's stored rollouts: L1(M''_t, M^G) with f_R
 teacher-forced on the stored (M~_t, M''_{t-1}), so all steps are independent and train in
@@ -41,12 +48,22 @@ from flax import struct
 
 from m2h_jax import dsp
 from m2h_jax.env import core
-from m2h_jax.env.types import Banks, EnvParams
-from m2h_jax.nets import AcousticMemoryRefiner, Move2HearPolicy, NetConfig
+from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams
+from m2h_jax.nets import (
+    AcousticMemoryRefiner,
+    AVNavigatorPolicy,
+    Move2HearPolicy,
+    NetConfig,
+    NoveltyPolicy,
+)
 from m2h_jax.rl import ppo
 from m2h_jax.rl.pretrain import SeparatorState, separate
 
 Constrain = Callable[[Any, int], Any]  # (tree, env axis) -> tree with the env axis sharded
+Kind = Literal["quality", "nav", "novelty", "avnav"]
+STOP = NUM_ACTIONS  # the AV Navigator's fourth action
+NOOP = -1  # the env's "hold the pose" action
+AVNAV_SUCCESS, AVNAV_PER_METRE, AVNAV_PER_STEP = 10.0, 0.25, 0.01  # supplement
 
 
 def _no_constraint(tree: Any, axis: int) -> Any:
@@ -97,6 +114,10 @@ class EnvCarry:
     episode_start: chex.Array  # [N] bool: the current observation is an episode's first
     ep_return: chex.Array  # [N] return so far in the episode
     t: chex.Array  # [] int32 steps taken in the current (lock-step) episode
+    # Only for the learned baselines (None otherwise, so Move2Hear's tree is unchanged):
+    mix: chex.Array | None = None  # avnav: the observed log1p mixture [N, 512, 32, 2]
+    stopped: chex.Array | None = None  # avnav: [N] bool, Stop was taken
+    visits: chex.Array | None = None  # novelty: [N, max_nodes] int32 visit counts
 
 
 @struct.dataclass
@@ -111,11 +132,10 @@ class TrainState:
 class Transition:
     """One rollout step, stored time-major [T, N, ...]."""
 
-    rgb: chex.Array
-    bin_sep: chex.Array
+    inputs: dict  # the policy's observation (policy_inputs)
     mono: chex.Array
-    refined: chex.Array
     prev_refined: chex.Array
+    loss_r: chex.Array  # L^R_t
     episode_start: chex.Array
     action: chex.Array
     log_prob: chex.Array
@@ -142,12 +162,13 @@ class RefinerBatch:
 class LearnerSpec:
     """Static description of one policy's training (hashable: it fixes shapes and loops).
 
-    kind "quality": pi_Q with the quality reward; "nav": pi_N with the navigation reward.
+    kind "quality": pi_Q with the quality reward; "nav": pi_N with the navigation reward;
+    "novelty" / "avnav": the learned baselines (module docstring).
     """
 
     net: NetConfig
     env: EnvParams
-    kind: Literal["quality", "nav"] = "quality"
+    kind: Kind = "quality"
     num_envs: int = 16
     rollout: int = 20
     gamma: float = 0.99
@@ -179,6 +200,11 @@ class LearnerSpec:
         assert self.total_updates % self.cycle == 0
 
     @property
+    def policy_net(self) -> NetConfig:
+        """The policy's NetConfig (the AV Navigator has a fourth action, Stop)."""
+        return self.net.replace(n_actions=NUM_ACTIONS + 1) if self.kind == "avnav" else self.net
+
+    @property
     def refiner_examples(self) -> int:
         return self.cycle * (self.rollout + 1) * self.num_envs
 
@@ -187,21 +213,27 @@ class LearnerSpec:
         return self.refiner_batch or self.refiner_examples
 
 
-def spec_from_config(cfg, task: Literal["near", "far"], net: NetConfig) -> LearnerSpec:
-    """pi_Q trains on near-target episodes, pi_N on far-target ones (paper §3.2)."""
+LEARNERS = ("move2hear", "novelty", "avnav")
+
+
+def spec_from_config(
+    cfg, task: Literal["near", "far"], net: NetConfig, learner: str = "move2hear"
+) -> LearnerSpec:
+    """pi_Q trains on near-target episodes, pi_N on far-target ones (paper §3.2); the learned
+    baselines `learner="novelty"` / `"avnav"` on the task's episodes."""
+    if learner not in LEARNERS:
+        raise ValueError(f"learner: expected one of {LEARNERS}, got {learner!r}")
     p = cfg.ppo
-    kind = "quality" if task == "near" else "nav"
+    kind = {"move2hear": "quality" if task == "near" else "nav"}.get(learner, learner)
     # The episode rules come from the world config that the scenes were accepted under.
     rules = dict(
         num_sources=p.num_sources,
         min_source_separation=cfg.world.min_source_separation,
         far_start_range=tuple(cfg.world.far_start_range),
     )
-    env = (
-        EnvParams(task="near", max_steps=p.near_steps, reward="none", **rules)
-        if task == "near"
-        else EnvParams(task="far", max_steps=p.far_steps, reward="nav", **rules)
-    )
+    steps = p.near_steps if task == "near" else p.far_steps
+    reward = "nav" if kind in ("nav", "avnav") else "none"
+    env = EnvParams(task=task, max_steps=steps, reward=reward, **rules)
     ent = p.entropy_coef if p.entropy_coef is not None else (0.01 if kind == "quality" else 0.2)
     return LearnerSpec(
         net=net, env=env, kind=kind, num_envs=p.num_envs, rollout=p.rollout, gamma=p.gamma,
@@ -271,43 +303,57 @@ def observe_separators(
     )
 
 
-def policy_apply(net: NetConfig, params, h0, inputs: dict, episode_start):
-    """Time-major Move2HearPolicy -> (h_T, logits [T, N, A], values [T, N])."""
+def policy_inputs(kind: Kind, carry: EnvCarry) -> dict:
+    """What each kind of policy observes at the carried step ([N, ...] arrays)."""
+    if kind == "novelty":
+        return {"rgb": carry.rgb}
+    if kind == "avnav":
+        return {"rgb": carry.rgb, "mix": carry.mix,
+                "target_class": carry.env_state.src_classes[:, 0]}  # fmt: skip
+    return {"rgb": carry.rgb, "bin_sep": carry.sep.bin_sep, "mono": carry.sep.mono,
+            "refined": carry.sep.refined}  # fmt: skip
+
+
+def policy_apply(net: NetConfig, params, h0, inputs: dict, episode_start, kind: Kind = "quality"):
+    """Time-major policy of `kind` on `policy_inputs` stacked [T, N, ...] -> (h_T, logits
+    [T, N, A], values [T, N]). `net` is the policy's NetConfig (LearnerSpec.policy_net)."""
+    sg = jax.lax.stop_gradient
+    v = {"params": params}
+    if kind == "novelty":
+        return NoveltyPolicy(net).apply(v, h0, inputs["rgb"], episode_start)
+    if kind == "avnav":
+        return AVNavigatorPolicy(net).apply(
+            v, h0, inputs["rgb"], inputs["mix"], inputs["target_class"], episode_start
+        )
     return Move2HearPolicy(net).apply(
-        {"params": params},
-        h0,
-        inputs["rgb"],
-        jax.lax.stop_gradient(inputs["bin_sep"]),
-        jax.lax.stop_gradient(inputs["mono"]),
-        jax.lax.stop_gradient(inputs["refined"]),
+        v, h0, inputs["rgb"], sg(inputs["bin_sep"]), sg(inputs["mono"]), sg(inputs["refined"]),
         episode_start,
-    )
+    )  # fmt: skip
 
 
-def policy_step(net: NetConfig, params, carry: EnvCarry):
+def policy_step(net: NetConfig, params, carry: EnvCarry, kind: Kind = "quality"):
     """One acting step of the GRU policy on the carried observation: (h_t, logits, value)."""
-    inputs = {
-        "rgb": carry.rgb[None],
-        "bin_sep": carry.sep.bin_sep[None],
-        "mono": carry.sep.mono[None],
-        "refined": carry.sep.refined[None],
-    }
-    h, logits, value = policy_apply(net, params, carry.h, inputs, carry.episode_start[None])
+    inputs = jax.tree.map(lambda x: x[None], policy_inputs(kind, carry))
+    h, logits, value = policy_apply(
+        net, params, carry.h, inputs, carry.episode_start[None], kind
+    )
     return h, logits[0], value[0]
 
 
-def init_policy(key: chex.PRNGKey, net: NetConfig, rgb_shape: tuple[int, int]):
+def init_policy(
+    key: chex.PRNGKey, net: NetConfig, rgb_shape: tuple[int, int], kind: Kind = "quality"
+):
     h, w = rgb_shape
     z = jnp.zeros
-    return Move2HearPolicy(net).init(
-        key,
-        z((1, net.gru_hidden)),
-        z((1, 1, h, w, 3), jnp.uint8),
-        z((1, 1, dsp.N_BINS, dsp.N_FRAMES, 2)),
-        z((1, 1, dsp.N_BINS, dsp.N_FRAMES)),
-        z((1, 1, dsp.N_BINS, dsp.N_FRAMES)),
-        jnp.ones((1, 1), bool),
-    )["params"]
+    f, t = dsp.N_BINS, dsp.N_FRAMES
+    inputs = {"rgb": z((1, 1, h, w, 3), jnp.uint8)}
+    if kind == "avnav":
+        inputs.update(mix=z((1, 1, f, t, 2)), target_class=z((1, 1), jnp.int32))
+    elif kind != "novelty":
+        inputs.update(bin_sep=z((1, 1, f, t, 2)), mono=z((1, 1, f, t)), refined=z((1, 1, f, t)))
+    module = {"novelty": NoveltyPolicy, "avnav": AVNavigatorPolicy}.get(kind, Move2HearPolicy)
+    args = [inputs[k] for k in inputs]
+    return module(net).init(key, z((1, net.gru_hidden)), *args, jnp.ones((1, 1), bool))["params"]
 
 
 def init_refiner(key: chex.PRNGKey, net: NetConfig, opt: optax.GradientTransformation):
@@ -340,6 +386,12 @@ def reset_carry(
         spec.net, seps, refiner, obs.mix_mag, obs.target_class, None,
         env_state.target_mono_mag, spec.reward,
     )  # fmt: skip
+    extra = {}
+    if spec.kind == "avnav":
+        extra = dict(mix=obs.mix_mag, stopped=jnp.zeros((n,), bool))
+    elif spec.kind == "novelty":
+        counts = jnp.zeros((n, banks.scenes.node_mask.shape[1]), jnp.int32)
+        extra = dict(visits=counts.at[jnp.arange(n), env_state.node].set(1))
     return EnvCarry(
         env_state=env_state,
         rgb=obs.rgb,
@@ -348,6 +400,7 @@ def reset_carry(
         episode_start=jnp.ones((n,), bool),
         ep_return=jnp.zeros((n,), jnp.float32),
         t=jnp.int32(0),
+        **extra,
     )
 
 
@@ -362,8 +415,15 @@ def env_step(
 ):
     """Step every env, run the separators on the new observation, and compute the reward.
 
-    Returns (carry with the new observation (h untouched), reward [N], done [])."""
+    `action` may hold STOP where the carry tracks `stopped` (avnav). Returns (carry with the new
+    observation (h untouched), reward [N], done [])."""
     n = action.shape[0]
+    extra: dict = {}
+    if carry.stopped is not None:
+        active = ~carry.stopped
+        stop_now = (action == STOP) & active
+        action = jnp.where(active & ~stop_now, action, NOOP)
+        extra["stopped"] = carry.stopped | stop_now
     obs, env_state, nav_reward, done, _ = jax.vmap(core.step, in_axes=(0, 0, 0, None, None))(
         jax.random.split(key, n), carry.env_state, action, spec.env, banks
     )
@@ -371,9 +431,20 @@ def env_step(
         spec.net, seps, refiner, obs.mix_mag, obs.target_class, carry.sep.refined,
         env_state.target_mono_mag, spec.reward,
     )  # fmt: skip
+    if carry.visits is not None:
+        extra["visits"] = carry.visits.at[jnp.arange(n), env_state.node].add(1)
+    if carry.mix is not None:
+        extra["mix"] = obs.mix_mag
     if spec.kind == "quality":
         # r_t = L^R_t - L^R_{t+1}, and -10 L^R_T after the episode's last action.
         reward = carry.sep.loss_r - sep.loss_r - spec.terminal_coef * sep.loss_r * done
+    elif spec.kind == "novelty":
+        count = jnp.take_along_axis(extra["visits"], env_state.node[:, None], axis=1)[:, 0]
+        reward = jax.lax.rsqrt(count.astype(jnp.float32))
+    elif spec.kind == "avnav":
+        at_target = env_state.node == env_state.src_nodes[:, 0]
+        step_reward = AVNAV_PER_METRE * nav_reward - AVNAV_PER_STEP
+        reward = jnp.where(active, step_reward, 0.0) + AVNAV_SUCCESS * (stop_now & at_target)
     else:
         reward = nav_reward
     new = carry.replace(
@@ -383,6 +454,7 @@ def env_step(
         episode_start=jnp.zeros((n,), bool),
         ep_return=carry.ep_return + reward,
         t=carry.t + 1,
+        **extra,
     )
     return new, reward, done[0]
 
@@ -396,13 +468,16 @@ def final_metrics(carry: EnvCarry) -> dict:
     passive = dsp.separation_metrics(
         carry.sep.mono, es.target_mono_mag, es.target_mono_phase, stft_kind="orig"
     )
-    return {
+    m = {
         "si_sdr": jnp.mean(pred["si_sdr"]),
         "stft_distance": jnp.mean(pred["stft_distance"]),
         "si_sdr_passive": jnp.mean(passive["si_sdr"]),
         "L_R": jnp.mean(carry.sep.loss_r),
         "return": jnp.mean(carry.ep_return),
     }
+    if carry.stopped is not None:  # avnav: Stop taken on the target's node
+        m["success"] = jnp.mean(carry.stopped & (es.node == es.src_nodes[:, 0]))
+    return m
 
 
 # --------------------------------------------------------------------------------------------
@@ -426,16 +501,15 @@ def rollout(
 
     def one(carry: EnvCarry, k):
         k_act, k_env = jax.random.split(k)
-        h, logits, value = policy_step(spec.net, policy_params, carry)
+        h, logits, value = policy_step(spec.policy_net, policy_params, carry, spec.kind)
         action, logp = ppo.sample_action(k_act, logits)
         new, reward, done = env_step(k_env, spec, seps, refiner, banks, carry, action)
         new = constrain(new.replace(h=h), 0)
         tr = Transition(
-            rgb=carry.rgb,
-            bin_sep=carry.sep.bin_sep,
+            inputs=policy_inputs(spec.kind, carry),
             mono=carry.sep.mono,
-            refined=carry.sep.refined,
             prev_refined=carry.sep.prev_refined,
+            loss_r=carry.sep.loss_r,
             episode_start=carry.episode_start,
             action=action,
             log_prob=logp,
@@ -483,7 +557,7 @@ def ppo_policy_update(
         minibatches=spec.minibatches,
     )
     batch = ppo.SequenceBatch(
-        inputs={"rgb": trs.rgb, "bin_sep": trs.bin_sep, "mono": trs.mono, "refined": trs.refined},
+        inputs=trs.inputs,
         h0=h0,
         episode_start=trs.episode_start,
         actions=trs.action,
@@ -494,7 +568,7 @@ def ppo_policy_update(
     )
 
     def apply_fn(p, h, inputs, start):
-        _, logits, values = policy_apply(spec.net, p, h, inputs, start)
+        _, logits, values = policy_apply(spec.policy_net, p, h, inputs, start, spec.kind)
         return logits, values
 
     params, opt_state, m = ppo.ppo_update(
@@ -560,7 +634,7 @@ def init_train_state(
 ) -> TrainState:
     k_pol, k_ref, k_env = jax.random.split(key, 3)
     rgb_shape = tuple(banks.scenes.rgb.shape[-3:-1])
-    params = init_policy(k_pol, spec.net, rgb_shape)
+    params = init_policy(k_pol, spec.policy_net, rgb_shape, spec.kind)
     ropt = refiner_optimizer(spec)
     refiner = init_refiner(k_ref, spec.net, ropt) if refiner_init is None else refiner_init
     return TrainState(
@@ -589,7 +663,7 @@ def make_cycle(spec: LearnerSpec, constrain: Constrain = _no_constraint):
         carry, trs, _ = rollout(
             k_roll, spec, state.policy.params, state.refiner, seps, banks, carry, constrain
         )
-        _, _, boot = policy_step(spec.net, state.policy.params, carry)
+        _, _, boot = policy_step(spec.policy_net, state.policy.params, carry, spec.kind)
         policy, m = ppo_policy_update(k_ppo, spec, state.policy, popt, trs, h0, boot, state.update)
         ended = carry.t >= T
         fin = jax.lax.cond(
@@ -600,9 +674,7 @@ def make_cycle(spec: LearnerSpec, constrain: Constrain = _no_constraint):
         m["episodes_ended"] = ended.astype(jnp.float32)
         m["reward"] = jnp.mean(trs.reward)
         m["value"] = jnp.mean(trs.value)
-        m["L_R_rollout"] = jnp.mean(
-            refiner_loss(trs.refined, carry.env_state.target_mono_mag[None], spec.reward)
-        )
+        m["L_R_rollout"] = jnp.mean(trs.loss_r)
         m["distance_to_target"] = jnp.mean(
             banks.scenes.geodesic[
                 carry.env_state.scene, carry.env_state.node, carry.env_state.src_nodes[:, 0]
