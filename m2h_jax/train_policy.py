@@ -176,8 +176,9 @@ def train_policy(
     return state, spec, history
 
 
-def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks):
-    """The final state of a finished policy run, or None."""
+def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks,
+                  learner: str = "move2hear"):  # fmt: skip
+    """(final state, spec) of a finished policy run, or None."""
     import jax
 
     from m2h_jax.nets import preset
@@ -188,7 +189,8 @@ def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks):
     try:
         if ck.latest_step() != cfg.ppo.updates:
             return None
-        spec = mh.spec_from_config(cfg, task, preset(cfg.nets.preset, impl=cfg.nets.impl))
+        spec = mh.spec_from_config(cfg, task, preset(cfg.nets.preset, impl=cfg.nets.impl),
+                                   learner)  # fmt: skip
         like = mh.init_train_state(jax.random.PRNGKey(0), spec, seps, train_banks)
         return ck.restore(like), spec
     finally:

@@ -13,20 +13,126 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from m2h_jax import dsp
 from m2h_jax.agents.policies import Agent, act, init_memory
+from m2h_jax.env import core
 from m2h_jax.env.types import Banks
 from m2h_jax.rl import ppo
 from m2h_jax.rl.move2hear import (
+    EnvCarry,
     LearnerSpec,
     RefinerBatch,
     RefinerState,
     env_step,
-    final_metrics,
     flatten_refiner_data,
     refiner_update,
     reset_carry,
 )
 from m2h_jax.rl.pretrain import SeparatorState
+
+
+def _step_sdr(carry: EnvCarry) -> chex.Array:
+    """SI-SDR [N] of the current M'' (GT phase): the per-step curves of the paper's Fig. 3a."""
+    es = carry.env_state
+    return dsp.separation_metrics(carry.sep.refined, es.target_mono_mag, es.target_mono_phase,
+                                  stft_kind="orig")["si_sdr"]  # fmt: skip
+
+
+def _mixture_wave(env_state, banks: Banks) -> chex.Array:
+    """The clean binaural mixture the agent hears at its pose [N, 2, 16000] (paper Eq. 1)."""
+    return jax.vmap(lambda s: jnp.mean(core.binaural_sources(s, banks), axis=0))(env_state)
+
+
+def run_episodes(
+    key: chex.PRNGKey,
+    spec: LearnerSpec,
+    agent: Agent,
+    params: dict,
+    refiner: RefinerState,
+    seps: SeparatorState,
+    banks: Banks,
+    n_envs: int,
+    record: bool = False,
+) -> tuple[dict, RefinerBatch]:
+    """One lock-step batch of `n_envs` episodes of `spec.env.max_steps` steps.
+
+    Returns (per-episode results, the teacher-forced f_R examples [T + 1, N, ...]). Results:
+    final-step `si_sdr`, `stft_distance` of M''_T and `*_passive` of M~_T (w/o f_R), per-step
+    `L_R` and `si_sdr_step` [T + 1, N], the trajectory `node`, `heading` [T + 1, N], and
+    episode facts for the breakdowns (classes, sources, distances, navigation). The same key
+    gives the same episodes for every agent (the reset draws from its own split of the key).
+    With `record`, also the mixture waveforms at the start and end pose [N, 2, 16000], the
+    views [T + 1, N, H, W, 3] and the final M''_T with the GT magnitude and phase."""
+    k_reset, k_run = jax.random.split(key)
+    carry = reset_carry(k_reset, spec, seps, refiner, banks, n_envs)
+    start_state = carry.env_state
+    memory = init_memory(agent, n_envs)
+
+    def observe(c: EnvCarry) -> dict:
+        o = {"L_R": c.sep.loss_r, "si_sdr_step": _step_sdr(c), "node": c.env_state.node,
+             "heading": c.env_state.heading}  # fmt: skip
+        if record:
+            o["rgb"] = c.rgb
+        return o
+
+    def one(c, xs):
+        k, t = xs
+        carry, memory = c
+        k_act, k_env = jax.random.split(k)
+        action, memory = act(agent, k_act, params, memory, carry, t, banks)
+        prev = carry.sep
+        obs = observe(carry)
+        carry, _, _ = env_step(k_env, spec, seps, refiner, banks, carry, action)
+        return (carry, memory), (prev.mono, prev.prev_refined, obs)
+
+    steps = spec.env.max_steps
+    (carry, _), (mono, prev, obs) = jax.lax.scan(
+        one, (carry, memory), (jax.random.split(k_run, steps), jnp.arange(steps))
+    )
+    last = observe(carry)
+    out = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]], 0), obs, last)
+    es = carry.env_state
+    pred = dsp.separation_metrics(carry.sep.refined, es.target_mono_mag, es.target_mono_phase,
+                                  stft_kind="orig")  # fmt: skip
+    passive = dsp.separation_metrics(carry.sep.mono, es.target_mono_mag, es.target_mono_phase,
+                                     stft_kind="orig")  # fmt: skip
+    sc = banks.scenes
+    xy = sc.node_xy[es.scene[:, None], es.src_nodes]  # [N, k, 2]
+    pair = jnp.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
+    k = xy.shape[1]
+    pair = jnp.where(jnp.eye(k, dtype=bool)[None], jnp.inf, pair)
+    moved = (out["node"][1:] != out["node"][:-1]).astype(jnp.float32)  # 1 m per move
+    out.update(
+        si_sdr=pred["si_sdr"],
+        stft_distance=pred["stft_distance"],
+        si_sdr_passive=passive["si_sdr"],
+        stft_distance_passive=passive["stft_distance"],
+        scene=es.scene,
+        src_nodes=es.src_nodes,
+        src_classes=es.src_classes,
+        min_source_distance=jnp.min(pair, axis=(1, 2)),
+        start_distance=start_state.start_distance,
+        distance_to_target=sc.geodesic[es.scene, es.node, es.src_nodes[:, 0]],
+        path_length=jnp.sum(moved, axis=0),
+        # Success (supp. AV navigation): the episode ends on the target's node (an agent with
+        # Stop holds its pose after stopping, so this is "stopped at the target" for it).
+        success=(es.node == es.src_nodes[:, 0]).astype(jnp.float32),
+        return_=carry.ep_return,
+    )
+    if record:
+        out.update(
+            mix_start=_mixture_wave(start_state, banks),
+            mix_end=_mixture_wave(es, banks),
+            pred_mag=carry.sep.refined,
+            target_mag=es.target_mono_mag,
+            target_phase=es.target_mono_phase,
+        )
+    data = RefinerBatch(
+        mono=jnp.concatenate([mono, carry.sep.mono[None]], 0),
+        prev_refined=jnp.concatenate([prev, carry.sep.prev_refined[None]], 0),
+        target=jnp.broadcast_to(es.target_mono_mag, (steps + 1, *es.target_mono_mag.shape)),
+    )
+    return out, data
 
 
 def agent_episode(
@@ -39,36 +145,13 @@ def agent_episode(
     banks: Banks,
     n_envs: int,
 ) -> tuple[dict, RefinerBatch]:
-    """One lock-step batch of `n_envs` episodes of `spec.env.max_steps` steps.
-
-    Returns (metrics, the teacher-forced f_R examples of the episodes [T + 1, N, ...])."""
-    k_reset, k_run = jax.random.split(key)
-    carry = reset_carry(k_reset, spec, seps, refiner, banks, n_envs)
-    memory = init_memory(agent, n_envs)
-
-    def one(c, xs):
-        k, t = xs
-        carry, memory = c
-        k_act, k_env = jax.random.split(k)
-        action, memory = act(agent, k_act, params, memory, carry, t, banks)
-        prev = carry.sep
-        carry, _, _ = env_step(k_env, spec, seps, refiner, banks, carry, action)
-        return (carry, memory), (prev.mono, prev.prev_refined, prev.loss_r)
-
-    steps = spec.env.max_steps
-    (carry, _), (mono, prev, loss_r) = jax.lax.scan(
-        one, (carry, memory), (jax.random.split(k_run, steps), jnp.arange(steps))
-    )
-    m = final_metrics(carry)
-    loss_r = jnp.concatenate([loss_r, carry.sep.loss_r[None]], axis=0)  # [T + 1, N]
-    m["L_R_per_step"] = jnp.mean(loss_r, axis=1)
-    es = carry.env_state
-    m["distance_to_target"] = jnp.mean(banks.scenes.geodesic[es.scene, es.node, es.src_nodes[:, 0]])
-    data = RefinerBatch(
-        mono=jnp.concatenate([mono, carry.sep.mono[None]], 0),
-        prev_refined=jnp.concatenate([prev, carry.sep.prev_refined[None]], 0),
-        target=jnp.broadcast_to(es.target_mono_mag, (steps + 1, *es.target_mono_mag.shape)),
-    )
+    """`run_episodes` summarised: means over the batch (`L_R_per_step` [T + 1] per step)."""
+    out, data = run_episodes(key, spec, agent, params, refiner, seps, banks, n_envs)
+    m = {k: jnp.mean(out[k]) for k in
+         ("si_sdr", "stft_distance", "si_sdr_passive", "distance_to_target")}  # fmt: skip
+    m["L_R"] = jnp.mean(out["L_R"][-1])
+    m["return"] = jnp.mean(out["return_"])
+    m["L_R_per_step"] = jnp.mean(out["L_R"], axis=1)
     return m, data
 
 

@@ -1,0 +1,88 @@
+"""The evaluation runner (m2h_jax.eval.suite) and CLI: every method sees the same episodes, a
+fixed seed gives identical results, the scenario pairs are named as the supplement's table, and
+a missing run is refused with the command that trains it."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+from test_train_policy import SMOKE, world  # noqa: F401  (module fixture)
+
+from m2h_jax.agents.policies import Agent
+from m2h_jax.config import load_config
+from m2h_jax.eval import suite as S
+from m2h_jax.nets import preset
+from m2h_jax.rl import move2hear as mh
+
+jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+@pytest.fixture(scope="module")
+def methods(world):  # noqa: F811
+    banks, seps = world
+    spec = mh.spec_from_config(load_config(None, SMOKE), "near", preset("smoke"))
+    st = mh.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
+    net = spec.net
+    return [
+        S.Method("Move2Hear", Agent("move2hear", net), {"pi": st.policy.params}, st.refiner, spec),
+        S.Method("Stand In-Place", Agent("stand", net), {}, st.refiner, spec),
+        S.Method("DoA", Agent("doa", net), {}, st.refiner, spec),
+    ]
+
+
+def test_same_episodes_for_every_method_and_deterministic(world, methods):  # noqa: F811
+    banks, seps = world
+    runner = S.Runner(seps, banks, n_envs=4, seed=7)
+    res = {m.name: runner.run(m, episodes=6, seeds=2) for m in methods}
+    again = S.Runner(seps, banks, n_envs=4, seed=7).run(methods[0], episodes=6, seeds=2)
+    for k, v in res["Move2Hear"].items():
+        np.testing.assert_array_equal(v, again[k], err_msg=k)
+    T = methods[0].spec.env.max_steps
+    for r in res.values():
+        assert r["si_sdr"].shape == (2, 6) and np.all(np.isfinite(r["si_sdr"]))
+        assert r["si_sdr_step_curve"].shape == (2, T + 1)
+        for k in ("src_classes", "start_distance", "min_source_distance"):
+            np.testing.assert_array_equal(r[k], res["Move2Hear"][k], err_msg=k)
+    # Seeds draw different episodes; the final step's curve value is the final SI-SDR's mean.
+    assert not np.array_equal(res["DoA"]["src_classes"][0], res["DoA"]["src_classes"][1])
+    np.testing.assert_allclose(res["DoA"]["si_sdr_step_curve"][:, -1],
+                               res["DoA"]["si_sdr"].mean(1), rtol=1e-4)  # fmt: skip
+    # Stand In-Place never moves; a different seed for the runner changes the episodes.
+    np.testing.assert_array_equal(res["Stand In-Place"]["path_length"], 0)
+    other = S.Runner(seps, banks, n_envs=4, seed=8).run(methods[1], episodes=6, seeds=1)
+    assert not np.array_equal(other["src_classes"][0], res["Stand In-Place"]["src_classes"][0])
+
+
+def test_variants_change_the_episode_rules(world, methods):  # noqa: F811
+    banks, seps = world
+    runner = S.Runner(seps, banks, n_envs=4, seed=7)
+    base = runner.run(methods[1], episodes=4, seeds=1)
+    k3 = runner.run(S.method_variant(methods[1], num_sources=3), episodes=4, seeds=1)
+    noisy = runner.run(S.method_variant(methods[1], noise_snr_db=0.0), episodes=4, seeds=1)
+    assert base["src_classes"].shape[-1] == 2 and k3["src_classes"].shape[-1] == 3
+    assert not np.allclose(noisy["si_sdr_passive"], base["si_sdr_passive"])
+    np.testing.assert_array_equal(noisy["src_classes"], base["src_classes"])
+
+
+def test_scenario_pairs():
+    classes = np.array([[0, 3], [10, 2], [4, 11], [10, 11], [2, 11, 10], [10, 10, 1]],
+                       dtype=object)  # fmt: skip
+    two = np.array([c for c in classes[:4]], np.int32)
+    np.testing.assert_array_equal(S.scenario_of(two), ["S vs S", "M vs S", "S vs B", "M vs B"])
+    three = np.array([c for c in classes[4:]], np.int32)
+    # With two distractors the harder one names the pair (speech > music > background).
+    np.testing.assert_array_equal(S.scenario_of(three), ["S vs M", "M vs S"])
+
+
+def test_cli_refuses_missing_runs(tmp_path, capsys):
+    from m2h_jax.eval.cli import main
+
+    rc = main(["--env", "near", "--preset", "smoke", "--set", "pretrain.steps=987655",
+               "--out", str(tmp_path)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "no finished separator pretraining" in err and "--stage pretrain" in err
+    rc = main(["--env", "near", "--episodes", "0"])
+    assert rc == 2 and "--episodes" in capsys.readouterr().err
