@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -45,6 +46,12 @@ def _trees_close(a: object, b: object, tol: float = 1e-5) -> None:
         (36, 3, 8, 8, 4, 0, "gather"),  # E_V conv0
         (7, 8, 8, 2, 1, 0, "scatter"),
         (6, 8, 5, 1, 1, 0, "auto"),
+        (2, 8, 8, 4, 2, 1, "im2col"),  # bottleneck: only the central 2x2 taps see input
+        (4, 8, 8, 4, 2, 1, "im2col"),  # down3 (2x2 output)
+        (8, 8, 8, 4, 2, 1, "im2col"),  # down2 (4x4 output)
+        (5, 8, 8, 3, 1, 1, "im2col"),
+        (9, 3, 8, 8, 4, 0, "im2col"),  # odd size, no padding
+        (3, 8, 8, 2, 1, 0, "im2col"),
     ],
 )
 def test_conv_fast_equals_plain(h: int, c: int, o: int, k: int, s: int, p: int, mode: str) -> None:
@@ -67,13 +74,24 @@ def _check_fast_vs_plain(fast, plain, x: jax.Array, w: jax.Array) -> None:
     _trees_close(gf, gp)
 
 
-@pytest.mark.parametrize("h", [1, 2, 5])  # 5: hand-written VJP
-def test_conv_transpose_fast_equals_plain(h: int) -> None:
-    x, w = _normal((3, h, h + 1, 6)), _normal((4, 4, 6, 5))
-    assert layers.conv_transpose4x4s2_plain(x, w).shape == (3, 2 * h, 2 * h + 2, 5)
+@pytest.mark.parametrize(("h", "w"), [(1, 1), (1, 2), (2, 2), (2, 3), (4, 4), (5, 6), (8, 8)])
+@pytest.mark.parametrize("vjp", ["small", "large"])
+def test_conv_transpose_fast_equals_plain(h: int, w: int, vjp: str) -> None:
+    x, k = _normal((3, h, w, 6)), _normal((4, 4, 6, 5))
+    assert layers.conv_transpose4x4s2_plain(x, k).shape == (3, 2 * h, 2 * w, 5)
+    fast = {"small": layers._convT_small, "large": layers._convT_large}[vjp]
+    _check_fast_vs_plain(fast, layers.conv_transpose4x4s2_plain, x, k)
+    # the public entry point picks one of the two by map size
     _check_fast_vs_plain(
-        layers.conv_transpose4x4s2_fast, layers.conv_transpose4x4s2_plain, x, w
+        layers.conv_transpose4x4s2_fast, layers.conv_transpose4x4s2_plain, x, k
     )
+
+
+def test_conv_transpose_taps_skip_only_cropped_products() -> None:
+    assert len(layers._convT_taps(1, 1)) == 4  # a 1x1 map reaches the output by 4 taps
+    assert len(layers._convT_taps(2, 2)) == 16
+    rows = {(t[0], t[4], t[5]) for t in layers._convT_taps(3, 3)}
+    assert rows == {(0, 0, 2), (1, 0, 3), (2, 0, 3), (3, 1, 3)}
 
 
 def test_conv_transpose_matches_torch() -> None:
@@ -102,15 +120,26 @@ def _spec(shape: tuple[int, ...], seed: int = 1) -> jax.Array:
 
 
 def test_unet_fast_equals_plain_forward_and_gradients() -> None:
-    # Three levels keep compiles short; decoder inputs 4x4..16x16 take the hand-written VJP.
-    cfg = CFG.replace(unet_widths=(8, 16, 16))
+    # Three levels keep compiles short; decoder inputs 4x4..16x16 take the gather-form VJP.
+    _check_unet_fast_vs_plain(CFG.replace(unet_widths=(8, 16, 16)), train=True)
+
+
+def test_unet_fast_equals_plain_all_levels_running_stats() -> None:
+    # All five levels: the 1x1 / 2x2 maps take the per-tap and im2col forms. Running-statistics
+    # BN: with batch statistics over the 4 values of a 1x1 map the gradients are too
+    # ill-conditioned to compare two float32 summation orders (plain vs the old fast form
+    # differ by ~1e-2 there too).
+    _check_unet_fast_vs_plain(CFG.replace(unet_widths=(8, 8, 16, 16, 16)), train=False)
+
+
+def _check_unet_fast_vs_plain(cfg: nets.NetConfig, train: bool) -> None:
     mix, cls = _spec((4, 512, 32, 2)), jnp.array([0, 3, 10, 11])
     variables = nets.BinauralSeparator(cfg).init(KEY, mix, cls, train=False)
 
     def loss(params: dict, impl: str) -> tuple[jax.Array, jax.Array]:
         v = {"params": params, "batch_stats": variables["batch_stats"]}
         f_b = nets.BinauralSeparator(cfg.replace(impl=impl))
-        mask, _ = f_b.apply(v, mix, cls, train=True, mutable=["batch_stats"])
+        mask, _ = f_b.apply(v, mix, cls, train=train, mutable=["batch_stats"])
         return jnp.mean(jnp.abs(nets.apply_mask(mask, mix) - 1.0)), mask
 
     grad = jax.value_and_grad(loss, has_aux=True)
@@ -167,6 +196,44 @@ def test_batch_norm_modes_are_explicit() -> None:
     assert _rel_err(single, full[:1]) < 1e-5
     with pytest.raises(TypeError):
         f_b.apply(v, mix, cls)  # train= is required
+
+
+@pytest.mark.parametrize("slope", [0.0, 0.2])
+def test_fused_batch_norm_act_equals_flax(slope: float) -> None:
+    x = _normal((6, 5, 4, 7), 2.0) + 1.5
+    scale, bias = _normal((7,)) + 1.0, _normal((7,))
+    state = {"mean": _normal((7,)), "var": jnp.exp(_normal((7,)))}
+    variables = {"params": {"bn": {"scale": scale, "bias": bias}}, "batch_stats": {"bn": state}}
+
+    class Net(nn.Module):
+        impl: str
+        train: bool
+
+        @nn.compact
+        def __call__(self, x: jax.Array) -> jax.Array:
+            return layers.batch_norm_act(self.train, 0.9, 1e-5, slope, self.impl, "bn")(x)
+
+    for impl in ("fast", "plain"):  # one variable tree, the one flax's BatchNorm makes
+        tree = jax.tree.map(jnp.shape, Net(impl, True).init(KEY, x))
+        assert tree == jax.tree.map(jnp.shape, variables)
+
+    def run(impl: str, train: bool) -> tuple:
+        def f(x: jax.Array, p: dict) -> tuple:
+            y, upd = Net(impl, train).apply({**variables, "params": p}, x, mutable=["batch_stats"])
+            return jnp.sum(jnp.sin(3 * y)), (y, upd)
+
+        (_, (y, upd)), g = jax.value_and_grad(f, (0, 1), has_aux=True)(x, variables["params"])
+        return y, upd, g
+
+    for train in (True, False):
+        yf, uf, gf = jax.jit(run, static_argnums=(0, 1))("fast", train)
+        yp, up, gp = jax.jit(run, static_argnums=(0, 1))("plain", train)
+        assert _rel_err(yf, yp) < 1e-6
+        _trees_close(uf, up, tol=1e-6)  # running statistics (unchanged in eval mode)
+        _trees_close(gf, gp, tol=1e-5)  # d/dx, d/dscale, d/dbias
+        assert bool(jnp.any(yf < 0)) == (slope > 0)
+    moved = jax.jit(run, static_argnums=(0, 1))("fast", True)[1]["batch_stats"]["bn"]["mean"]
+    assert float(jnp.max(jnp.abs(moved - state["mean"]))) > 1e-3
 
 
 def test_class_input_modes() -> None:

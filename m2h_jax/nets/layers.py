@@ -1,22 +1,30 @@
 """Convolution primitives in two formulations that compute the same function.
 
 * ``plain``: ``nn.Conv`` / ``nn.ConvTranspose`` (XLA convolutions). Reference semantics.
-* ``fast``: the same convolutions as space-to-depth + one dense matmul + a fused sum of shifted
-  slices. XLA:CPU runs strided / lhs-dilated convolutions (the transposed conv, and every strided
-  conv's input gradient) through a slow generic loop, and its concatenate fusions are slow too,
-  while its matmuls reach most of the machine's peak. So every convolution here becomes:
+* ``fast``: the same convolutions as matmuls plus fused sums of shifted slices. XLA:CPU runs
+  strided / lhs-dilated convolutions (the transposed conv, and every strided conv's input
+  gradient) through a slow generic loop, and its concatenate fusions are slow too, while its
+  matmuls reach most of the machine's peak. So every convolution here becomes:
 
-  1. space-to-depth by the stride (a reshape + transpose), turning a stride-s conv into a
-     stride-1 conv over ``ceil(k/s)^2`` taps of ``s*s*C`` channels;
-  2. either **scatter** (``Z = X @ [K_t1 | K_t2 | ...]``: every input pixel emits all its tap
+  1. on small outputs (``<= IM2COL_MAX_OUT_PIXELS``) **im2col** straight from the padded input:
+     one strided slice per tap that sees real input (taps that only see padding are dropped)
+     and one matmul with the HWIO kernel read as ``[taps * C, O]`` (a free reshape: on these
+     maps the kernels are large and relayouts cost more than the matmul);
+  2. otherwise space-to-depth by the stride (a reshape + transpose), turning a stride-s conv
+     into a stride-1 conv over ``ceil(k/s)^2`` taps of ``s*s*C`` channels, then either
+     **scatter** (``Z = X @ [K_t1 | K_t2 | ...]``: every input pixel emits all its tap
      contributions with one wide matmul, then ``Y = sum_t shift_t(Z_t)``, a single elementwise
-     fusion) or **gather** (im2col: concatenate the tap-shifted inputs, one matmul). Scatter wins
-     on large maps (no big concatenate), gather on small ones (scatter wastes the border taps);
-  3. the 4x4 stride-2 transposed conv (decoder) is the scatter form of its 16 taps with the 2x2
-     output phases summed from 9 shifted slices and interleaved by depth-to-space (sub-pixel
-     convolution), so no zero-dilated input and no wasted multiply.
+     fusion) or **gather** (concatenate the tap-shifted inputs, one matmul). Scatter wins on
+     large maps (no big concatenate), gather on small ones (scatter wastes the border taps);
+  3. the 4x4 stride-2 transposed conv (decoder) as one ``[M, C] @ [C, O]`` matmul per tap, each
+     on a contiguous block of the HWIO kernel, summed into the 2x2 output phases and
+     interleaved by one fused pad-and-sum (sub-pixel convolution: no zero-dilated input; on
+     small maps the products that would land on the cropped border are not computed, on a 1x1
+     map 12 of the 16 taps). Its backward is written by hand (custom VJP): per tap on tiny
+     maps, else two matmuls on a tap gather of the output gradient.
 
-  Gradients are those of matmuls, pads and slices: all fast on XLA:CPU.
+  Other gradients are those of matmuls, pads and slices: all fast on XLA:CPU. BatchNorm in train
+  mode with its activation is one op with the closed-form backward (:class:`BatchNormAct`).
 
 Kernels are HWIO ``[kh, kw, C_in, C_out]`` in both formulations (one parameter layout). The
 transposed conv kernel follows ``nn.ConvTranspose(padding=((2, 2), (2, 2)),
@@ -26,6 +34,7 @@ weight ``W[i, o, ky, kx]`` stored as ``K[3 - ky, 3 - kx, i, o]`` (:func:`torch_c
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from typing import Literal
@@ -38,14 +47,20 @@ import numpy as np
 from jax import lax
 
 Impl = Literal["fast", "plain"]
-TapMode = Literal["auto", "gather", "scatter"]
+TapMode = Literal["auto", "gather", "scatter", "im2col"]
 _DN = ("NHWC", "HWIO", "NHWC")
 Initializer = Callable[..., jax.Array]
 
 # Output maps at least this many pixels use the scatter form (measured crossover on XLA:CPU).
 SCATTER_MIN_OUT_PIXELS = 64
-# Transposed convs on at least this many input pixels use the hand-written backward.
-CUSTOM_VJP_MIN_IN_PIXELS = 16
+# Output maps at most this many pixels use the im2col form (no kernel relayout, dead taps cut).
+IM2COL_MAX_OUT_PIXELS = 16
+# Transposed convs on at most this many input pixels take the per-tap backward; larger ones
+# the space-to-depth backward.
+TAPS_VJP_MAX_IN_PIXELS = 4
+# Transposed convs on at most this many input pixels slice each tap's input rows; larger ones
+# multiply the whole input and slice the product.
+CROP_MAX_IN_PIXELS = 16
 
 
 # ----------------------------------------------------------------------------- initializers
@@ -136,6 +151,32 @@ def _taps_conv(x: chex.Array, k: chex.Array, ho: int, wo: int, mode: TapMode) ->
     return out
 
 
+def _conv_im2col(x: chex.Array, k: chex.Array, s: int, p: int) -> chex.Array:
+    """Gather form straight from the padded input: one strided slice per tap that sees a real
+    input pixel for some output (taps that only ever see padding are dropped: on a 2x2 map the
+    4x4 stride-2 conv keeps its central 2x2 taps), then one matmul with the HWIO kernel read as
+    ``[taps * C, O]``, a free reshape: no kernel relayout, which dominates on small maps with
+    large kernels."""
+    b, h, w, c = x.shape
+    kh, kw, _, o = k.shape
+    ho = (h + 2 * p - kh) // s + 1
+    wo = (w + 2 * p - kw) // s + 1
+
+    def live(n: int, n_out: int, taps: int) -> tuple[int, int]:
+        ks = [t for t in range(taps) if any(0 <= s * i - p + t < n for i in range(n_out))]
+        return ks[0], ks[-1] + 1  # a contiguous range (the input is contiguous)
+
+    y0, y1 = live(h, ho, kh)
+    x0, x1 = live(w, wo, kw)
+    xp = jnp.pad(x, ((0, 0), (p, max(0, s * ho + kh - h - p)), (p, max(0, s * wo + kw - w - p)),
+                     (0, 0)))
+    cols = [lax.slice(xp, (0, ky, kx, 0), (b, ky + s * (ho - 1) + 1, kx + s * (wo - 1) + 1, c),
+                      (1, s, s, 1)) for ky in range(y0, y1) for kx in range(x0, x1)]
+    kk = k if (y1 - y0, x1 - x0) == (kh, kw) else k[y0:y1, x0:x1]
+    a = cols[0] if len(cols) == 1 else jnp.concatenate(cols, -1)
+    return (a.reshape(-1, len(cols) * c) @ kk.reshape(-1, o)).reshape(b, ho, wo, o)
+
+
 def conv2d_fast(
     x: chex.Array,
     k: chex.Array,
@@ -149,6 +190,8 @@ def conv2d_fast(
     s = stride
     ho = (h + 2 * padding - kh) // s + 1
     wo = (w + 2 * padding - kw) // s + 1
+    if mode == "im2col" or (mode == "auto" and ho * wo <= IM2COL_MAX_OUT_PIXELS):
+        return _conv_im2col(x, k, s, padding)
     hp = -(-(h + 2 * padding) // s) * s  # round the padded size up to a multiple of s
     wp = -(-(w + 2 * padding) // s) * s
     xp = jnp.pad(x, ((0, 0), (padding, hp - h - padding), (padding, wp - w - padding), (0, 0)))
@@ -157,80 +200,130 @@ def conv2d_fast(
     return _taps_conv(xp, k, ho, wo, mode)
 
 
-def _convT_phases(x: chex.Array, kr: chex.Array) -> chex.Array:
-    """Forward of :func:`conv_transpose4x4s2_fast` given the tap-flipped kernel ``kr``."""
+def _convT_taps(h: int, w: int) -> list[tuple[int, int, int, int, int, int, int, int]]:
+    """Taps of the 4x4 stride-2 transposed conv on an ``h x w`` map that reach the output.
+
+    With the stored (unflipped) kernel, input row ``i`` feeds output row ``2i + 2 - ky``: output
+    phase ``ky % 2``, phase row ``m = i + s`` with ``s = 1 - (ky + ky % 2) / 2`` (1, 0, 0, -1).
+    Per tap: ``(ky, kx, sy, sx, iy0, iy1, ix0, ix1)`` with the input rows ``[iy0, iy1)`` and
+    columns ``[ix0, ix1)`` that land inside the output (the rest would be cropped: not computed).
+    """
+
+    def rng(t: int, n: int) -> tuple[int, int, int]:
+        sh = 1 - (t + t % 2) // 2
+        return sh, max(0, -sh), n - max(0, sh)
+
+    out = []
+    for ky in range(4):
+        sy, iy0, iy1 = rng(ky, h)
+        for kx in range(4):
+            sx, ix0, ix1 = rng(kx, w)
+            if iy1 > iy0 and ix1 > ix0:
+                out.append((ky, kx, sy, sx, iy0, iy1, ix0, ix1))
+    return out
+
+
+def _convT_forward(x: chex.Array, k: chex.Array) -> chex.Array:
+    """Forward of :func:`conv_transpose4x4s2_fast`: one ``[M, C] @ [C, O]`` matmul per tap on
+    the input rows it uses, each read straight from the HWIO kernel (a contiguous ``[C, O]``
+    block: no kernel relayout, which dominates on the small maps where kernels are large), and
+    one fused sum that shifts each tap's product into its output phase and interleaves the
+    phases (XLA:CPU concatenates slowly)."""
     b, h, w, c = x.shape
-    o = kr.shape[-1]
-    xm = x.reshape(-1, c)
+    o = k.shape[-1]
     out = None
-    for a in range(2):
-        for bb in range(2):
-            # Output phase (a, bb) at (m, n) sums input (m - 1 + a + ey, n - 1 + bb + ex) at tap
-            # ky' = 3 - a - 2 ey, kx' = 3 - bb - 2 ex: one [M, C] @ [C, 4 O] matmul per phase
-            # keeps every intermediate 4x smaller than a 16-tap one (large XLA:CPU buffers are
-            # mmapped afresh on every call and page-fault).
-            kp = jnp.stack([jnp.stack([kr[3 - a - 2 * ey, 3 - bb - 2 * ex] for ex in range(2)])
-                            for ey in range(2)])  # [2, 2, C, O]
-            z = (xm @ kp.transpose(2, 0, 1, 3).reshape(c, 4 * o)).reshape(b, h, w, 2, 2, o)
-            zp = jnp.pad(z, ((0, 0), (1, 1), (1, 1), (0, 0), (0, 0), (0, 0)))
-            ph = None
-            for ey in range(2):
-                for ex in range(2):
-                    term = zp[:, a + ey : a + ey + h, bb + ex : bb + ex + w, ey, ex]
-                    ph = term if ph is None else ph + term
-            # Interleave by padding into the phase slot and summing (one fused loop; XLA:CPU
-            # concatenates slowly).
-            ph = jnp.pad(ph[:, :, None, :, None],
-                         ((0, 0), (0, 0), (a, 1 - a), (0, 0), (bb, 1 - bb), (0, 0)))
-            out = ph if out is None else out + ph
+    crop = h * w <= CROP_MAX_IN_PIXELS
+    for ky, kx, sy, sx, iy0, iy1, ix0, ix1 in _convT_taps(h, w):
+        if crop:  # slice the input (small maps: saves the border's multiplies)
+            xc = x if (iy1 - iy0, ix1 - ix0) == (h, w) else x[:, iy0:iy1, ix0:ix1]
+            z = xc.reshape(-1, c) @ k[ky, kx]
+        else:  # slice the product (large maps: no input copy)
+            z = (x.reshape(-1, c) @ k[ky, kx]).reshape(b, h, w, o)[:, iy0:iy1, ix0:ix1]
+        z = z.reshape(b, iy1 - iy0, 1, ix1 - ix0, 1, o)
+        py, px = ky % 2, kx % 2
+        z = jnp.pad(z, ((0, 0), (iy0 + sy, h - iy1 - sy), (py, 1 - py),
+                        (ix0 + sx, w - ix1 - sx), (px, 1 - px), (0, 0)))
+        out = z if out is None else out + z
     return out.reshape(b, 2 * h, 2 * w, o)
 
 
 @jax.custom_vjp
-def _convT_fast(x: chex.Array, kr: chex.Array) -> chex.Array:
-    return _convT_phases(x, kr)
+def _convT_small(x: chex.Array, k: chex.Array) -> chex.Array:
+    return _convT_forward(x, k)
 
 
-def _convT_fwd(x: chex.Array, kr: chex.Array) -> tuple[chex.Array, tuple[chex.Array, chex.Array]]:
-    return _convT_phases(x, kr), (x, kr)
+def _convT_small_fwd(x: chex.Array, k: chex.Array) -> tuple[chex.Array, tuple]:
+    return _convT_forward(x, k), (x, k)
 
 
-def _convT_bwd(
-    res: tuple[chex.Array, chex.Array], dy: chex.Array
-) -> tuple[chex.Array, chex.Array]:
-    """Adjoint by hand: input pixel i feeds output 2i - 1 + ky' through kr[ky'], so
-    dx = conv(dy, kr^T, stride 2, pad 1) and dkr[ky'] = sum_i x[i]^T dy[2i - 1 + ky'], the latter
-    as 4 matmuls over the space-to-depth of the padded dy (ky' = 2 ey + py)."""
-    x, kr = res
+def _convT_small_bwd(res: tuple[chex.Array, chex.Array], dy: chex.Array) -> tuple:
+    """Per-tap adjoint (small maps): ``dk[t] = x_t^T dy_t`` and ``dx += dy_t k[t]^T`` with
+    ``dy_t`` the output rows tap ``t`` wrote; ``dk`` is assembled from contiguous blocks."""
+    x, k = res
     b, h, w, c = x.shape
-    o = kr.shape[-1]
-    dx = conv2d_fast(dy, kr.transpose(0, 1, 3, 2), 2, 1)
-    dys = space_to_depth(jnp.pad(dy, ((0, 0), (1, 1), (1, 1), (0, 0))), 2)  # [B, h+1, w+1, 4O]
-    xt = x.reshape(-1, c).T
-    blocks = [[xt @ dys[:, ey : ey + h, ex : ex + w].reshape(-1, 4 * o) for ex in range(2)]
-              for ey in range(2)]  # [C, (py, px, O)] per (ey, ex)
-    g = jnp.stack([jnp.stack(r) for r in blocks]).reshape(2, 2, c, 2, 2, o)  # ey ex c py px o
-    dkr = g.transpose(0, 3, 1, 4, 2, 5).reshape(4, 4, c, o)
-    return dx, dkr
+    o = k.shape[-1]
+    dyr = dy.reshape(b, h, 2, w, 2, o)
+    dx = None
+    zero = jnp.zeros((c, o), k.dtype)
+    dk = [[zero] * 4 for _ in range(4)]
+    for ky, kx, sy, sx, iy0, iy1, ix0, ix1 in _convT_taps(h, w):
+        dz = dyr[:, iy0 + sy : iy1 + sy, ky % 2, ix0 + sx : ix1 + sx, kx % 2].reshape(-1, o)
+        xc = x[:, iy0:iy1, ix0:ix1].reshape(-1, c)
+        dk[ky][kx] = xc.T @ dz
+        t = (dz @ k[ky, kx].T).reshape(b, iy1 - iy0, ix1 - ix0, c)
+        t = jnp.pad(t, ((0, 0), (iy0, h - iy1), (ix0, w - ix1), (0, 0)))
+        dx = t if dx is None else dx + t
+    return dx, jnp.stack([jnp.stack(r) for r in dk])
 
 
-_convT_fast.defvjp(_convT_fwd, _convT_bwd)
+_convT_small.defvjp(_convT_small_fwd, _convT_small_bwd)
+
+
+@jax.custom_vjp
+def _convT_large(x: chex.Array, k: chex.Array) -> chex.Array:
+    return _convT_forward(x, k)
+
+
+def _convT_large_fwd(x: chex.Array, k: chex.Array) -> tuple[chex.Array, tuple]:
+    return _convT_forward(x, k), (x, k)
+
+
+def _convT_large_bwd(res: tuple[chex.Array, chex.Array], dy: chex.Array) -> tuple:
+    """Gather-form adjoint (larger maps): the output rows every input pixel fed, one tap-shifted
+    slice of dy's phases per tap, side by side (``cols [M, 16 O]``); then
+    ``dx = cols @ k^T`` and ``dk = x^T @ cols``, two matmuls sharing one operand."""
+    x, k = res
+    b, h, w, c = x.shape
+    o = k.shape[-1]
+    dyp = jnp.pad(dy.reshape(b, h, 2, w, 2, o), ((0, 0), (1, 1), (0, 0), (1, 1), (0, 0), (0, 0)))
+    cols = []
+    for ky in range(4):
+        sy = 1 - (ky + ky % 2) // 2
+        for kx in range(4):
+            sx = 1 - (kx + kx % 2) // 2
+            cols.append(dyp[:, 1 + sy : 1 + sy + h, ky % 2, 1 + sx : 1 + sx + w, kx % 2])
+    cols = jnp.concatenate(cols, -1).reshape(-1, 16 * o)
+    dx = (cols @ k.transpose(0, 1, 3, 2).reshape(16 * o, c)).reshape(b, h, w, c)
+    dk = (x.reshape(-1, c).T @ cols).reshape(c, 4, 4, o).transpose(1, 2, 0, 3)
+    return dx, dk
+
+
+_convT_large.defvjp(_convT_large_fwd, _convT_large_bwd)
 
 
 def conv_transpose4x4s2_fast(x: chex.Array, k: chex.Array) -> chex.Array:
     """``nn.ConvTranspose(k, (4, 4), (2, 2), ((2, 2), (2, 2)))``: ``[B,H,W,C] -> [B,2H,2W,O]``.
 
-    Sub-pixel form: input pixel ``i`` feeds output ``2i - 1 + ky'`` with ``ky' = 3 - ky`` (torch
-    order), so each of the 4 output phases is a 2x2-tap stride-1 conv of the input (scatter form,
-    one matmul per phase), interleaved by depth-to-space. The backward is written by hand
-    (custom VJP): a fast strided conv for the input gradient and 4 matmuls for the kernel.
+    Sub-pixel form: each of the 4 output phases sums 4 taps' stride-1 products of the input,
+    interleaved by a fused pad-and-sum (:func:`_convT_forward`); products that only fall on the
+    cropped border are not computed (on a 1x1 map 12 of the 16 taps). The backward is written
+    by hand (custom VJP): per tap on small maps, else two matmuls on a gather of dy.
     """
     chex.assert_rank([x, k], 4)
     chex.assert_equal(k.shape[:2], (4, 4))
-    kr = k[::-1, ::-1]
-    if x.shape[1] * x.shape[2] < CUSTOM_VJP_MIN_IN_PIXELS:
-        return _convT_phases(x, kr)  # tiny maps: autodiff's pads beat a strided-conv backward
-    return _convT_fast(x, kr)
+    if x.shape[1] * x.shape[2] <= TAPS_VJP_MAX_IN_PIXELS:
+        return _convT_small(x, k)
+    return _convT_large(x, k)
 
 
 def conv2d_plain(x: chex.Array, k: chex.Array, stride: int = 1, padding: int = 0) -> chex.Array:
@@ -329,3 +422,93 @@ class ConvTranspose4x4s2(nn.Module):
 def batch_norm(train: bool, momentum: float, eps: float, name: str | None = None) -> nn.BatchNorm:
     """BatchNorm over (B, H, W); ``train`` selects batch statistics (and updates running ones)."""
     return nn.BatchNorm(use_running_average=not train, momentum=momentum, epsilon=eps, name=name)
+
+
+def _act(z: chex.Array, slope: float) -> chex.Array:
+    return nn.relu(z) if slope == 0.0 else nn.leaky_relu(z, slope)
+
+
+def _act_mask(z: chex.Array, slope: float) -> chex.Array:
+    """The activation's derivative as jax defines it (relu: 0 at 0; leaky_relu: 1 at 0)."""
+    if slope == 0.0:
+        return (z > 0).astype(z.dtype)
+    return jnp.where(z >= 0, 1.0, slope).astype(z.dtype)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
+def _bn_act_train(x: chex.Array, scale: chex.Array, bias: chex.Array, eps: float, slope: float
+                  ) -> tuple[chex.Array, chex.Array, chex.Array]:
+    return _bn_act_train_fwd(x, scale, bias, eps, slope)[0]
+
+
+def _bn_act_train_fwd(x: chex.Array, scale: chex.Array, bias: chex.Array, eps: float,
+                      slope: float) -> tuple[tuple, tuple]:
+    axes = tuple(range(x.ndim - 1))
+    mean = jnp.mean(x, axes)  # flax's fast variance: E[x^2] - E[x]^2, clipped at 0
+    var = jnp.maximum(0.0, jnp.mean(jnp.square(x), axes) - jnp.square(mean))
+    mul = lax.rsqrt(var + eps) * scale
+    y = _act((x - mean) * mul + bias, slope)
+    return (y, mean, var), (x, scale, bias, mean, var)
+
+
+def _bn_act_train_bwd(eps: float, slope: float, res: tuple, cts: tuple) -> tuple:
+    """Closed-form BN backward, fused with the activation's:
+    ``g = dy * act'(z)``, ``dbias = sum g``, ``dscale = sum g x_hat``,
+    ``dx = (scale / sigma) (g - mean(g) - x_hat mean(g x_hat))`` (+ the statistics' own
+    cotangents, zero unless something differentiates the running-average update)."""
+    x, scale, bias, mean, var = res
+    dy, dmean, dvar = cts
+    axes = tuple(range(x.ndim - 1))
+    n = math.prod(x.shape[:-1])
+    rstd = lax.rsqrt(var + eps)
+    xc = x - mean
+    g = dy * _act_mask(xc * (rstd * scale) + bias, slope)
+    dbias = jnp.sum(g, axes)
+    dscale = jnp.sum(g * xc, axes) * rstd
+    dx = (scale * rstd) * (g - dbias / n - xc * (rstd * dscale / n))
+    dx = dx + (dmean / n + (2.0 / n) * dvar * xc)
+    return dx, dscale, dbias
+
+
+_bn_act_train.defvjp(_bn_act_train_fwd, _bn_act_train_bwd)
+
+
+class BatchNormAct(nn.Module):
+    """``act(nn.BatchNorm(...)(x))`` with act ReLU (``slope=0``) or LeakyReLU(slope), as one
+    fused op with a closed-form backward: the same function, the same variables (``scale``,
+    ``bias``; ``batch_stats`` ``mean``, ``var``) and the same running-statistics update as
+    flax's, so one checkpoint runs either way (:func:`batch_norm_act` picks by ``impl``)."""
+
+    train: bool
+    momentum: float
+    eps: float
+    slope: float = 0.0
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        c = x.shape[-1]
+        ra_mean = self.variable("batch_stats", "mean", lambda s: jnp.zeros(s, jnp.float32), (c,))
+        ra_var = self.variable("batch_stats", "var", lambda s: jnp.ones(s, jnp.float32), (c,))
+        scale = self.param("scale", nn.initializers.ones, (c,))
+        bias = self.param("bias", nn.initializers.zeros, (c,))
+        if not self.train:
+            mul = lax.rsqrt(ra_var.value + self.eps) * scale
+            return _act((x - ra_mean.value) * mul + bias, self.slope)
+        y, mean, var = _bn_act_train(x, scale, bias, self.eps, self.slope)
+        if not self.is_initializing():
+            m = self.momentum
+            ra_mean.value = m * ra_mean.value + (1 - m) * mean
+            ra_var.value = m * ra_var.value + (1 - m) * var
+        return y
+
+
+def batch_norm_act(
+    train: bool, momentum: float, eps: float, slope: float, impl: Impl, name: str
+) -> Callable[[jax.Array], jax.Array]:
+    """``act(BatchNorm(x))`` (ReLU for ``slope=0``, else LeakyReLU): flax's BatchNorm and
+    activation for ``impl="plain"``, the fused :class:`BatchNormAct` for ``"fast"``; both keep
+    their variables under ``name``."""
+    if impl == "plain":
+        bn = batch_norm(train, momentum, eps, name=name)
+        return lambda x: _act(bn(x), slope)
+    return BatchNormAct(train, momentum, eps, slope, name=name)

@@ -9,6 +9,8 @@ All spectrogram arguments are magnitudes in the observation layout ``[B, 512, 32
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import chex
 import flax.linen as nn
 import jax
@@ -16,7 +18,7 @@ import jax.numpy as jnp
 
 from m2h_jax import dsp
 from m2h_jax.nets.config import NetConfig
-from m2h_jax.nets.layers import Conv, ConvTranspose4x4s2, batch_norm
+from m2h_jax.nets.layers import Conv, ConvTranspose4x4s2, batch_norm, batch_norm_act
 
 
 class UNet(nn.Module):
@@ -38,18 +40,20 @@ class UNet(nn.Module):
         b, h, w, _ = x.shape
         n = len(cfg.unet_widths)
         chex.assert_equal((h % 2**n, w % 2**n), (0, 0))
-        bn = lambda name: batch_norm(train, cfg.bn_momentum, cfg.bn_eps, name=name)
+        def bn_act(name: str, slope: float) -> Callable[[jax.Array], jax.Array]:
+            return batch_norm_act(train, cfg.bn_momentum, cfg.bn_eps, slope, cfg.impl, name)
+
         feats = []
         for i, width in enumerate(cfg.unet_widths):
             x = Conv(width, 4, 2, 1, use_bias=False, gain=cfg.gain_leaky, impl=cfg.impl,
                      name=f"down{i}")(x)
-            x = nn.leaky_relu(bn(f"down{i}_bn")(x), 0.2)
+            x = bn_act(f"down{i}_bn", 0.2)(x)
             feats.append(x)
         skips = feats[:-1][::-1]
         outs = [*cfg.unet_widths[:-1][::-1], self.out_channels]
         for i, width in enumerate(outs):
             x = ConvTranspose4x4s2(width, gain=cfg.gain_relu, impl=cfg.impl, name=f"up{i}")(x)
-            x = nn.relu(bn(f"up{i}_bn")(x))
+            x = bn_act(f"up{i}_bn", 0.0)(x)
             if i < len(skips):
                 x = jnp.concatenate([x, skips[i]], axis=-1)
         x = Conv(self.out_channels, 1, gain=cfg.gain_relu, impl=cfg.impl, name="final")(x)
