@@ -197,6 +197,7 @@ def main() -> None:
     ap.add_argument("--no-torch", action="store_true")
     ap.add_argument("--no-plain", action="store_true", help="skip the (slow) plain XLA convs")
     args = ap.parse_args()
+    load_start = os.getloadavg()[0]  # other processes slow both sides, torch's threads most
 
     torch_note = None
     if not args.no_torch:
@@ -241,7 +242,8 @@ def main() -> None:
 
     results: dict[str, Any] = {}
     cpu = machine_info()["cpu"]
-    print(f"machine: {cpu}, {os.cpu_count()} cores; matmul peak {peak / 1e9:.1f} GFLOP/s")
+    print(f"machine: {cpu}, {os.cpu_count()} cores; matmul peak {peak / 1e9:.1f} GFLOP/s; "
+          f"load average {load_start:.2f} at start, {os.getloadavg()[0]:.2f} now")
     if torch_note:
         print(f"note: {torch_note}")
     hdr = f"{'preset':6s} {'batch':>5s} {'mode':8s} {'impl':6s} {'samples/s':>10s} "
@@ -286,8 +288,8 @@ def main() -> None:
         "compile_s": compile_s,
         "torch": torch_version,
         "note": torch_note,
-        "machine": {**machine_info(), "platform": platform.platform(),
-                    "backend": jax.default_backend()},
+        "machine": {**machine_info(), "load_average_1min_at_start": round(load_start, 2),
+                    "platform": platform.platform(), "backend": jax.default_backend()},
         "rounds": args.rounds, "reps": args.reps,
     }))
 
