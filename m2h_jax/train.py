@@ -47,6 +47,9 @@ PRESETS: dict[str, tuple[str, ...]] = {
         "world.max_rooms=5",
         "sounds.clips_per_class=12",
         "nets.preset=smoke",
+        # Plain XLA convolutions (tested equal to the fast matmul form): at these tiny widths
+        # they run as fast and compile ~2x faster, which is most of a smoke run's time.
+        "nets.impl=plain",
         "pretrain.steps=20",
         "pretrain.batch_size=4",
         "pretrain.chunk=5",

@@ -21,7 +21,7 @@ jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 N_ENVS, STEPS = 16, 20
-NET = preset("smoke")
+NET = preset("smoke", impl="plain")  # compiles faster at smoke widths
 PARAMS = near_params()
 
 

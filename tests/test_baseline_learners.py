@@ -11,11 +11,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_train_policy import SMOKE, world  # noqa: F401  (module fixture)
+from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.config import load_config
 from m2h_jax.env.types import MOVE_FORWARD, NUM_ACTIONS
-from m2h_jax.nets import preset
 from m2h_jax.rl import move2hear as mh
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
@@ -23,7 +22,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def _spec(learner: str, task: str = "near", **env):
-    spec = mh.spec_from_config(load_config(None, SMOKE), "near", preset("smoke"), learner)
+    spec = mh.spec_from_config(load_config(None, SMOKE), "near", NET, learner)
     return dataclasses.replace(spec, env=spec.env.replace(task=task, **env))
 
 

@@ -7,12 +7,11 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
-from test_train_policy import SMOKE, world  # noqa: F401  (module fixture)
+from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.agents.policies import Agent
 from m2h_jax.config import load_config
 from m2h_jax.eval import suite as S
-from m2h_jax.nets import preset
 from m2h_jax.rl import move2hear as mh
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
@@ -22,7 +21,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 @pytest.fixture(scope="module")
 def methods(world):  # noqa: F811
     banks, seps = world
-    spec = mh.spec_from_config(load_config(None, SMOKE), "near", preset("smoke"))
+    spec = mh.spec_from_config(load_config(None, SMOKE), "near", NET)
     st = mh.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
     net = spec.net
     return [
@@ -64,6 +63,11 @@ def test_variants_change_the_episode_rules(world, methods):  # noqa: F811
     assert base["src_classes"].shape[-1] == 2 and k3["src_classes"].shape[-1] == 3
     assert not np.allclose(noisy["si_sdr_passive"], base["si_sdr_passive"])
     np.testing.assert_array_equal(noisy["src_classes"], base["src_classes"])
+    # Heard / unheard: clips of the train / test split (one compiled function for both).
+    split = np.asarray(banks.sounds.split)
+    unheard = runner.run(S.method_variant(methods[1], sound_split=2), episodes=4, seeds=1)
+    assert np.all(split[base["src_clips"]] == 0) and np.all(split[unheard["src_clips"]] == 2)
+    np.testing.assert_array_equal(unheard["src_classes"], base["src_classes"])
 
 
 def test_scenario_pairs():
@@ -86,3 +90,22 @@ def test_cli_refuses_missing_runs(tmp_path, capsys):
     assert "no finished separator pretraining" in err and "--stage pretrain" in err
     rc = main(["--env", "near", "--episodes", "0"])
     assert rc == 2 and "--episodes" in capsys.readouterr().err
+
+
+def test_cached_run_reuses_matching_results(world, methods, tmp_path, monkeypatch):  # noqa: F811
+    banks, seps = world
+    runner = S.Runner(seps, banks, n_envs=4, seed=7)
+    first = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
+
+    def boom(*a, **k):
+        raise AssertionError("recomputed a cached result")
+
+    monkeypatch.setattr(runner, "run", boom)
+    again = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
+    for k, v in first.items():
+        np.testing.assert_array_equal(v, again[k])
+    # Other settings (episodes, variant) are not served from the cache.
+    with pytest.raises(AssertionError, match="recomputed"):
+        S.cached_run(runner, tmp_path, "heard", methods[1], 8, 1, sound_split=0)
+    with pytest.raises(AssertionError, match="recomputed"):
+        S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=2)

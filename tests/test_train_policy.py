@@ -23,8 +23,11 @@ from m2h_jax.rl import pretrain as pt
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
+NET = preset("smoke", impl="plain")
+
 SMOKE = [
     "nets.preset=smoke",
+    "nets.impl=plain",  # as the smoke preset of m2h_jax.train: compiles ~2x faster
     "ppo.num_envs=2",
     "ppo.cycle=2",
     "ppo.updates=4",
@@ -44,7 +47,7 @@ def upscale_rgb(banks):
 
 @pytest.fixture(scope="module")
 def world(banks):
-    net = preset("smoke")
+    net = NET
     st = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
     seps = pt.SeparatorState(params=st.params, batch_stats=st.batch_stats, opt_state=None,
                              step=st.step)  # fmt: skip
@@ -59,7 +62,7 @@ def test_quality_reward_telescopes(world):
     """Return of an episode = L^R_0 - (1 + 10) L^R_T (paper reward, our index convention)."""
     banks, seps = world
     cfg = load_config(None, SMOKE)
-    spec = mh.spec_from_config(cfg, "near", preset("smoke"))
+    spec = mh.spec_from_config(cfg, "near", NET)
     state = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
     l0 = state.carry.sep.loss_r
     carry, trs, done = jax.jit(
@@ -145,7 +148,7 @@ from m2h_jax.config import load_config
 from m2h_jax.nets import preset
 from m2h_jax.rl import move2hear as mh, pretrain as pt, sharding
 banks = upscale_rgb(conftest.banks.__wrapped__())
-net = preset("smoke")
+net = preset("smoke", impl="plain")
 st = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
 seps = pt.SeparatorState(params=st.params, batch_stats=st.batch_stats, opt_state=None, step=st.step)
 cfg = load_config(None, SMOKE + ["ppo.minibatches=2"])

@@ -13,6 +13,8 @@ Writes into `<run>/eval/<env>-<split>/` (default run: the Move2Hear run of this 
   media/<method>/                  WAVs (mixture at start / end pose, predicted and true target),
                                    trajectory PNGs and view GIFs of a few episodes
   results_<cond>.npz, summary.json per-episode results, budgets and wall times
+  cache/                           one npz per (condition, method): a rerun (after a crash, or
+                                   with more methods) recomputes only what is missing or stale
 """
 
 from __future__ import annotations
@@ -162,6 +164,12 @@ def evaluate(args) -> dict:
                      "episodes": args.episodes, "seeds": args.seeds, "skipped": skipped,
                      "methods": [m.name for m in methods], "wall_s": {}}  # fmt: skip
 
+    cache = out / "cache"
+
+    def run(tag: str, m, episodes: int, progress_bar=None, **variant):
+        """Per-episode results of `m` under `variant`, cached in out/cache (resumable)."""
+        return S.cached_run(runner, cache, tag, m, episodes, args.seeds, progress_bar, **variant)
+
     def bar(total: int, desc: str):
         return tqdm(total=total, desc=desc, unit="batch", disable=not progress, leave=False)
 
@@ -174,8 +182,7 @@ def evaluate(args) -> dict:
         for cond in conds:
             label, split = SOUNDS[cond]
             b = bar(n_batches(args.episodes) * len(methods), f"{args.env} {cond}")
-            results[cond] = {m.name: runner.run(S.method_variant(m, sound_split=split),
-                                                args.episodes, args.seeds, b)
+            results[cond] = {m.name: run(cond, m, args.episodes, b, sound_split=split)
                              for m in methods}  # fmt: skip
             b.close()
             S.save_results(out / f"results_{cond}.npz", results[cond])
@@ -197,7 +204,7 @@ def evaluate(args) -> dict:
             scen = S.scenario_of(next(iter(results[c].values()))["src_classes"])
             for pair in ("S vs S", "S vs M", "S vs B", "M vs S", "M vs M", "M vs B"):
                 mask = scen == pair
-                if not mask.any():
+                if not mask.any(axis=1).all():  # every seed needs episodes of the pair
                     continue
                 sub = {m: {"si_sdr": np.where(mask, r["si_sdr"], np.nan)}
                        for m, r in results[c].items()}  # fmt: skip
@@ -215,8 +222,8 @@ def evaluate(args) -> dict:
                                            "stft_distance": r["stft_distance_passive"]}}
             if args.env == "far":
                 for name, sw in (("w/o pi_N", 0), ("w/o pi_Q", T)):
-                    m = S.method_variant(main_method, sound_split=split, switch_step=sw)
-                    rows[name] = runner.run(m, extra_eps, args.seeds)
+                    rows[name] = run(f"ablation-{c}-sw{sw}", main_method, extra_eps,
+                                     sound_split=split, switch_step=sw)
             abl[label] = _rows(rows)
         report.write_tables(out, f"ablations_{args.env}", abl,
                             title="ablations (w/o vision needs its own run: not evaluated)")
@@ -229,8 +236,7 @@ def evaluate(args) -> dict:
         b = bar(n_batches(extra_eps) * len(extra) * len(args.snrs), "noise")
         for m in extra:
             for snr in args.snrs:
-                r = runner.run(S.method_variant(m, sound_split=0, noise_snr_db=float(snr)),
-                               extra_eps, args.seeds, b)  # fmt: skip
+                r = run(f"noise{snr:g}", m, extra_eps, b, sound_split=0, noise_snr_db=float(snr))
                 seed_means = np.nanmean(r["si_sdr"], axis=1)
                 noise[m.name][float(snr)] = (float(np.nanmean(r["si_sdr"])),
                                              float(np.std(seed_means, ddof=1))
@@ -246,8 +252,7 @@ def evaluate(args) -> dict:
         for m in extra:
             for c in conds:
                 label, split = SOUNDS[c]
-                r = runner.run(S.method_variant(m, sound_split=split, num_sources=3),
-                               extra_eps, args.seeds)  # fmt: skip
+                r = run(f"k3-{c}", m, extra_eps, sound_split=split, num_sources=3)
                 seed_means = np.nanmean(r["si_sdr"], axis=1)
                 k3[m.name][label] = (float(np.nanmean(r["si_sdr"])),
                                      float(np.std(seed_means, ddof=1)) if args.seeds > 1 else 0.0)
@@ -272,7 +277,7 @@ def evaluate(args) -> dict:
             label, split = SOUNDS[c]
             res = {}
             for m in nav_methods:
-                r = runner.run(S.method_variant(m, sound_split=split), extra_eps, args.seeds)
+                r = run(f"nav-{c}", m, extra_eps, sound_split=split)
                 res[m.name] = {"spl": report.spl_terms(r["success"], r["start_distance"],
                                                        r["path_length"]),
                                "success": r["success"]}  # fmt: skip
@@ -288,8 +293,8 @@ def evaluate(args) -> dict:
         val_runner = S.Runner(seps, val_banks, runner.n_envs, cfg.policy_eval.seed + 7)
         sweep = {}
         for sw in range(0, T + 1, max(1, T // 5)):
-            r = val_runner.run(S.method_variant(main_method, sound_split=0, switch_step=sw),
-                               extra_eps, args.seeds)  # fmt: skip
+            r = S.cached_run(val_runner, cache, f"switch-val-sw{sw}", main_method, extra_eps,
+                             args.seeds, sound_split=0, switch_step=sw)  # fmt: skip
             sm = np.nanmean(r["si_sdr"], axis=1)
             sweep[sw] = (float(np.nanmean(r["si_sdr"])),
                          float(np.std(sm, ddof=1)) if args.seeds > 1 else 0.0)
@@ -303,7 +308,7 @@ def evaluate(args) -> dict:
 
         scenes = jax.device_get(banks.scenes)
         for m in methods:
-            rec = runner.record(S.method_variant(m, sound_split=0), args.media_episodes)
+            rec = runner.record(S.method_variant(m.ready(), sound_split=0), args.media_episodes)
             folder = out / "media" / m.name.replace(" ", "_").replace("/", "-")
             for i in range(args.media_episodes):
                 save_episode_media(folder, EpisodeRecord(

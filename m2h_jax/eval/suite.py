@@ -30,13 +30,34 @@ MAIN = "Move2Hear"
 
 @dataclass
 class Method:
-    """One evaluated agent: its Agent, parameter sets, its own f_R and the spec it runs under."""
+    """One evaluated agent: its Agent, parameter sets, its own f_R and the spec it runs under.
+
+    `adapt` (heuristic baselines) turns the given f_R into the agent's own on first use, so an
+    evaluation whose results are cached never pays for it. `fingerprint` identifies the weights
+    (it keys the result cache: a retrained run invalidates its cached results)."""
 
     name: str
     agent: Any
     params: dict
     refiner: Any
     spec: Any
+    adapt: Any = None
+    fingerprint: str = ""
+
+    def ready(self) -> Method:
+        if self.adapt is not None:
+            self.refiner, self.adapt = self.adapt(self.refiner), None
+        return self
+
+
+def fingerprint(*trees: Any, extra: str = "") -> str:
+    """A short hash of weights (float64 sums of every leaf) and settings."""
+    import hashlib
+
+    import jax
+
+    sums = [float(np.abs(np.asarray(x, np.float64)).sum()) for x in jax.tree.leaves(trees)]
+    return hashlib.sha256((repr(sums) + extra).encode()).hexdigest()[:12]
 
 
 class MissingRun(Exception):
@@ -80,12 +101,14 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
     if task == "near":
         main = Method(MAIN, Agent("move2hear", near_spec.net, deterministic=pe.deterministic),
                       {"pi": near.policy.params}, near.refiner, near_spec)  # fmt: skip
+        main.fingerprint = fingerprint(main.params, main.refiner.params)
     else:
         far, far_spec, _ = _restore_policy(cfg, preset, "far", "move2hear", seps, train_banks)
         agent = Agent("composite", far_spec.net, switch_step=t_n,
                       deterministic=pe.deterministic)  # fmt: skip
         main = Method(MAIN, agent, {"pi_N": far.policy.params, "pi_Q": near.policy.params},
                       far.refiner, far_spec)  # fmt: skip
+        main.fingerprint = fingerprint(main.params, main.refiner.params)
     base_spec = main.spec
     methods, skipped = [main], []
     wanted = lambda kind: not only or kind in only or describe(kind) in only
@@ -98,21 +121,27 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
             skipped.append(str(e))
             continue
         agent = Agent(kind, spec.net, deterministic=pe.deterministic)
-        methods.append(Method(describe(kind), agent, {"pi": st.policy.params}, st.refiner, spec))
+        methods.append(Method(describe(kind), agent, {"pi": st.policy.params}, st.refiner, spec,
+                              fingerprint=fingerprint(st.policy.params, st.refiner.params)))
     key = jax.random.PRNGKey(pe.seed + 2)
     for kind in HEURISTICS[task]:
         if not wanted(kind):
             continue
         agent = Agent(kind, base_spec.net)
-        r = main.refiner
-        if n_adapt:
-            adapt = ev.make_refiner_adapter(base_spec, agent)
+
+        def adapt(r, agent=agent):
+            step = ev.make_refiner_adapter(base_spec, agent)
             r = ev.fresh_refiner_opt(base_spec, r)
             for i in range(n_adapt):
-                r, _ = adapt(jax.random.fold_in(key, i), {}, r, seps, train_banks)
+                r, _ = step(jax.random.fold_in(key, i), {}, r, seps, train_banks)
             if progress:
-                print(f"  adapted f_R of {describe(kind)} ({n_adapt} updates on its episodes)")
-        methods.append(Method(describe(kind), agent, {}, r, base_spec))
+                print(f"  adapted f_R of {describe(agent.kind)} ({n_adapt} updates on its "
+                      "own train episodes)")  # fmt: skip
+            return r
+
+        methods.append(Method(describe(kind), agent, {}, main.refiner, base_spec,
+                              adapt if n_adapt else None,
+                              fingerprint(main.refiner.params, extra=f"adapt{n_adapt}")))
     # Table order: the paper's (baselines first, Move2Hear last).
     order = ["Stand In-Place", "Rotate In-Place", "DoA", "Random", "Proximity Prior", "Novelty",
              "AV Navigator", MAIN]  # fmt: skip
@@ -141,6 +170,20 @@ class Runner:
     def __init__(self, seps, banks, n_envs: int, seed: int):
         self.seps, self.banks, self.n_envs, self.seed = seps, banks, n_envs, seed
         self._fns: dict = {}
+        self._banks: dict = {}
+
+    def banks_for(self, sound_split: int):
+        """The banks with clip-table row 0 reading `sound_split`'s clips: the episodes of
+        EnvParams(sound_split=s) from one compiled function (the split is static in EnvParams;
+        the clip table is data), so heard and unheard share a compilation."""
+        if sound_split not in self._banks:
+            import jax.numpy as jnp
+
+            c = self.banks.clips
+            rows = jnp.asarray([sound_split, 1, 2])
+            self._banks[sound_split] = self.banks.replace(
+                clips=c.replace(table=c.table[rows], count=c.count[rows]))
+        return self._banks[sound_split]
 
     def _fn(self, m: Method, record: bool, n: int):
         import jax
@@ -164,6 +207,9 @@ class Runner:
         (mean over the seed's episodes); classes [seeds, episodes, k]."""
         import jax
 
+        m.ready()
+        banks = self.banks_for(m.spec.env.sound_split)
+        m = method_variant(m, sound_split=0)
         fn = self._fn(m, False, self.n_envs)
         n_batches = -(-episodes // self.n_envs)
         per_seed = []
@@ -172,7 +218,7 @@ class Runner:
             outs = []
             for b in range(n_batches):
                 o = jax.device_get(fn(jax.random.fold_in(ks, b), m.params, m.refiner, self.seps,
-                                      self.banks))  # fmt: skip
+                                      banks))  # fmt: skip
                 outs.append(o)
                 if progress is not None:
                     progress.update(1)
@@ -187,17 +233,49 @@ class Runner:
             res[k] = np.stack([p[k] for p in per_seed]).astype(np.float64)
         for k in ("L_R", "si_sdr_step"):
             res[k + "_curve"] = np.stack([p[k].mean(axis=1) for p in per_seed])
-        res["src_classes"] = np.stack([p["src_classes"] for p in per_seed])
+        for k in ("src_classes", "src_clips"):
+            res[k] = np.stack([p[k] for p in per_seed])
         return res
 
     def record(self, m: Method, n: int) -> dict[str, np.ndarray]:
         """`n` recorded episodes (media): the first draws of seed 0 with batch size n."""
         import jax
 
+        m.ready()
+        banks = self.banks_for(m.spec.env.sound_split)
+        m = method_variant(m, sound_split=0)
         fn = self._fn(m, True, n)
         k = jax.random.fold_in(jax.random.PRNGKey(self.seed), 10_000)
         return {k2: np.asarray(v) for k2, v in
-                jax.device_get(fn(k, m.params, m.refiner, self.seps, self.banks)).items()}
+                jax.device_get(fn(k, m.params, m.refiner, self.seps, banks)).items()}
+
+
+def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int, seeds: int,
+               progress=None, **variant) -> dict[str, np.ndarray]:  # fmt: skip
+    """`runner.run(method_variant(m, **variant))`, cached under `folder` as one npz per (tag,
+    method): a rerun (after a crash, or with more methods) reuses what matches its settings."""
+    import json
+    import os
+    import tempfile
+
+    meta = json.dumps(dict(tag=tag, method=m.name, fingerprint=m.fingerprint, episodes=episodes,
+                           seeds=seeds, n_envs=runner.n_envs, seed=runner.seed,
+                           variant=sorted(variant.items()), spec=repr(m.spec.env),
+                           agent=repr(m.agent)), sort_keys=True)  # fmt: skip
+    path = folder / f"{tag}__{m.name.replace(' ', '_').replace('/', '-')}.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            if str(z["meta"]) == meta:
+                if progress is not None:
+                    progress.update(-(-episodes // runner.n_envs) * seeds)
+                return {k: z[k] for k in z.files if k != "meta"}
+    res = runner.run(method_variant(m.ready(), **variant), episodes, seeds, progress)
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp.npz")
+    os.close(fd)
+    np.savez(tmp, meta=np.array(meta), **res)
+    os.replace(tmp, path)
+    return res
 
 
 def _spec_kind(agent_kind: str, spec_kind: str) -> str:

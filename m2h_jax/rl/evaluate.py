@@ -110,6 +110,7 @@ def run_episodes(
         scene=es.scene,
         src_nodes=es.src_nodes,
         src_classes=es.src_classes,
+        src_clips=es.src_clips,
         min_source_distance=jnp.min(pair, axis=(1, 2)),
         start_distance=start_state.start_distance,
         distance_to_target=sc.geodesic[es.scene, es.node, es.src_nodes[:, 0]],
