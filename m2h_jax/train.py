@@ -129,11 +129,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--learner",
-        choices=["move2hear", "novelty", "avnav"],
+        choices=["move2hear", "novelty", "avnav", "novision"],
         default="move2hear",
         help="which policy to train with --env: move2hear (pi_Q / pi_N and f_R), or a learned "
         "baseline with its own f_R: novelty (count reward 1/sqrt(n(s)), vision only) or avnav "
-        "(AV Navigator: mixture + class, Stop action, navigation reward; far-target)",
+        "(AV Navigator: mixture + class, Stop action, navigation reward; far-target), or "
+        "novision (Move2Hear with blank views: Table 3's w/o vision ablation)",
     )
     p.add_argument(
         "--devices", type=int, default=None, help="shard the env batch over this many devices"

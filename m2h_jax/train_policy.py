@@ -109,7 +109,7 @@ def train_policy(
     run_key = jax.random.fold_in(base, 1)
 
     val_spec = dataclasses.replace(spec, env=spec.env.replace(sound_split=1))
-    agent = Agent("move2hear" if learner == "move2hear" else learner, net,
+    agent = Agent("move2hear" if learner in ("move2hear", "novision") else learner, net,
                   deterministic=cfg.policy_eval.deterministic)  # fmt: skip
     n_eval = min(spec.num_envs, cfg.policy_eval.episodes)
     evaluate = ev.make_evaluator(val_spec, agent, n_eval)

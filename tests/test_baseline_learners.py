@@ -90,7 +90,7 @@ def test_avnav_stop_success_progress_and_hold(world):  # noqa: F811
     assert float(mh.final_metrics(carries[-1])["success"]) == pytest.approx(1.0 - away.mean())
 
 
-@pytest.mark.parametrize("learner", ["novelty", "avnav"])
+@pytest.mark.parametrize("learner", ["novelty", "avnav", "novision"])
 def test_baseline_chunk_trains(world, learner):  # noqa: F811
     banks, seps = world
     spec = _spec(learner)
@@ -106,6 +106,8 @@ def test_baseline_chunk_trains(world, learner):  # noqa: F811
     assert max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(
         jax.tree.leaves(new.refiner.params), jax.tree.leaves(state.refiner.params), strict=True
     )) > 0  # fmt: skip
+    if learner == "novision":  # w/o vision: the policy only ever sees blank views
+        assert not spec.vision and not np.asarray(new.carry.rgb).any()
     if learner == "avnav":
         logits_dim = jax.tree.leaves(new.policy.params["actor_critic"]["actor"])[-1].shape[-1]
         assert logits_dim == NUM_ACTIONS + 1

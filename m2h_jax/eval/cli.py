@@ -215,18 +215,27 @@ def evaluate(args) -> dict:
     if "ablations" in args.suites and results:
         t0 = time.perf_counter()
         abl: dict = {}
+        try:
+            novision = S.novision_method(cfg, args.preset, args.env, seps, train_banks,
+                                         main_method)  # fmt: skip
+        except S.MissingRun as e:
+            novision = None
+            print(f"ablation w/o vision skipped: {e}")
+            summary["skipped"].append(f"w/o vision: {e}")
         for c in conds:
             label, split = SOUNDS[c]
             r = results[c][S.MAIN]
             rows = {S.MAIN: r, "w/o f_R": {"si_sdr": r["si_sdr_passive"],
                                            "stft_distance": r["stft_distance_passive"]}}
+            if novision is not None:
+                rows["w/o vision"] = run(f"ablation-{c}", novision, extra_eps, sound_split=split)
             if args.env == "far":
                 for name, sw in (("w/o pi_N", 0), ("w/o pi_Q", T)):
                     rows[name] = run(f"ablation-{c}-sw{sw}", main_method, extra_eps,
                                      sound_split=split, switch_step=sw)
             abl[label] = _rows(rows)
-        report.write_tables(out, f"ablations_{args.env}", abl,
-                            title="ablations (w/o vision needs its own run: not evaluated)")
+        note = "" if novision is not None else " (w/o vision: not trained, see summary.json)"
+        report.write_tables(out, f"ablations_{args.env}", abl, title=f"ablations{note}")
         timed("ablations", t0)
 
     extra = [m for m in methods if m.name in args.extra_methods]

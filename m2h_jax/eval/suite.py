@@ -149,6 +149,21 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
     return methods, skipped
 
 
+def novision_method(cfg, preset: str, task: str, seps, train_banks, main: Method) -> Method:
+    """Table 3's "w/o vision": Move2Hear trained and run with blank views (`--learner
+    novision`; far: its pi_N with its own near pi_Q). MissingRun if not trained."""
+    import dataclasses as dc
+
+    near, near_spec, _ = _restore_policy(cfg, preset, "near", "novision", seps, train_banks)
+    if task == "near":
+        params, st, spec = {"pi": near.policy.params}, near, near_spec
+    else:
+        st, spec, _ = _restore_policy(cfg, preset, "far", "novision", seps, train_banks)
+        params = {"pi_N": st.policy.params, "pi_Q": near.policy.params}
+    return dc.replace(main, name="w/o vision", params=params, refiner=st.refiner, spec=spec,
+                      fingerprint=fingerprint(params, st.refiner.params))
+
+
 def method_variant(m: Method, **kw) -> Method:
     """The same method under other episode rules (`env` fields: sound_split, noise_snr_db,
     num_sources, ...) or another switch step (`switch_step`) / deterministic flag."""

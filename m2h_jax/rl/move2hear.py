@@ -193,6 +193,7 @@ class LearnerSpec:
     terminal_coef: float = 10.0
     total_updates: int = 600
     chunk_cycles: int = 1
+    vision: bool = True  # False: the policy sees blank views (Table 3, "w/o vision")
 
     def __post_init__(self) -> None:
         assert self.env.max_steps % self.rollout == 0, "episodes must end at rollout ends"
@@ -213,18 +214,20 @@ class LearnerSpec:
         return self.refiner_batch or self.refiner_examples
 
 
-LEARNERS = ("move2hear", "novelty", "avnav")
+LEARNERS = ("move2hear", "novelty", "avnav", "novision")
 
 
 def spec_from_config(
     cfg, task: Literal["near", "far"], net: NetConfig, learner: str = "move2hear"
 ) -> LearnerSpec:
     """pi_Q trains on near-target episodes, pi_N on far-target ones (paper §3.2); the learned
-    baselines `learner="novelty"` / `"avnav"` on the task's episodes."""
+    baselines `learner="novelty"` / `"avnav"` on the task's episodes; `"novision"` is Move2Hear
+    with blank views (the paper's Table 3 ablation "w/o vision")."""
     if learner not in LEARNERS:
         raise ValueError(f"learner: expected one of {LEARNERS}, got {learner!r}")
     p = cfg.ppo
-    kind = {"move2hear": "quality" if task == "near" else "nav"}.get(learner, learner)
+    m2h = "quality" if task == "near" else "nav"
+    kind = {"move2hear": m2h, "novision": m2h}.get(learner, learner)
     # The episode rules come from the world config that the scenes were accepted under.
     rules = dict(
         num_sources=p.num_sources,
@@ -243,7 +246,7 @@ def spec_from_config(
         adam_eps=p.adam_eps, max_grad_norm=p.max_grad_norm, linear_decay=p.linear_decay,
         cycle=p.cycle, refiner_epochs=p.refiner_epochs, refiner_minibatches=p.refiner_minibatches,
         refiner_batch=p.refiner_batch, reward=p.reward, terminal_coef=p.terminal_coef,
-        total_updates=p.updates, chunk_cycles=p.chunk_cycles,
+        total_updates=p.updates, chunk_cycles=p.chunk_cycles, vision=learner != "novision",
     )  # fmt: skip
 
 
@@ -394,7 +397,7 @@ def reset_carry(
         extra = dict(visits=counts.at[jnp.arange(n), env_state.node].set(1))
     return EnvCarry(
         env_state=env_state,
-        rgb=obs.rgb,
+        rgb=obs.rgb if spec.vision else jnp.zeros_like(obs.rgb),
         sep=sep,
         h=jnp.zeros((n, spec.net.gru_hidden), jnp.float32),
         episode_start=jnp.ones((n,), bool),
@@ -449,7 +452,7 @@ def env_step(
         reward = nav_reward
     new = carry.replace(
         env_state=env_state,
-        rgb=obs.rgb,
+        rgb=obs.rgb if spec.vision else jnp.zeros_like(obs.rgb),
         sep=sep,
         episode_start=jnp.zeros((n,), bool),
         ep_return=carry.ep_return + reward,
