@@ -90,6 +90,15 @@ def test_cli_refuses_missing_runs(tmp_path, capsys):
     assert "no finished separator pretraining" in err and "--stage pretrain" in err
     rc = main(["--env", "near", "--episodes", "0"])
     assert rc == 2 and "--episodes" in capsys.readouterr().err
+    # A run folder of the wrong task, or no finished run at all, is refused by name.
+    far = tmp_path / "far-run"
+    far.mkdir()
+    (far / "final_eval.json").write_text('{"task": "far", "learner": "move2hear"}')
+    assert main(["--env", "near", "--run-dir", str(far)]) == 2
+    err = capsys.readouterr().err
+    assert str(far) in err and "far-target run" in err and "use --env far" in err
+    assert main(["--env", "near", "--run-dir", str(tmp_path)]) == 2
+    assert "not a finished policy run" in capsys.readouterr().err
 
 
 def test_cached_run_reuses_matching_results(world, methods, tmp_path, monkeypatch):  # noqa: F811

@@ -74,8 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episodes per seed for noise / k3 / nav / switch (default --episodes)")
     p.add_argument("--media-episodes", type=int, default=3,
                    help="episodes per method written as WAVs / PNGs / GIFs")
+    p.add_argument("--run-dir", type=Path, default=None,
+                   help="the Move2Hear run of --env to evaluate (default: the folder the config "
+                   "and preset name, runs/<env>-<preset>-<hash>); it must hold a finished run "
+                   "of that task")
     p.add_argument("--out", type=Path, default=None,
-                   help="output folder (default <Move2Hear run>/eval/<env>-<split>)")
+                   help="output folder (default <run dir>/eval/<env>-<split>)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -138,20 +142,26 @@ def evaluate(args) -> dict:
         config = default if default.is_file() else None
     cfg = load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
     t_start = time.perf_counter()
+    if args.run_dir is not None:  # refuse a wrong run before loading anything
+        try:
+            S.check_run_dir(args.run_dir, args.env)
+        except S.MissingRun as e:
+            raise ConfigError(f"--run-dir {e}") from None
     seps = load_separators(cfg, args.preset)
     progress = not args.no_progress
     train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
     try:
         methods, skipped = S.build_methods(
             cfg, args.preset, args.env, seps, train_banks, tuple(args.methods), progress,
-            args.refiner_updates, args.switch_step,
+            args.refiner_updates, args.switch_step, args.run_dir,
         )  # fmt: skip
     except S.MissingRun as e:
         raise ConfigError(str(e)) from None
     for msg in skipped:
         print(f"skipped: {msg}")
     banks = jax.device_put(load_env_banks(cfg, args.split, progress))
-    default_out = policy_run_dir(cfg, args.preset, args.env) / "eval" / f"{args.env}-{args.split}"
+    run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env)
+    default_out = run_dir / "eval" / f"{args.env}-{args.split}"
     out = args.out or default_out
     out.mkdir(parents=True, exist_ok=True)
     runner = S.Runner(seps, banks, min(args.batch, args.episodes), cfg.policy_eval.seed)

@@ -64,12 +64,33 @@ class MissingRun(Exception):
     """A run the evaluation needs has no finished checkpoint (the message says how to train)."""
 
 
-def _restore_policy(cfg, preset: str, task: str, learner: str, seps, train_banks):
-    """The final TrainState of a finished run, its spec and run dir (MissingRun if absent)."""
+def check_run_dir(run_dir: Path, task: str, learner: str = "move2hear") -> None:
+    """A run folder given by hand must hold a finished run of this task and learner."""
+    import json
+
+    f = Path(run_dir) / "final_eval.json"
+    if not f.is_file():
+        raise MissingRun(f"{run_dir}: not a finished policy run (no final_eval.json)")
+    info = json.loads(f.read_text())
+    got_task, got_learner = info.get("task"), info.get("learner", "move2hear")
+    if (got_task, got_learner) != (task, learner):
+        raise MissingRun(
+            f"{run_dir}: a {got_learner} {got_task}-target run, but --env {task} needs a "
+            f"{learner} {task}-target run" + (f" (use --env {got_task})" if
+                                               got_learner == learner else "")
+        )  # fmt: skip
+
+
+def _restore_policy(cfg, preset: str, task: str, learner: str, seps, train_banks,
+                    run_dir: Path | None = None):  # fmt: skip
+    """The final TrainState of a finished run, its spec and run dir (MissingRun if absent).
+    `run_dir` overrides the folder the config names (checked for task and learner)."""
     from m2h_jax.train import policy_run_dir
     from m2h_jax.train_policy import load_finished
 
-    run_dir = policy_run_dir(cfg, preset, task, learner)
+    if run_dir is not None:
+        check_run_dir(run_dir, task, learner)
+    run_dir = Path(run_dir) if run_dir is not None else policy_run_dir(cfg, preset, task, learner)
     done = load_finished(cfg, task, run_dir, seps, train_banks, learner)
     if done is None:
         flag = "" if learner == "move2hear" else f" --learner {learner}"
@@ -83,12 +104,14 @@ def _restore_policy(cfg, preset: str, task: str, learner: str, seps, train_banks
 
 def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[str, ...] = (),
                   progress: bool = True, refiner_updates: int | None = None,
-                  switch_step: int | None = None) -> tuple[list[Method], list[str]]:  # fmt: skip
+                  switch_step: int | None = None,
+                  run_dir: Path | None = None) -> tuple[list[Method], list[str]]:  # fmt: skip
     """The methods of `task`'s table in the paper's order; returns (methods, skipped messages).
 
     Move2Hear is required (MissingRun); a missing learned baseline is skipped with a message.
     `refiner_updates` / `switch_step` override `policy_eval` (evaluation-only settings, so the
-    runs are still found under the config they were trained with)."""
+    runs are still found under the config they were trained with). `run_dir`: the Move2Hear
+    run of `task` to evaluate (default: the one the config names)."""
     import jax
 
     from m2h_jax.agents.policies import Agent, describe
@@ -97,13 +120,16 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
     pe = cfg.policy_eval
     n_adapt = pe.baseline_refiner_updates if refiner_updates is None else refiner_updates
     t_n = pe.switch_step if switch_step is None else switch_step
-    near, near_spec, _ = _restore_policy(cfg, preset, "near", "move2hear", seps, train_banks)
+    near_dir = run_dir if task == "near" else None
+    near, near_spec, _ = _restore_policy(cfg, preset, "near", "move2hear", seps, train_banks,
+                                         near_dir)  # fmt: skip
     if task == "near":
         main = Method(MAIN, Agent("move2hear", near_spec.net, deterministic=pe.deterministic),
                       {"pi": near.policy.params}, near.refiner, near_spec)  # fmt: skip
         main.fingerprint = fingerprint(main.params, main.refiner.params)
     else:
-        far, far_spec, _ = _restore_policy(cfg, preset, "far", "move2hear", seps, train_banks)
+        far, far_spec, _ = _restore_policy(cfg, preset, "far", "move2hear", seps, train_banks,
+                                           run_dir)  # fmt: skip
         agent = Agent("composite", far_spec.net, switch_step=t_n,
                       deterministic=pe.deterministic)  # fmt: skip
         main = Method(MAIN, agent, {"pi_N": far.policy.params, "pi_Q": near.policy.params},
