@@ -71,7 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--snrs", nargs="+", type=float, default=[30.0, 20.0, 10.0, 5.0],
                    help="microphone-noise SNRs (dB) of the noise figure")
     p.add_argument("--extra-episodes", type=int, default=None,
-                   help="episodes per seed for noise / k3 / nav / switch (default --episodes)")
+                   help="episodes per seed for noise / k3 / nav / switch and the far-target "
+                   "w/o pi_N / w/o pi_Q rows (default --episodes)")
     p.add_argument("--media-episodes", type=int, default=3,
                    help="episodes per method written as WAVs / PNGs / GIFs")
     p.add_argument("--run-dir", type=Path, default=None,
@@ -238,7 +239,8 @@ def evaluate(args) -> dict:
             rows = {S.MAIN: r, "w/o f_R": {"si_sdr": r["si_sdr_passive"],
                                            "stft_distance": r["stft_distance_passive"]}}
             if novision is not None:
-                rows["w/o vision"] = run(f"ablation-{c}", novision, extra_eps, sound_split=split)
+                rows["w/o vision"] = run(f"ablation-{c}", novision, args.episodes,
+                                         sound_split=split)
             if args.env == "far":
                 for name, sw in (("w/o pi_N", 0), ("w/o pi_Q", T)):
                     rows[name] = run(f"ablation-{c}-sw{sw}", main_method, extra_eps,
