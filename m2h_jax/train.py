@@ -293,29 +293,47 @@ def policy_run_dir(cfg: Config, preset: str, env: str, learner: str = "move2hear
     return Path("runs") / f"{name}-{preset}-{h[:8]}"
 
 
-def ensure_separators(cfg: Config, preset: str, progress: bool):
-    """The frozen f_B, f_M: restored from the default pretraining run, pretrained if needed."""
+def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None):
+    """The frozen f_B, f_M of a finished pretraining run (ConfigError naming the command that
+    makes one if there is none)."""
     import jax
 
     from m2h_jax.nets import preset as net_preset
     from m2h_jax.rl import pretrain as pt
     from m2h_jax.runlog import Checkpoints
 
-    sep_dir = default_run_dir(cfg, preset)
+    sep_dir = sep_dir or default_run_dir(cfg, preset)
     ckpts = Checkpoints(sep_dir / "ckpt")
-    latest = ckpts.latest_step()
-    if latest is None or latest < cfg.pretrain.steps:
-        print(f"pretraining separators f_B, f_M -> {sep_dir}")
+    try:
+        latest = ckpts.latest_step()
+        if latest is None or latest < cfg.pretrain.steps:
+            raise ConfigError(
+                f"{sep_dir}: no finished separator pretraining (pretrain.steps="
+                f"{cfg.pretrain.steps}); run python -m m2h_jax.train --stage pretrain "
+                f"--preset {preset} (or train a policy, which pretrains first)"
+            )
+        net = net_preset(cfg.nets.preset, impl=cfg.nets.impl)
+        like = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
+        state = ckpts.restore(like)
+    finally:
         ckpts.close()
-        run_pretrain(cfg, sep_dir, resume=latest is not None, progress=progress)
-        ckpts = Checkpoints(sep_dir / "ckpt")
-    net = net_preset(cfg.nets.preset, impl=cfg.nets.impl)
-    like = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
-    state = ckpts.restore(like)
-    ckpts.close()
     print(f"separators f_B, f_M: step {int(state.step)} from {sep_dir}")
     return pt.SeparatorState(params=state.params, batch_stats=state.batch_stats,
                              opt_state=None, step=state.step)  # fmt: skip
+
+
+def ensure_separators(cfg: Config, preset: str, progress: bool):
+    """The frozen f_B, f_M: restored from the default pretraining run, pretrained if needed."""
+    from m2h_jax.runlog import Checkpoints
+
+    sep_dir = default_run_dir(cfg, preset)
+    ckpts = Checkpoints(sep_dir / "ckpt")
+    latest = ckpts.latest_step()
+    ckpts.close()
+    if latest is None or latest < cfg.pretrain.steps:
+        print(f"pretraining separators f_B, f_M -> {sep_dir}")
+        run_pretrain(cfg, sep_dir, resume=latest is not None, progress=progress)
+    return load_separators(cfg, preset, sep_dir)
 
 
 def main(argv: list[str] | None = None) -> int:

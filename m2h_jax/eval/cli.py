@@ -92,33 +92,6 @@ def _check(args) -> None:
                               f"{getattr(args, name)}")  # fmt: skip
 
 
-def load_separators(cfg, preset: str):
-    """The frozen f_B, f_M of the runs (never pretrains: evaluation needs a trained run)."""
-    import jax
-
-    from m2h_jax.nets import preset as net_preset
-    from m2h_jax.rl import pretrain as pt
-    from m2h_jax.runlog import Checkpoints
-    from m2h_jax.train import default_run_dir
-
-    sep_dir = default_run_dir(cfg, preset)
-    ck = Checkpoints(sep_dir / "ckpt")
-    try:
-        if ck.latest_step() is None or ck.latest_step() < cfg.pretrain.steps:
-            raise ConfigError(
-                f"{sep_dir}: no finished separator pretraining (pretrain.steps="
-                f"{cfg.pretrain.steps}); run python -m m2h_jax.train --stage pretrain "
-                f"--preset {preset} (or train a policy, which pretrains first)"
-            )
-        net = net_preset(cfg.nets.preset, impl=cfg.nets.impl)
-        st = ck.restore(pt.init_separators(jax.random.PRNGKey(0), net,
-                                           pt.make_optimizer(1e-3, 1e-5)))  # fmt: skip
-    finally:
-        ck.close()
-    return pt.SeparatorState(params=st.params, batch_stats=st.batch_stats, opt_state=None,
-                             step=st.step)  # fmt: skip
-
-
 def _rows(results: dict, metrics=("si_sdr", "stft_distance")):
     from m2h_jax.eval.report import results_table
     from m2h_jax.eval.suite import MAIN
@@ -135,7 +108,7 @@ def evaluate(args) -> dict:
     from m2h_jax.bake import load_env_banks
     from m2h_jax.eval import plots, report
     from m2h_jax.eval import suite as S
-    from m2h_jax.train import PRESETS, policy_run_dir
+    from m2h_jax.train import PRESETS, load_separators, policy_run_dir
 
     config = args.config
     if config is None:
@@ -148,7 +121,7 @@ def evaluate(args) -> dict:
             S.check_run_dir(args.run_dir, args.env)
         except S.MissingRun as e:
             raise ConfigError(f"--run-dir {e}") from None
-    seps = load_separators(cfg, args.preset)
+    seps = load_separators(cfg, args.preset)  # never pretrains: evaluation needs a run
     progress = not args.no_progress
     train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
     try:

@@ -296,8 +296,6 @@ def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int,
     """`runner.run(method_variant(m, **variant))`, cached under `folder` as one npz per (tag,
     method): a rerun (after a crash, or with more methods) reuses what matches its settings."""
     import json
-    import os
-    import tempfile
 
     meta = json.dumps(dict(tag=tag, method=m.name, fingerprint=m.fingerprint, episodes=episodes,
                            seeds=seeds, n_envs=runner.n_envs, seed=runner.seed,
@@ -311,11 +309,7 @@ def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int,
                     progress.update(-(-episodes // runner.n_envs) * seeds)
                 return {k: z[k] for k in z.files if k != "meta"}
     res = runner.run(method_variant(m.ready(), **variant), episodes, seeds, progress)
-    folder.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp.npz")
-    os.close(fd)
-    np.savez(tmp, meta=np.array(meta), **res)
-    os.replace(tmp, path)
+    _savez_atomic(path, meta=np.array(meta), **res)
     return res
 
 
@@ -335,15 +329,19 @@ def scenario_of(classes: np.ndarray) -> np.ndarray:
     return np.char.add(np.char.add(tgt, " vs "), dis)
 
 
-def save_results(path: Path, results: dict[str, dict[str, np.ndarray]]) -> Path:
-    """Per-episode results of every method (npz, atomic) for later analysis."""
+def _savez_atomic(path: Path, **arrays: np.ndarray) -> Path:
+    """np.savez through a temporary file in the same folder and os.replace (no torn file)."""
     import os
     import tempfile
 
-    flat = {f"{m}/{k}": v for m, r in results.items() for k, v in r.items()}
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
     os.close(fd)
-    np.savez(tmp, **flat)
+    np.savez(tmp, **arrays)
     os.replace(tmp, path)
     return path
+
+
+def save_results(path: Path, results: dict[str, dict[str, np.ndarray]]) -> Path:
+    """Per-episode results of every method (npz, atomic) for later analysis."""
+    return _savez_atomic(path, **{f"{m}/{k}": v for m, r in results.items() for k, v in r.items()})
