@@ -47,13 +47,13 @@ def world(render: int):
 
 def bench(preset_name: str, n_chunks: int, peak: float) -> dict:
     from m2h_jax.config import load_config
-    from m2h_jax.nets import preset
+    from m2h_jax.nets import from_config
     from m2h_jax.rl import move2hear as mh
     from m2h_jax.rl import pretrain as pt
     from m2h_jax.train import PRESETS
 
     cfg = load_config(None, (), base_overrides=PRESETS[preset_name])
-    net = preset(cfg.nets.preset)
+    net = from_config(cfg.nets)
     spec = mh.spec_from_config(cfg, "near", net)
     spec = spec.__class__(**{**spec.__dict__, "chunk_cycles": 1})
     banks = world(cfg.render.width)

@@ -154,10 +154,17 @@ class RenderConfig:
 
 @dataclass(frozen=True)
 class NetsConfig:
-    """Which network widths (m2h_jax.nets presets) and conv formulation to use."""
+    """Which network widths (m2h_jax.nets presets) and conv formulation to use, and whether f_R
+    starts as the identity on M~ (``refiner_residual``; **orig** False, the cpu and smoke
+    training presets set it)."""
 
     preset: Literal["paper", "cpu", "smoke"] = "cpu"
     impl: Literal["fast", "plain"] = "fast"
+    refiner_residual: bool = False
+
+    def separator_key(self) -> dict:
+        """The fields f_B / f_M depend on (f_R is not pretrained): what a separator run hashes."""
+        return {"preset": self.preset, "impl": self.impl}
 
 
 @dataclass(frozen=True)
@@ -509,7 +516,7 @@ def add_config_args(
 
 def to_dict(cfg: Any) -> dict:
     """Plain-data view of a config (tuples become lists), as written to YAML/JSON."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+    return json.loads(json.dumps(cfg if isinstance(cfg, dict) else dataclasses.asdict(cfg)))
 
 
 def config_hash(*sections: Any, extra: str = "") -> str:

@@ -7,13 +7,18 @@ structure of a freshly initialised state, so a resumed run continues with identi
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import jax
 import numpy as np
+
+from m2h_jax.errors import ConfigError
 
 
 def atomic_write_text(path: Path, text: str) -> Path:
@@ -33,6 +38,29 @@ def _plain(x: Any) -> Any:
     if isinstance(x, np.generic | np.ndarray) or hasattr(x, "__array__"):
         return np.asarray(x).tolist()
     raise TypeError(f"not JSON serialisable: {type(x)}")
+
+
+@contextlib.contextmanager
+def run_lock(run_dir: Path, wait: bool = False) -> Iterator[None]:
+    """Hold ``run_dir/.lock`` (an OS file lock, freed when the process dies) so that two
+    processes never train one run. Busy: ``ConfigError`` naming the run, or with ``wait``
+    block until the other process is done."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / ".lock", "w") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if not wait:
+                raise ConfigError(
+                    f"{run_dir} is being trained by another process (it holds {run_dir}/.lock)"
+                ) from None
+            print(f"waiting for the other process training {run_dir} to finish", flush=True)
+            fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 class Checkpoints:

@@ -50,6 +50,7 @@ PRESETS: dict[str, tuple[str, ...]] = {
         # Plain XLA convolutions (tested equal to the fast matmul form): at these tiny widths
         # they run as fast and compile ~2x faster, which is most of a smoke run's time.
         "nets.impl=plain",
+        "nets.refiner_residual=true",
         "pretrain.steps=20",
         "pretrain.batch_size=4",
         "pretrain.chunk=5",
@@ -75,6 +76,9 @@ PRESETS: dict[str, tuple[str, ...]] = {
     # The default: the 16/4/8-scene world, half-width separators, a CPU-sized budget.
     "cpu": (
         "nets.preset=cpu",
+        # f_R starts as the identity on M~ (see AcousticMemoryRefiner): at this budget a
+        # random-init f_R never catches up with f_M's own estimate.
+        "nets.refiner_residual=true",
         "pretrain.steps=1500",
         "pretrain.batch_size=32",
         "ppo.num_envs=16",
@@ -166,7 +170,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def default_run_dir(cfg: Config, preset: str) -> Path:
-    h = config_hash(cfg.world, cfg.render, cfg.acoustics, cfg.sounds, cfg.nets, cfg.pretrain)
+    """The separator pretraining run: hashes only what f_B / f_M depend on."""
+    h = config_hash(cfg.world, cfg.render, cfg.acoustics, cfg.sounds, cfg.nets.separator_key(),
+                    cfg.pretrain)  # fmt: skip
     return Path("runs") / f"separators-{preset}-{h[:8]}"
 
 
@@ -178,12 +184,12 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
 
     from m2h_jax.bake import load_env_banks
     from m2h_jax.env.types import EnvParams
-    from m2h_jax.nets import preset
+    from m2h_jax.nets import from_config
     from m2h_jax.rl import pretrain as pt
     from m2h_jax.runlog import Checkpoints, atomic_write_json, tensorboard
 
     pc = cfg.pretrain
-    net_cfg = preset(cfg.nets.preset, impl=cfg.nets.impl)
+    net_cfg = from_config(cfg.nets)
     ckpts = Checkpoints(run_dir / "ckpt")
     if ckpts.latest_step() is not None and not resume:
         raise ConfigError(
@@ -298,7 +304,7 @@ def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None):
     makes one if there is none)."""
     import jax
 
-    from m2h_jax.nets import preset as net_preset
+    from m2h_jax.nets import from_config
     from m2h_jax.rl import pretrain as pt
     from m2h_jax.runlog import Checkpoints
 
@@ -312,7 +318,7 @@ def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None):
                 f"{cfg.pretrain.steps}); run python -m m2h_jax.train --stage pretrain "
                 f"--preset {preset} (or train a policy, which pretrains first)"
             )
-        net = net_preset(cfg.nets.preset, impl=cfg.nets.impl)
+        net = from_config(cfg.nets)
         like = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
         state = ckpts.restore(like)
     finally:
@@ -324,15 +330,16 @@ def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None):
 
 def ensure_separators(cfg: Config, preset: str, progress: bool):
     """The frozen f_B, f_M: restored from the default pretraining run, pretrained if needed."""
-    from m2h_jax.runlog import Checkpoints
+    from m2h_jax.runlog import Checkpoints, run_lock
 
     sep_dir = default_run_dir(cfg, preset)
-    ckpts = Checkpoints(sep_dir / "ckpt")
-    latest = ckpts.latest_step()
-    ckpts.close()
-    if latest is None or latest < cfg.pretrain.steps:
-        print(f"pretraining separators f_B, f_M -> {sep_dir}")
-        run_pretrain(cfg, sep_dir, resume=latest is not None, progress=progress)
+    with run_lock(sep_dir, wait=True):  # policy runs started together pretrain once
+        ckpts = Checkpoints(sep_dir / "ckpt")
+        latest = ckpts.latest_step()
+        ckpts.close()
+        if latest is None or latest < cfg.pretrain.steps:
+            print(f"pretraining separators f_B, f_M -> {sep_dir}")
+            run_pretrain(cfg, sep_dir, resume=latest is not None, progress=progress)
     return load_separators(cfg, preset, sep_dir)
 
 

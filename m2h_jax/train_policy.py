@@ -74,14 +74,14 @@ def train_policy(
     from tqdm import tqdm
 
     from m2h_jax.agents.policies import Agent
-    from m2h_jax.nets import preset
+    from m2h_jax.nets import from_config
     from m2h_jax.rl import evaluate as ev
     from m2h_jax.rl import move2hear as mh
     from m2h_jax.rl import sharding
     from m2h_jax.runlog import Checkpoints, atomic_write_json, tensorboard
 
     pc = cfg.ppo
-    net = preset(cfg.nets.preset, impl=cfg.nets.impl)
+    net = from_config(cfg.nets)
     spec = mh.spec_from_config(cfg, task, net, learner)
     mesh = sharding.make_mesh(devices)
     if spec.num_envs % mesh.size:
@@ -181,7 +181,7 @@ def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks,
     """(final state, spec) of a finished policy run, or None."""
     import jax
 
-    from m2h_jax.nets import preset
+    from m2h_jax.nets import from_config
     from m2h_jax.rl import move2hear as mh
     from m2h_jax.runlog import Checkpoints
 
@@ -189,7 +189,7 @@ def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks,
     try:
         if ck.latest_step() != cfg.ppo.updates:
             return None
-        spec = mh.spec_from_config(cfg, task, preset(cfg.nets.preset, impl=cfg.nets.impl),
+        spec = mh.spec_from_config(cfg, task, from_config(cfg.nets),
                                    learner)  # fmt: skip
         like = mh.init_train_state(jax.random.PRNGKey(0), spec, seps, train_banks)
         return ck.restore(like), spec
@@ -256,7 +256,7 @@ def run_policy(
     import jax
 
     from m2h_jax.bake import load_env_banks
-    from m2h_jax.runlog import atomic_write_json
+    from m2h_jax.runlog import atomic_write_json, run_lock
     from m2h_jax.train import ensure_separators, policy_run_dir
 
     seps = ensure_separators(cfg, preset_name, progress)
@@ -265,22 +265,26 @@ def run_policy(
     run_dir = Path(run_dir)
     states: dict = {}
     t0 = time.perf_counter()
-    if task == "far" and learner == "move2hear":
+    with run_lock(run_dir):
+        state, spec, history = train_policy(
+            cfg, task, run_dir, resume, seps, train_banks, val_banks, progress, devices,
+            max_chunks, learner,
+        )  # fmt: skip
+    if task == "far" and learner == "move2hear" and int(state.update) == cfg.ppo.updates:
+        # pi_N trains on its own reward; pi_Q is needed only for the composite's final table,
+        # so a near run may train alongside in another process (we then wait for it).
         near_dir = policy_run_dir(cfg, preset_name, "near")
-        done = load_finished(cfg, "near", near_dir, seps, train_banks)
-        if done is None:
-            print(f"far-target needs pi_Q: training it first in {near_dir}")
-            near_resume = (near_dir / "ckpt").is_dir() and any((near_dir / "ckpt").iterdir())
-            states["near"], _, _ = train_policy(
-                cfg, "near", near_dir, near_resume, seps, train_banks, val_banks, progress,
-                devices,
-            )  # fmt: skip
-        else:
-            states["near"] = done[0]
-    state, spec, history = train_policy(
-        cfg, task, run_dir, resume, seps, train_banks, val_banks, progress, devices, max_chunks,
-        learner,
-    )  # fmt: skip
+        with run_lock(near_dir, wait=True):
+            done = load_finished(cfg, "near", near_dir, seps, train_banks)
+            if done is None:
+                print(f"far-target needs pi_Q: training it in {near_dir}")
+                near_resume = (near_dir / "ckpt").is_dir() and any((near_dir / "ckpt").iterdir())
+                states["near"], _, _ = train_policy(
+                    cfg, "near", near_dir, near_resume, seps, train_banks, val_banks, progress,
+                    devices,
+                )  # fmt: skip
+            else:
+                states["near"] = done[0]
     states[task] = state
     out: dict = {"task": task, "learner": learner, "update": int(state.update),
                  "history": history}  # fmt: skip

@@ -176,6 +176,30 @@ def test_separator_shapes_and_non_negativity(b: int) -> None:
     assert vr["params"]["conv0"]["conv"]["kernel"].shape == (3, 3, 32, CFG.refiner_width)
 
 
+def test_residual_refiner_starts_as_identity_and_learns() -> None:
+    """refiner_residual: an untrained f_R returns M~_t exactly (whatever M''_{t-1} is), the
+    orig f_R does not, and an L1 step toward M^G moves the residual one off the identity."""
+    mono, prev, target = (_spec((4, 512, 32, 1), seed)[..., 0] for seed in (1, 2, 3))
+    res = nets.AcousticMemoryRefiner(CFG.replace(refiner_residual=True))
+    orig = nets.AcousticMemoryRefiner(CFG)
+    v = res.init(KEY, mono, prev, train=False)
+    assert jax.tree.structure(v) == jax.tree.structure(orig.init(KEY, mono, prev, train=False))
+    assert not bool(jnp.any(v["params"]["conv1"]["conv"]["kernel"]))
+    out, _ = res.apply(v, mono, prev, train=True, mutable=["batch_stats"])
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(mono))
+    out_orig, _ = orig.apply(v, mono, prev, train=True, mutable=["batch_stats"])
+    assert float(jnp.abs(out_orig - mono).mean()) > 0.1 * float(mono.mean())
+
+    def loss(params: dict) -> jax.Array:
+        y, _ = res.apply({**v, "params": params}, mono, prev, train=True, mutable=["batch_stats"])
+        return jnp.abs(y - target).mean()
+
+    l0, g = jax.value_and_grad(loss)(v["params"])
+    assert float(jnp.abs(g["conv1"]["conv"]["kernel"]).max()) > 0
+    step = jax.tree.map(lambda p, d: p - 1e-3 * jnp.sign(d), v["params"], g)
+    assert float(loss(step)) < float(l0)
+
+
 def test_batch_norm_modes_are_explicit() -> None:
     mix, cls = _spec((3, 512, 32, 2)), jnp.array([0, 1, 2])
     f_b = nets.BinauralSeparator(CFG)

@@ -1,7 +1,7 @@
 """Flax (linen) networks of Move2Hear: separators f_B, f_M, f_R; encoders E_V, E_B, E_M; the GRU
 actor-critic. Widths come from :class:`NetConfig` (presets ``paper``, ``cpu``, ``smoke``)."""
 
-from m2h_jax.nets.config import PRESETS, NetConfig, preset
+from m2h_jax.nets.config import PRESETS, NetConfig, from_config, preset
 from m2h_jax.nets.encoders import BinauralEncoder, ConvEncoder, MonauralEncoder, VisualEncoder
 from m2h_jax.nets.policy import (
     ActorCritic,
@@ -36,6 +36,7 @@ __all__ = [
     "UNet",
     "VisualEncoder",
     "apply_mask",
+    "from_config",
     "class_planes",
     "preset",
 ]

@@ -26,6 +26,8 @@ class NetConfig:
       unet_widths: encoder conv widths of the f_B / f_M U-Nets (paper: 64..512); the decoder
         mirrors them. Five entries for the 32x32 sliced spectrogram.
       refiner_width: hidden channels of f_R (**orig**: 32).
+      refiner_residual: f_R predicts a correction to M~_t, its last conv zero at init, so it
+        starts as the identity on f_M's estimate (ours; **orig** False: a plain random map).
       enc_channels: conv widths of E_V / E_B / E_M (paper: 32, 64, 32).
       embed: FC output of each encoder (paper: 512).
       gru_hidden: GRU hidden size of the actor-critic (paper: 512).
@@ -43,6 +45,7 @@ class NetConfig:
 
     unet_widths: tuple[int, ...] = (64, 128, 256, 512, 512)
     refiner_width: int = 32
+    refiner_residual: bool = False
     enc_channels: tuple[int, int, int] = (32, 64, 32)
     embed: int = 512
     gru_hidden: int = 512
@@ -88,3 +91,10 @@ def preset(name: str, **overrides: object) -> NetConfig:
     except KeyError:
         raise KeyError(f"unknown net preset {name!r}; known: {sorted(PRESETS)}") from None
     return cfg.replace(**overrides) if overrides else cfg
+
+
+def from_config(nets_cfg: object) -> NetConfig:
+    """The :class:`NetConfig` a run's ``nets`` config section names (preset + options)."""
+    return preset(
+        nets_cfg.preset, impl=nets_cfg.impl, refiner_residual=nets_cfg.refiner_residual
+    )

@@ -119,6 +119,11 @@ class AcousticMemoryRefiner(nn.Module):
 
     Works on raw magnitudes (**orig**), and its output is left linear as in **orig**. Before the
     first step the caller passes M''_{-1} = M~_0.
+
+    With ``cfg.refiner_residual`` the two convs predict a correction added to M~_t, and the
+    last conv starts at zero, so an untrained f_R returns f_M's own estimate instead of a
+    random map (-21 dB SI-SDR): at CPU budgets f_R gets too few updates to catch up with M~
+    from a random start (RESULTS.md, "f_R").
     """
 
     cfg: NetConfig
@@ -134,8 +139,11 @@ class AcousticMemoryRefiner(nn.Module):
         x = Conv(cfg.refiner_width, 3, 1, 1, use_bias=False, gain=cfg.gain_relu, impl=cfg.impl,
                  name="conv0")(x)
         x = nn.relu(batch_norm(train, cfg.bn_momentum, cfg.bn_eps, name="bn0")(x))
-        x = Conv(f // dsp.SLICE, 3, 1, 1, use_bias=False, gain=cfg.gain_relu, impl=cfg.impl,
+        gain = 0.0 if cfg.refiner_residual else cfg.gain_relu  # zero kernel: starts as M~_t
+        x = Conv(f // dsp.SLICE, 3, 1, 1, use_bias=False, gain=gain, impl=cfg.impl,
                  name="conv1")(x)
         out = dsp.unslice_freq(x, n_slices=f // dsp.SLICE)[..., 0]
+        if cfg.refiner_residual:
+            out = mono + out
         chex.assert_shape(out, (b, f, t))
         return out
