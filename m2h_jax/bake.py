@@ -58,6 +58,18 @@ def load_env_banks(cfg: Config, split: str, progress: bool = True):
     return make_banks(scenes, acoustic_bank, sounds)
 
 
+def scene_room_kinds(cfg: Config, split: str) -> list[list[str]] | None:
+    """Each scene's room labels (kitchen, bedroom, ...), kept in the world bank's metadata;
+    None for imported SoundSpaces scenes, which carry none."""
+    from m2h_jax.banks import read_bank_meta
+    from m2h_jax.world.scene import ensure_world
+
+    if cfg.soundspaces.root:
+        return None
+    path = ensure_world(cfg, data_root(), (split,), progress=False)[split]
+    return read_bank_meta(path)["meta"]["room_kinds"]
+
+
 def cmd_world(args: argparse.Namespace) -> int:
     from m2h_jax.world.scene import ensure_world, world_dir
 

@@ -416,3 +416,26 @@ def test_episode_record_checks():
             target_mag=np.zeros((4, 2)),
             target_phase=np.zeros((4, 2)),
         )
+
+
+def test_trajectory_plan_carries_the_banks_room_kinds(banks):
+    """The plan rebuilt from bank arrays gets its room labels from the bank metadata (the
+    arrays hold none); without them every room falls back to "living"."""
+    import dataclasses
+
+    import jax
+    from conftest import TINY
+
+    from m2h_jax.config import load_config
+    from m2h_jax.world.scene import bake_scene
+
+    scenes = jax.tree.map(np.asarray, banks.scenes)
+    baked = bake_scene(load_config(None, TINY), "train", 1).floorplan
+    kinds = [r.kind for r in baked.rooms]
+    fp = media.scene_floorplan(scenes, 1, kinds)
+    assert [r.kind for r in fp.rooms] == kinds
+    assert [dataclasses.replace(r, kind="") for r in fp.rooms] == [
+        dataclasses.replace(r, kind="") for r in baked.rooms
+    ]
+    assert len(set(kinds)) > 1  # a real plan mixes kitchens, bedrooms, ...
+    assert {r.kind for r in media.scene_floorplan(scenes, 1).rooms} == {"living"}

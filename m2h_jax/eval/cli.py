@@ -301,6 +301,9 @@ def evaluate(args) -> dict:
         from m2h_jax.eval.media import EpisodeRecord, save_episode_media
 
         scenes = jax.device_get(banks.scenes)
+        from m2h_jax.bake import scene_room_kinds
+
+        kinds = scene_room_kinds(cfg, args.split)
         for m in methods:
             rec = runner.record(S.method_variant(m.ready(), sound_split=0), args.media_episodes)
             folder = out / "media" / m.name.replace(" ", "_").replace("/", "-")
@@ -312,7 +315,7 @@ def evaluate(args) -> dict:
                     mix_start=rec["mix_start"][i], mix_end=rec["mix_end"][i],
                     pred_mag=rec["pred_mag"][i], target_mag=rec["target_mag"][i],
                     target_phase=rec["target_phase"][i], views=rec["rgb"][:, i],
-                ), scenes, prefix=f"ep{i}")  # fmt: skip
+                ), scenes, prefix=f"ep{i}", room_kinds=kinds)  # fmt: skip
         timed("media", t0)
 
     summary["wall_s"]["total"] = round(time.perf_counter() - t_start, 1)

@@ -135,12 +135,14 @@ def write_wav(path: str | Path, x: np.ndarray, gain: float = 1.0) -> Path:
     return path
 
 
-def scene_floorplan(scenes: Any, scene: int):
-    """The :class:`~m2h_jax.world.floorplan.Floorplan` of one scene of a SceneBank."""
+def scene_floorplan(scenes: Any, scene: int, room_kinds: Sequence[str] | None = None):
+    """The :class:`~m2h_jax.world.floorplan.Floorplan` of one scene of a SceneBank; the room
+    kinds (kitchen, bedroom, ...) live in the bank's metadata, not its arrays."""
     from m2h_jax.world.floorplan import floorplan_from_arrays
 
     return floorplan_from_arrays(
-        {k: np.asarray(getattr(scenes, k))[scene] for k in _FLOORPLAN_KEYS}
+        {k: np.asarray(getattr(scenes, k))[scene] for k in _FLOORPLAN_KEYS},
+        list(room_kinds) if room_kinds is not None else None,
     )
 
 
@@ -160,10 +162,11 @@ def save_trajectory_png(
     title: str = "",
     size: tuple[float, float] = (8.0, 7.0),
     dpi: int = 100,
+    room_kinds: Sequence[str] | None = None,
 ) -> Path:
     """Top-down plan of the episode (as Fig. 5): sources (target = red star, distractors =
     blue crosses, with class names), the path with heading arrows, and every pose coloured by
-    its step's SI-SDR (colour bar)."""
+    its step's SI-SDR (colour bar). `room_kinds`: the scene's room labels (bank metadata)."""
     from m2h_jax.world.plot import draw_floorplan
 
     names = _class_names(class_names)
@@ -173,7 +176,7 @@ def save_trajectory_png(
     next_node = np.asarray(scenes.next_node)[s, :n_valid]
     fig = new_figure(size)
     ax = fig.add_subplot()
-    draw_floorplan(ax, scene_floorplan(scenes, s), node_xy, next_node)
+    draw_floorplan(ax, scene_floorplan(scenes, s, room_kinds), node_xy, next_node)
     src = np.asarray(record.src_nodes)
     cls = np.asarray(record.src_classes)
     for i, (n, c) in enumerate(zip(src, cls)):
@@ -273,11 +276,13 @@ def save_episode_media(
     prefix: str = "episode",
     class_names: Sequence[str] | None = None,
     gif: bool = True,
+    room_kinds: Sequence[Sequence[str]] | None = None,
 ) -> EpisodeMedia:
     """Write the WAVs, trajectory PNG and (with views) GIF of one episode (module docstring).
 
-    ``scenes`` is a :class:`~m2h_jax.banks.SceneBank` (NumPy or device arrays). The target
-    waveforms need :mod:`m2h_jax.dsp` (JAX) for the iSTFT.
+    ``scenes`` is a :class:`~m2h_jax.banks.SceneBank` (NumPy or device arrays); ``room_kinds``
+    its metadata's per-scene room labels. The target waveforms need :mod:`m2h_jax.dsp` (JAX)
+    for the iSTFT.
     """
     from m2h_jax.viz import _wave  # iSTFT(polar(mag, GT phase)), shared with pretraining media
 
@@ -297,7 +302,8 @@ def save_episode_media(
         pred_wav=write_wav(folder / f"{prefix}_pred.wav", pred, target_gain),
         target_wav=write_wav(folder / f"{prefix}_target.wav", true, target_gain),
         trajectory_png=save_trajectory_png(
-            folder / f"{prefix}_trajectory.png", record, scenes, class_names
+            folder / f"{prefix}_trajectory.png", record, scenes, class_names,
+            room_kinds=None if room_kinds is None else room_kinds[int(record.scene)],
         ),
         views_gif=gif_path,
         mix_gain=mix_gain,
