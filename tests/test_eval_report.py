@@ -235,6 +235,18 @@ def test_pair_and_navigation_layouts(tmp_path):
         for j, p in enumerate(pairs):
             best = max(tables[(b, p)], key=lambda r: r.stats["si_sdr"].mean).method
             assert [r[0] for r in block_rows if r[1 + j].startswith("**")] == [best]
+    assert "episodes per cell: 60)" in md  # one size for all (3 seeds x 20): said once
+
+    sized = {  # scenario pairs hold different episode counts: the footnote names each cell's
+        (cond, p): report.results_table(
+            _fake_results(j, methods, 10 + j + 5 * i), "Move2Hear", metrics=("si_sdr",)
+        )
+        for i, cond in enumerate(("Heard", "Unheard"))
+        for j, p in enumerate(pairs)
+    }
+    md = report.markdown_table(sized, metrics=("si_sdr",), pvalues="none")
+    assert "episodes per cell: Heard / S vs S 30; Heard / S vs M 33;" in md  # pooled seeds
+    assert "Unheard / M vs B 54)" in md
 
     rng = np.random.default_rng(5)
 

@@ -239,6 +239,7 @@ def markdown_table(
     notes: list[str] = []
     reference = None
     seeds_eps: set[tuple[int, int]] = set()
+    cell_eps: dict[tuple[str | None, str], set[int]] = {}
     for b in blocks:
         if b is not None:
             lines.append("| " + " | ".join([f"**{b}**"] + [""] * (len(header) - 1)) + " |")
@@ -261,6 +262,7 @@ def markdown_table(
                         continue
                     s = r.stats[m]
                     seeds_eps.add((s.n_seeds, s.n_episodes))
+                    cell_eps.setdefault((b, g), set()).add(s.n_episodes)
                     text = f"{_fmt_value(s.mean, sp[m])} ± {_fmt_value(s.std, sp[m])}"
                     if _fmt_value(s.mean, sp[m]) == best[(g, m)]:
                         text = f"**{text}**"
@@ -278,10 +280,17 @@ def markdown_table(
                     row += pcols
             lines.append("| " + " | ".join(row) + " |")
     seeds = sorted({s for s, _ in seeds_eps})
+    counts = sorted({e for _, e in seeds_eps})
+    if len(counts) <= 1:
+        per_cell = ", ".join(map(str, counts))
+    else:  # cells of different sizes (e.g. scenario pairs): name each one's
+        per_cell = "; ".join(
+            " / ".join(x for x in (b, g) if x) + " " + ", ".join(map(str, sorted(n)))
+            for (b, g), n in cell_eps.items()
+        )
     foot = (
         f"Mean ± std over seeds ({', '.join(map(str, seeds))} seeds; episodes per cell: "
-        f"{', '.join(str(e) for e in sorted({e for _, e in seeds_eps}))}); "
-        "↑ higher / ↓ lower is better; best per column in bold."
+        f"{per_cell}); ↑ higher / ↓ lower is better; best per column in bold."
     )
     if any(sp[m].scale != 1.0 for m in metrics):
         foot += (
