@@ -180,6 +180,9 @@ class PretrainConfig:
     eval_batches: int = 4
     ckpt_every: int = 500
     num_sources: int = 2
+    # Share of each batch with the agent on the target's node, the near-target start (ours;
+    # paper: 0, agent and sources placed at random). The rest are placed at random.
+    near_fraction: float = 0.0
     seed: int = 0
     samples: int = 4  # val examples drawn as PNG and written as WAV at the end
 
@@ -189,6 +192,7 @@ class PretrainConfig:
         _require(self.lr > 0, "lr", "must be > 0")
         _require(self.adam_eps > 0, "adam_eps", "must be > 0")
         _require(self.chunk >= 1, "chunk", "must be >= 1")
+        _require(0.0 <= self.near_fraction <= 1.0, "near_fraction", "must be in [0, 1]")
         for name in ("steps", "eval_every", "ckpt_every"):
             _require(
                 getattr(self, name) % self.chunk == 0,

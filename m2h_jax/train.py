@@ -52,6 +52,7 @@ PRESETS: dict[str, tuple[str, ...]] = {
         "nets.impl=plain",
         "nets.refiner_residual=true",
         "pretrain.steps=20",
+        "pretrain.near_fraction=0.5",
         "pretrain.batch_size=4",
         "pretrain.chunk=5",
         "pretrain.eval_every=10",
@@ -79,8 +80,11 @@ PRESETS: dict[str, tuple[str, ...]] = {
         # f_R starts as the identity on M~ (see AcousticMemoryRefiner): at this budget a
         # random-init f_R never catches up with f_M's own estimate.
         "nets.refiner_residual=true",
-        "pretrain.steps=1500",
+        # Half of each pretraining batch starts on the target (near-target start): with random
+        # placements alone f_M scored ~0 dB there while the raw mixture scores ~9 dB.
+        "pretrain.steps=3000",
         "pretrain.batch_size=32",
+        "pretrain.near_fraction=0.5",
         "ppo.num_envs=16",
         "ppo.updates=360",
         "ppo.eval_every=36",
@@ -211,15 +215,20 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     if resume and ckpts.latest_step() is not None:
         state = ckpts.restore(state)
         print(f"resumed from step {int(state.step)} in {ckpts.folder}")
-    chunk = pt.make_pretrain_chunk(net_cfg, opt, env_train, pc.batch_size, pc.chunk)
+    chunk = pt.make_pretrain_chunk(net_cfg, opt, env_train, pc.batch_size, pc.chunk,
+                                   pc.near_fraction)  # fmt: skip
     evaluate = pt.make_evaluator(net_cfg, env_val, pc.batch_size)
+    # Also at the near-target start (agent on the target), where the mixture itself is clean.
+    evaluate_near = pt.make_evaluator(net_cfg, env_val.replace(task="near"), pc.batch_size)
     data_key = jax.random.fold_in(base, 2)
     eval_keys = [jax.random.fold_in(base, 1000 + i) for i in range(pc.eval_batches)]
     writer = tensorboard(run_dir / "tb")
 
     def validate(step: int) -> dict:
-        ms = [jax.device_get(evaluate(state, k, val_banks)) for k in eval_keys]
-        m = {k: float(np.mean([x[k] for x in ms])) for k in ms[0]}
+        m = {}
+        for prefix, ev in (("", evaluate), ("near_", evaluate_near)):
+            ms = [jax.device_get(ev(state, k, val_banks)) for k in eval_keys]
+            m.update({prefix + k: float(np.mean([x[k] for x in ms])) for k in ms[0]})
         for k, v in m.items():
             writer.add_scalar(f"val/{k}", v, step)
         return m
@@ -254,7 +263,8 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
             bar.write(
                 f"step {step}: val SI-SDR {val['si_sdr']:.2f} dB (mixture "
                 f"{val['mixture_si_sdr']:.2f}), STFT {val['stft_distance']:.3f} "
-                f"(mixture {val['mixture_stft_distance']:.3f})"
+                f"(mixture {val['mixture_stft_distance']:.3f}); at the near-target start "
+                f"{val['near_si_sdr']:.2f} dB (mixture {val['near_mixture_si_sdr']:.2f})"
             )
         if step % pc.ckpt_every == 0 or step == pc.steps:
             ckpts.save(step, state)
@@ -377,7 +387,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"pretraining done at step {out['step']} -> {run_dir}")
     print(
         f"  val SI-SDR {v['si_sdr']:.2f} dB vs mixture {v['mixture_si_sdr']:.2f} dB; "
-        f"STFT distance {v['stft_distance']:.3f} vs mixture {v['mixture_stft_distance']:.3f}"
+        f"STFT distance {v['stft_distance']:.3f} vs mixture {v['mixture_stft_distance']:.3f}; "
+        f"at the near-target start {v['near_si_sdr']:.2f} dB vs mixture "
+        f"{v['near_mixture_si_sdr']:.2f} dB"
     )
     return 0
 

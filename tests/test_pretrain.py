@@ -63,3 +63,29 @@ def test_mixture_baseline_is_scaled_like_the_target():
     m = jnp.ones((2, 512, 32)) * jnp.array([3.0, 0.1])[:, None, None]
     out = pt.scale_to_rms(m)
     np.testing.assert_allclose(np.sqrt(np.mean(np.asarray(out) ** 2, axis=(1, 2))), 1.2, rtol=1e-6)
+
+
+def test_near_fraction_puts_that_share_of_the_batch_on_the_target(banks):
+    """pretrain_batch(near_fraction): the first round(f * B) samples are near-target starts
+    (agent on the target's node: its binaural ground truth is as loud as the env gets), the
+    rest the passive draw; f = 0 and f = 1 are the two pure draws."""
+    from m2h_jax.env import core
+
+    fn = jax.jit(pt.pretrain_batch, static_argnums=(1, 3, 4))
+    key = jax.random.PRNGKey(4)
+    near_env = ENV.replace(task="near")
+
+    def same(a, b):  # jitted vs eager: equal draws, float rounding apart
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-5)
+
+    same(fn(key, ENV, banks, 4, 0.0), pt.passive_batch(key, ENV, banks, 4))
+    same(fn(key, ENV, banks, 4, 1.0), pt.passive_batch(key, near_env, banks, 4))
+    mixed = fn(key, ENV, banks, 4, 0.6)  # round(2.4) = 2 near-target samples
+    k_near, k_rest = jax.random.split(key)
+    same(jax.tree.map(lambda x: x[:2], mixed), pt.passive_batch(k_near, near_env, banks, 2))
+    same(jax.tree.map(lambda x: x[2:], mixed), pt.passive_batch(k_rest, ENV, banks, 2))
+
+    keys = jax.random.split(k_near, 2)  # what the near half drew: the agent on the target
+    _, states, _ = jax.vmap(core.reset_with_info, in_axes=(0, None, None))(keys, near_env, banks)
+    np.testing.assert_array_equal(np.asarray(states.node), np.asarray(states.src_nodes[:, 0]))

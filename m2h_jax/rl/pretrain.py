@@ -116,6 +116,26 @@ def passive_batch(
     )
 
 
+def pretrain_batch(
+    key: chex.PRNGKey, env_params: EnvParams, banks: Banks, batch: int, near_fraction: float = 0.0
+) -> PassiveBatch:
+    """`batch` pretraining samples: round(near_fraction * batch) of them with the agent on the
+    target's node (the near-target start, where the target is loudest), the rest placed
+    anywhere (`env_params`, task "passive"; paper supp.)."""
+    n_near = int(round(near_fraction * batch))
+    if n_near == 0:
+        return passive_batch(key, env_params, banks, batch)
+    near = env_params.replace(task="near")
+    if n_near == batch:
+        return passive_batch(key, near, banks, batch)
+    k_near, k_rest = jax.random.split(key)
+    return jax.tree.map(
+        lambda a, b: jnp.concatenate([a, b]),
+        passive_batch(k_near, near, banks, n_near),
+        passive_batch(k_rest, env_params, banks, batch - n_near),
+    )
+
+
 def losses(cfg: NetConfig, params, batch_stats, b: PassiveBatch, train: bool):
     bin_sep, mono, stats = separate(cfg, params, batch_stats, b.mix_log1p, b.target_class, train)
     l_b = jnp.mean(jnp.abs(bin_sep - b.target_bin_mag))
@@ -141,8 +161,10 @@ def make_pretrain_chunk(
     env_params: EnvParams,
     batch: int,
     n_updates: int,
+    near_fraction: float = 0.0,
 ):
-    """`chunk(state, key, banks) -> (state, metrics)`: `n_updates` updates, each on fresh data.
+    """`chunk(state, key, banks) -> (state, metrics)`: `n_updates` updates, each on fresh data
+    (:func:`pretrain_batch`).
 
     The key of update i is fold_in(key, state.step), so a resumed run draws the same data as
     an uninterrupted one.
@@ -150,7 +172,8 @@ def make_pretrain_chunk(
 
     def chunk(state: SeparatorState, key: chex.PRNGKey, banks: Banks):
         def one(state: SeparatorState, _):
-            b = passive_batch(jax.random.fold_in(key, state.step), env_params, banks, batch)
+            k = jax.random.fold_in(key, state.step)
+            b = pretrain_batch(k, env_params, banks, batch, near_fraction)
             return update(cfg, opt, state, b)
 
         state, metrics = jax.lax.scan(one, state, None, length=n_updates)
