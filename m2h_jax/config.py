@@ -164,7 +164,7 @@ class NetsConfig:
 
     def separator_key(self) -> dict:
         """The fields f_B / f_M depend on (f_R is not pretrained): what a separator run hashes."""
-        return {"preset": self.preset, "impl": self.impl}
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "refiner_residual"}
 
 
 @dataclass(frozen=True)

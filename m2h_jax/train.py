@@ -3,8 +3,9 @@
 
 `--env near` trains the quality policy pi_Q (near-target episodes, quality reward) with its
 acoustic memory refiner f_R (cyclic PPO / refiner training, m2h_jax.rl.move2hear); `--env far`
-trains the navigation policy pi_N on far-target episodes (training pi_Q first if no near run
-exists) and evaluates the composite (pi_N for T_N steps, then pi_Q). Both first pretrain the
+trains the navigation policy pi_N on far-target episodes, then (waiting for a near run that
+another process is training, or training pi_Q itself if there is none) evaluates the composite
+(pi_N for T_N steps, then pi_Q). Both first pretrain the
 separators f_B, f_M when no finished pretraining run exists in their default location
 (`runs/separators-<preset>-<hash>`, shared by near and far runs), then freeze them. The policy
 run directory holds orbax checkpoints (`ckpt/`, `--resume`), TensorBoard scalars (`tb/`),
@@ -126,7 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["near", "far"],
         default=None,
         help="near: pi_Q on near-target episodes; far: pi_N on far-target episodes and the "
-        "composite pi_N -> pi_Q (trains pi_Q first if needed). Implies --stage all.",
+        "composite pi_N -> pi_Q (pi_N first, then pi_Q if no near run exists). "
+        "Implies --stage all.",
     )
     p.add_argument(
         "--stage",
@@ -376,7 +378,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"policy training done -> {run_dir}")
             return 0
         run_dir = args.run_dir or default_run_dir(cfg, args.preset)
-        out = run_pretrain(cfg, run_dir, args.resume, progress=not args.no_progress)
+        from m2h_jax.runlog import run_lock
+
+        with run_lock(run_dir):  # not beside a policy run's own pretraining of the same dir
+            out = run_pretrain(cfg, run_dir, args.resume, progress=not args.no_progress)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

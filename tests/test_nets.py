@@ -187,7 +187,10 @@ def test_residual_refiner_starts_as_identity_and_learns() -> None:
     assert not bool(jnp.any(v["params"]["conv1"]["conv"]["kernel"]))
     out, _ = res.apply(v, mono, prev, train=True, mutable=["batch_stats"])
     np.testing.assert_array_equal(np.asarray(out), np.asarray(mono))
-    out_orig, _ = orig.apply(v, mono, prev, train=True, mutable=["batch_stats"])
+    vo = orig.init(KEY, mono, prev, train=False)  # same conv0 draw, a random conv1
+    np.testing.assert_array_equal(vo["params"]["conv0"]["conv"]["kernel"],
+                                  v["params"]["conv0"]["conv"]["kernel"])  # fmt: skip
+    out_orig, _ = orig.apply(vo, mono, prev, train=True, mutable=["batch_stats"])
     assert float(jnp.abs(out_orig - mono).mean()) > 0.1 * float(mono.mean())
 
     def loss(params: dict) -> jax.Array:

@@ -321,3 +321,13 @@ def test_interrupted_save_leaves_no_file(tiny_scenes, tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         save_scene_bank(target, bank, "h")
     assert not target.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_scene_room_kinds_come_from_the_baked_banks_metadata(tiny_cfg, tmp_path, monkeypatch):
+    """eval's trajectory plans label rooms from the bank metadata (the arrays hold no kinds)."""
+    from m2h_jax.bake import scene_room_kinds
+
+    monkeypatch.setenv("M2H_DATA", str(tmp_path))
+    kinds = scene_room_kinds(tiny_cfg, "val")
+    assert kinds == [[r.kind for r in bake_scene(tiny_cfg, "val", 0).floorplan.rooms]]
+    assert any(tmp_path.iterdir())  # baked under M2H_DATA, not the user cache

@@ -285,7 +285,10 @@ def markdown_table(
         per_cell = ", ".join(map(str, counts))
     else:  # cells of different sizes (e.g. scenario pairs): name each one's
         per_cell = "; ".join(
-            " / ".join(x for x in (b, g) if x) + " " + ", ".join(map(str, sorted(n)))
+            " ".join(
+                x for x in (" / ".join(y for y in (b, g) if y), ", ".join(map(str, sorted(n))))
+                if x
+            )
             for (b, g), n in cell_eps.items()
         )
     foot = (

@@ -1,8 +1,9 @@
 """Passive pretraining of the separators f_B and f_M (paper §3.3 and supplement), pure JAX.
 
 Data is generated inside jit from the env's sampler: random scene, agent pose, k sources and
-clips, target (EnvParams(task="passive")); the ground truth is the target's binaural magnitude
-B^G and its monaural magnitude M^G. Losses (paper):
+clips, target (EnvParams(task="passive")), with `near_fraction` of each batch placed on the
+target's node instead (the near-target start, :func:`pretrain_batch`); the ground truth is
+the target's binaural magnitude B^G and its monaural magnitude M^G. Losses (paper):
 
     L_B = || B~ - B^G ||_1,   B~ = f_B(log1p|B_mix|, G^y) * |B_mix|
     L_M = || M~ - M^G ||_1,   M~ = f_M(B~)
@@ -121,7 +122,8 @@ def pretrain_batch(
 ) -> PassiveBatch:
     """`batch` pretraining samples: round(near_fraction * batch) of them with the agent on the
     target's node (the near-target start, where the target is loudest), the rest placed
-    anywhere (`env_params`, task "passive"; paper supp.)."""
+    anywhere (`env_params`, task "passive"; paper supp.). `batch` and `near_fraction` are
+    static (they fix the split)."""
     n_near = int(round(near_fraction * batch))
     if n_near == 0:
         return passive_batch(key, env_params, banks, batch)
