@@ -50,6 +50,7 @@ def test_same_episodes_for_every_method_and_deterministic(world, methods):  # no
                                res["DoA"]["si_sdr"].mean(1), rtol=1e-4)  # fmt: skip
     # Stand In-Place never moves; a different seed for the runner changes the episodes.
     np.testing.assert_array_equal(res["Stand In-Place"]["path_length"], 0)
+    assert np.all(np.isfinite(res["Stand In-Place"]["si_sdr_mixture"]))  # the reference row
     other = S.Runner(seps, banks, n_envs=4, seed=8).run(methods[1], episodes=6, seeds=1)
     assert not np.array_equal(other["src_classes"][0], res["Stand In-Place"]["src_classes"][0])
 
@@ -118,3 +119,25 @@ def test_cached_run_reuses_matching_results(world, methods, tmp_path, monkeypatc
         S.cached_run(runner, tmp_path, "heard", methods[1], 8, 1, sound_split=0)
     with pytest.raises(AssertionError, match="recomputed"):
         S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=2)
+
+
+def test_mixture_reference_is_the_observed_mixture_scored_like_a_prediction(world):  # noqa: F811
+    """evaluate.mixture_metrics (the table's "no separation" reference) re-renders the mixture
+    at the pose; it must equal scoring the env's own observation of it (mean ear, RMS 1.2)."""
+    import jax.numpy as jnp
+
+    from m2h_jax import dsp
+    from m2h_jax.env import core
+    from m2h_jax.rl import evaluate as ev
+    from m2h_jax.rl import pretrain as pt
+
+    banks, _ = world
+    env = mh.spec_from_config(load_config(None, SMOKE), "near", NET).env
+    keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    _, states, info = jax.vmap(core.reset_with_info, in_axes=(0, None, None))(keys, env, banks)
+    got = jax.jit(ev.mixture_metrics)(states, banks)
+    mag = pt.scale_to_rms(jnp.mean(info["mix_bin_mag"], axis=-1))
+    want = dsp.separation_metrics(mag, info["target_mono_mag"], info["target_mono_phase"],
+                                  stft_kind="orig")  # fmt: skip
+    for k in ("si_sdr", "stft_distance"):
+        np.testing.assert_allclose(np.asarray(got[k]), np.asarray(want[k]), rtol=1e-4, atol=1e-4)

@@ -92,6 +92,10 @@ def _check(args) -> None:
                               f"{getattr(args, name)}")  # fmt: skip
 
 
+REFERENCE = "Reference (no separation)"
+MIXTURE_ROW = "Mixture at the start pose"
+
+
 def _rows(results: dict, metrics=("si_sdr", "stft_distance")):
     from m2h_jax.eval.report import results_table
     from m2h_jax.eval.suite import MAIN
@@ -171,7 +175,18 @@ def evaluate(args) -> dict:
             b.close()
             S.save_results(out / f"results_{cond}.npz", results[cond])
         timed("main", t0)
-        tables = {SOUNDS[c][0]: _rows(results[c]) for c in conds}
+        tables: dict = {SOUNDS[c][0]: _rows(results[c]) for c in conds}
+        # Reference block: the unprocessed mixture where the episodes start (Stand In-Place
+        # never leaves that pose), scored like the separators' output.
+        stand = next((m for m in methods if m.name == "Stand In-Place"), None)
+        if stand is not None:
+            for c in conds:
+                r = run(f"mixture-{c}", stand, args.episodes, sound_split=SOUNDS[c][1])
+                mix = {"si_sdr": r["si_sdr_mixture"], "stft_distance": r["stft_distance_mixture"]}
+                tables[(REFERENCE, SOUNDS[c][0])] = _rows({MIXTURE_ROW: mix})
+                summary.setdefault("mixture_at_start", {})[c] = {
+                    k: float(np.nanmean(v)) for k, v in mix.items()
+                }
         paths = report.write_tables(out, f"table_{args.env}", tables,
                                     title=f"{args.env}-target, {args.split} scenes")  # fmt: skip
         print(Path(paths["md"]).read_text())

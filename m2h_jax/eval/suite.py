@@ -201,8 +201,8 @@ def method_variant(m: Method, **kw) -> Method:
 
 _PER_STEP = ("L_R", "si_sdr_step", "node", "heading")  # [T + 1, N] in run_episodes
 _PER_EPISODE = ("si_sdr", "stft_distance", "si_sdr_passive", "stft_distance_passive",
-                "min_source_distance", "start_distance", "distance_to_target", "path_length",
-                "success")  # fmt: skip
+                "si_sdr_mixture", "stft_distance_mixture", "min_source_distance",
+                "start_distance", "distance_to_target", "path_length", "success")  # fmt: skip
 
 
 class Runner:

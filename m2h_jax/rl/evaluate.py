@@ -43,6 +43,17 @@ def _mixture_wave(env_state, banks: Banks) -> chex.Array:
     return jax.vmap(lambda s: jnp.mean(core.binaural_sources(s, banks), axis=0))(env_state)
 
 
+def mixture_metrics(env_state, banks: Banks) -> dict:
+    """SI-SDR and STFT distance [N] of the *unprocessed* clean mixture at the current pose: its
+    mean-ear magnitude scaled like M^G (RMS 1.2), with the GT phase. The reference every
+    separator has to beat (near the target the mixture itself is already clean)."""
+    from m2h_jax.rl.pretrain import scale_to_rms
+
+    mag = jnp.mean(jnp.abs(dsp.stft(_mixture_wave(env_state, banks))), axis=1)  # [N, F, T]
+    return dsp.separation_metrics(scale_to_rms(mag), env_state.target_mono_mag,
+                                  env_state.target_mono_phase, stft_kind="orig")  # fmt: skip
+
+
 def run_episodes(
     key: chex.PRNGKey,
     spec: LearnerSpec,
@@ -57,7 +68,8 @@ def run_episodes(
     """One lock-step batch of `n_envs` episodes of `spec.env.max_steps` steps.
 
     Returns (per-episode results, the teacher-forced f_R examples [T + 1, N, ...]). Results:
-    final-step `si_sdr`, `stft_distance` of M''_T and `*_passive` of M~_T (w/o f_R), per-step
+    final-step `si_sdr`, `stft_distance` of M''_T, `*_passive` of M~_T (w/o f_R) and
+    `*_mixture` of the unprocessed mixture at the final pose (:func:`mixture_metrics`), per-step
     `L_R` and `si_sdr_step` [T + 1, N], the trajectory `node`, `heading` [T + 1, N], and
     episode facts for the breakdowns (classes, sources, distances, navigation). The same key
     gives the same episodes for every agent (the reset draws from its own split of the key).
@@ -96,6 +108,7 @@ def run_episodes(
                                   stft_kind="orig")  # fmt: skip
     passive = dsp.separation_metrics(carry.sep.mono, es.target_mono_mag, es.target_mono_phase,
                                      stft_kind="orig")  # fmt: skip
+    mixture = mixture_metrics(es, banks)
     sc = banks.scenes
     xy = sc.node_xy[es.scene[:, None], es.src_nodes]  # [N, k, 2]
     pair = jnp.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
@@ -107,6 +120,8 @@ def run_episodes(
         stft_distance=pred["stft_distance"],
         si_sdr_passive=passive["si_sdr"],
         stft_distance_passive=passive["stft_distance"],
+        si_sdr_mixture=mixture["si_sdr"],
+        stft_distance_mixture=mixture["stft_distance"],
         scene=es.scene,
         src_nodes=es.src_nodes,
         src_classes=es.src_classes,
