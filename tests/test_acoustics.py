@@ -146,18 +146,24 @@ def test_rt60_matches_pyroomacoustics_and_eyring():
         energy_absorption={"coeffs": list(alpha), "center_freqs": BAND_CENTERS.tolist()},
         scattering=0.3,
     )
-    room = pra.ShoeBox([W, D, H], fs=FS, materials=mat, max_order=3, ray_tracing=True)
-    room.set_ray_tracing(n_rays=40000, receiver_radius=0.5, energy_thres=1e-9)
-    room.add_source([4.5, 2.5, 1.5])
-    room.add_microphone([1.5, 1.5, 1.5])
-    room.compute_rir()
-    ref = room.rir[0][0]
+
+    def pra_rir() -> np.ndarray:
+        room = pra.ShoeBox([W, D, H], fs=FS, materials=mat, max_order=3, ray_tracing=True)
+        room.set_ray_tracing(n_rays=40000, receiver_radius=0.5, energy_thres=1e-9)
+        room.add_source([4.5, 2.5, 1.5])
+        room.add_microphone([1.5, 1.5, 1.5])
+        room.compute_rir()
+        return room.rir[0][0]
+
+    # pra's ray tracer draws from its own unseeded C++ RNG: one realisation's T30 scatters
+    # +-10 % at 250 Hz, so the reference is the mean over 4 realisations (+-4 %).
+    refs = [pra_rir() for _ in range(4)]
     vol, area = W * D * H, 2 * (W * D + W * H + D * H)
     for b, fc in enumerate(BAND_CENTERS[:6]):  # 8 kHz is at Nyquist: no full octave
         eyr = float(eyring_rt60(vol, area, alpha[b], 0.0))
         assert arr["room_rt60"][0, b] == pytest.approx(eyr, rel=1e-3)
         t_ours = schroeder_t30(octave(ours, fc), FS)
-        t_pra = schroeder_t30(octave(ref, fc), FS)
+        t_pra = float(np.mean([schroeder_t30(octave(r, fc), FS) for r in refs]))
         assert t_ours == pytest.approx(eyr, rel=0.15), (fc, t_ours, eyr)
         if fc >= 250:  # 125 Hz: bandwidth x decay ~ 30, the T30 estimate itself scatters +-10 %
             assert t_ours == pytest.approx(t_pra, rel=0.15), (fc, t_ours, t_pra)
