@@ -10,7 +10,8 @@ import pytest
 from m2h_jax import dsp
 
 librosa = pytest.importorskip("librosa")
-fast_bss_eval = pytest.importorskip("fast_bss_eval")
+# Its NumPy backend directly: the top-level dispatcher breaks when torch is not installed.
+fbe_numpy = pytest.importorskip("fast_bss_eval.numpy")
 
 
 def _signals(n: int = 3, seed: int = 0) -> np.ndarray:
@@ -78,7 +79,7 @@ def test_slicing_layout_and_round_trip() -> None:
 
 
 def _bss_si_sdr(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    return fast_bss_eval.si_sdr(ref.astype(np.float64), est.astype(np.float64), zero_mean=True)
+    return fbe_numpy.si_sdr(ref.astype(np.float64), est.astype(np.float64), zero_mean=True)
 
 
 def test_si_sdr_matches_fast_bss_eval_and_is_scale_invariant() -> None:
