@@ -451,3 +451,19 @@ def test_trajectory_plan_carries_the_banks_room_kinds(banks):
     ]
     assert len(set(kinds)) > 1  # a real plan mixes kitchens, bedrooms, ...
     assert {r.kind for r in media.scene_floorplan(scenes, 1).rooms} == {"living"}
+
+
+def test_one_row_block_is_not_bolded():
+    """A block with a single method (the no-separation reference) has no best to mark, while
+    the methods' block still bolds its best cells."""
+    tables = {
+        "Heard": report.results_table(_fake_results(1, METHODS), "Move2Hear"),
+        ("Reference (no separation)", "Heard"): report.results_table(
+            _fake_results(3, {"Mixture at the start pose": 0.0}), None
+        ),
+    }
+    md = report.markdown_table(tables)
+    ref = next(line for line in md.splitlines() if line.startswith("| Mixture at the start"))
+    assert "**" not in ref
+    mine = next(line for line in md.splitlines() if line.startswith("| Move2Hear"))
+    assert mine.count("**") >= 2

@@ -264,7 +264,8 @@ def markdown_table(
                     seeds_eps.add((s.n_seeds, s.n_episodes))
                     cell_eps.setdefault((b, g), set()).add(s.n_episodes)
                     text = f"{_fmt_value(s.mean, sp[m])} ± {_fmt_value(s.std, sp[m])}"
-                    if _fmt_value(s.mean, sp[m]) == best[(g, m)]:
+                    # A one-row block (e.g. the no-separation reference) has no "best".
+                    if len(methods[b]) > 1 and _fmt_value(s.mean, sp[m]) == best[(g, m)]:
                         text = f"**{text}**"
                     row.append(text)
                     k = r.ks.get(m)
