@@ -175,6 +175,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def task_config_path(env: str) -> Path | None:
+    """configs/<env>.yaml of a source checkout (the task's documented defaults), if present."""
+    path = Path(__file__).resolve().parent.parent / "configs" / f"{env}.yaml"
+    return path if path.is_file() else None
+
+
 def default_run_dir(cfg: Config, preset: str) -> Path:
     """The separator pretraining run: hashes only what f_B / f_M depend on."""
     h = config_hash(cfg.world, cfg.render, cfg.acoustics, cfg.sounds, cfg.nets.separator_key(),
@@ -363,8 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = args.config
         if config is None and args.env is not None:
-            default = Path(__file__).resolve().parent.parent / "configs" / f"{args.env}.yaml"
-            config = default if default.is_file() else None
+            config = task_config_path(args.env)
         cfg = load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
         if stage != "pretrain":
             from m2h_jax.train_policy import run_policy

@@ -112,12 +112,9 @@ def evaluate(args) -> dict:
     from m2h_jax.bake import load_env_banks
     from m2h_jax.eval import plots, report
     from m2h_jax.eval import suite as S
-    from m2h_jax.train import PRESETS, load_separators, policy_run_dir
+    from m2h_jax.train import PRESETS, load_separators, policy_run_dir, task_config_path
 
-    config = args.config
-    if config is None:
-        default = Path(__file__).resolve().parents[2] / "configs" / f"{args.env}.yaml"
-        config = default if default.is_file() else None
+    config = args.config if args.config is not None else task_config_path(args.env)
     cfg = load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
     t_start = time.perf_counter()
     if args.run_dir is not None:  # refuse a wrong run before loading anything

@@ -32,7 +32,8 @@ from m2h_jax.config import ConfigError, add_config_args, load_config
 from m2h_jax.env import core
 from m2h_jax.env.types import Banks, EnvParams
 from m2h_jax.nets import NetConfig
-from m2h_jax.rl.pretrain import SeparatorState, scale_to_rms, separate
+from m2h_jax.rl.evaluate import score_mixture
+from m2h_jax.rl.pretrain import SeparatorState, separate
 
 RADII = (0.0, 1.0, 2.0, 3.0, 4.0)
 
@@ -66,8 +67,7 @@ def pose_scores(
     shape = (4 * k, *state.target_mono_mag.shape)
     target = (jnp.broadcast_to(state.target_mono_mag, shape),
               jnp.broadcast_to(state.target_mono_phase, shape))  # fmt: skip
-    mix = dsp.separation_metrics(scale_to_rms(jnp.mean(jnp.abs(spec), axis=1)), *target,
-                                 stft_kind="orig")["si_sdr"]  # fmt: skip
+    mix = score_mixture(spec, *target)["si_sdr"]
     mix_log1p = jax.vmap(dsp.to_channels_last)(dsp.log1p_mag(spec))
     cls = jnp.full((4 * k,), state.src_classes[0], jnp.int32)
     _, mono, _ = separate(net, seps.params, seps.batch_stats, mix_log1p, cls, False)
@@ -191,23 +191,21 @@ def run(args) -> dict:
 
     from m2h_jax.acoustics.bake import acoustics_hash
     from m2h_jax.bake import load_env_banks
+    from m2h_jax.eval.cli import SOUNDS
     from m2h_jax.nets import from_config
+    from m2h_jax.rl.move2hear import spec_from_config
     from m2h_jax.runlog import atomic_write_json, atomic_write_text
-    from m2h_jax.train import PRESETS, load_separators
+    from m2h_jax.train import PRESETS, load_separators, task_config_path
 
-    config = args.config
-    if config is None:
-        default = Path(__file__).resolve().parents[2] / "configs" / "near.yaml"
-        config = default if default.is_file() else None
+    config = args.config if args.config is not None else task_config_path("near")
     cfg = load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
     t0 = time.perf_counter()
     seps = load_separators(cfg, args.preset, args.separators)
     banks = jax.device_put(load_env_banks(cfg, args.split, not args.no_progress))
-    env = EnvParams(task="near", max_steps=cfg.ppo.near_steps, num_sources=cfg.ppo.num_sources,
-                    min_source_separation=cfg.world.min_source_separation,
-                    far_start_range=tuple(cfg.world.far_start_range),
-                    sound_split=0 if args.sounds == "heard" else 2)  # fmt: skip
-    scorer = make_scorer(from_config(cfg.nets), env, args.nodes)
+    net = from_config(cfg.nets)
+    # The near-target episode rules exactly as training and evaluation draw them.
+    env = spec_from_config(cfg, "near", net).env.replace(sound_split=SOUNDS[args.sounds][1])
+    scorer = make_scorer(net, env, args.nodes)
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.episodes)
     parts = []
     for i in tqdm(range(0, args.episodes, args.batch), desc="oracle", unit="batch",

@@ -47,11 +47,17 @@ def mixture_metrics(env_state, banks: Banks) -> dict:
     """SI-SDR and STFT distance [N] of the *unprocessed* clean mixture at the current pose: its
     mean-ear magnitude scaled like M^G (RMS 1.2), with the GT phase. The reference every
     separator has to beat (near the target the mixture itself is already clean)."""
+    return score_mixture(dsp.stft(_mixture_wave(env_state, banks)), env_state.target_mono_mag,
+                         env_state.target_mono_phase)  # fmt: skip
+
+
+def score_mixture(mix_spec: chex.Array, target_mag: chex.Array, target_phase: chex.Array) -> dict:
+    """SI-SDR and STFT distance [N] of binaural mixture spectra [N, 2, F, T] as a prediction
+    of the mono target [N, F, T]: mean-ear magnitude, scaled like M^G, GT phase."""
     from m2h_jax.rl.pretrain import scale_to_rms
 
-    mag = jnp.mean(jnp.abs(dsp.stft(_mixture_wave(env_state, banks))), axis=1)  # [N, F, T]
-    return dsp.separation_metrics(scale_to_rms(mag), env_state.target_mono_mag,
-                                  env_state.target_mono_phase, stft_kind="orig")  # fmt: skip
+    mag = scale_to_rms(jnp.mean(jnp.abs(mix_spec), axis=-3))
+    return dsp.separation_metrics(mag, target_mag, target_phase, stft_kind="orig")
 
 
 def run_episodes(
