@@ -228,8 +228,12 @@ class PPOConfig:
     epochs: int = 4
     minibatches: int = 1  # orig num_mini_batch; splits the env axis (GRU sequences kept whole)
     value_coef: float = 0.5
-    # None: 0.01 for pi_Q, 0.2 for pi_N (paper supplement)
+    # None: 0.01 for pi_Q, 0.2 for pi_N (paper supplement); a value applies to every policy
     entropy_coef: float | None = None
+    # pi_N's (and the far/nav learners') own coefficient; wins over entropy_coef for them.
+    # It never touches pi_Q, so a near run's folder does not depend on it (policy_run_dir),
+    # and at its default it is left out of every hash (runs trained before it existed).
+    nav_entropy_coef: float | None = field(default=None, metadata={"hash": "omit_default"})
     lr: float = 1e-4
     refiner_lr: float = 5e-4
     adam_eps: float = 1e-5
@@ -273,9 +277,9 @@ class PPOConfig:
             f"must divide num_envs ({self.num_envs})",
         )
         _require(self.value_coef >= 0, "value_coef", "must be >= 0")
-        _require(
-            self.entropy_coef is None or self.entropy_coef >= 0, "entropy_coef", "must be >= 0"
-        )
+        for name in ("entropy_coef", "nav_entropy_coef"):
+            v = getattr(self, name)
+            _require(v is None or v >= 0, name, "must be >= 0 (or null: the paper's value)")
         for name in ("lr", "refiner_lr", "adam_eps", "max_grad_norm"):
             _require(getattr(self, name) > 0, name, "must be > 0")
         _require(self.cycle >= 1, "cycle", "must be >= 1")
@@ -523,7 +527,21 @@ def to_dict(cfg: Any) -> dict:
     return json.loads(json.dumps(cfg if isinstance(cfg, dict) else dataclasses.asdict(cfg)))
 
 
+def _hash_view(obj: Any) -> Any:
+    """to_dict, less the fields marked ``metadata={"hash": "omit_default"}`` that hold their
+    default: a field added later then leaves the hashes of existing runs and banks as they were."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out = {}
+        for f in dataclasses.fields(obj):
+            v = getattr(obj, f.name)
+            if f.metadata.get("hash") == "omit_default" and v == f.default:
+                continue
+            out[f.name] = _hash_view(v)
+        return out
+    return to_dict(obj) if isinstance(obj, dict) else json.loads(json.dumps(obj))
+
+
 def config_hash(*sections: Any, extra: str = "") -> str:
     """A short stable hash of config sections (what a cached bank was baked from)."""
-    blob = json.dumps([to_dict(s) for s in sections], sort_keys=True) + extra
+    blob = json.dumps([_hash_view(s) for s in sections], sort_keys=True) + extra
     return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -28,6 +28,7 @@ On first use the world, acoustics and sound bank are baked and cached (see m2h_j
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -302,6 +303,10 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
 
 
 def policy_run_dir(cfg: Config, preset: str, env: str, learner: str = "move2hear") -> Path:
+    ppo = cfg.ppo
+    if env == "near" and learner in ("move2hear", "novision"):
+        # pi_Q ignores pi_N's entropy coefficient: a far run with its own finds the same pi_Q.
+        ppo = dataclasses.replace(ppo, nav_entropy_coef=None)
     h = config_hash(
         cfg.world,
         cfg.render,
@@ -309,7 +314,7 @@ def policy_run_dir(cfg: Config, preset: str, env: str, learner: str = "move2hear
         cfg.sounds,
         cfg.nets,
         cfg.pretrain,
-        cfg.ppo,
+        ppo,
         cfg.policy_eval,
         extra=env if learner == "move2hear" else f"{env}/{learner}",
     )

@@ -77,3 +77,43 @@ def test_shipped_configs_load():
     paper = load_config(root / "paper.yaml")
     assert (paper.world.num_scenes.train, paper.world.num_scenes.val) == (24, 8)
     assert paper.world.num_scenes.test == 15
+
+
+def test_nav_entropy_coef_hash_and_run_folders():
+    """pi_N's entropy coefficient: left out of hashes at its default (old runs keep their
+    folders), part of a far run's folder, never of the near run's (pi_Q ignores it)."""
+    import dataclasses
+    import hashlib
+    import json
+
+    from m2h_jax.config import to_dict
+    from m2h_jax.nets import preset
+    from m2h_jax.rl import move2hear as mh
+    from m2h_jax.train import policy_run_dir
+
+    ppo = load_config().ppo
+    plain = to_dict(ppo)
+    plain.pop("nav_entropy_coef")  # the hash as it was before the field existed
+    before = hashlib.sha256(json.dumps([plain], sort_keys=True).encode()).hexdigest()[:16]
+    assert config_hash(ppo) == before
+    assert config_hash(dataclasses.replace(ppo, nav_entropy_coef=0.01)) != before
+
+    base = load_config()
+    nav = load_config(None, ["ppo.nav_entropy_coef=0.01"])
+    assert policy_run_dir(nav, "cpu", "near") == policy_run_dir(base, "cpu", "near")
+    assert policy_run_dir(nav, "cpu", "far") != policy_run_dir(base, "cpu", "far")
+    # a learned baseline on near-target episodes does use it
+    assert policy_run_dir(nav, "cpu", "near", "novelty") != policy_run_dir(
+        base, "cpu", "near", "novelty"
+    )
+
+    net = preset("smoke")
+    assert mh.spec_from_config(base, "near", net).entropy_coef == 0.01  # paper: pi_Q
+    assert mh.spec_from_config(base, "far", net).entropy_coef == 0.2  # paper: pi_N
+    assert mh.spec_from_config(nav, "far", net).entropy_coef == 0.01
+    assert mh.spec_from_config(nav, "near", net).entropy_coef == 0.01
+    both = load_config(None, ["ppo.entropy_coef=0.05", "ppo.nav_entropy_coef=0.3"])
+    assert mh.spec_from_config(both, "near", net).entropy_coef == 0.05
+    assert mh.spec_from_config(both, "far", net).entropy_coef == 0.3
+    with pytest.raises(ConfigError, match="ppo.nav_entropy_coef"):
+        load_config(None, ["ppo.nav_entropy_coef=-1"])

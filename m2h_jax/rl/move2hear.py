@@ -237,7 +237,10 @@ def spec_from_config(
     steps = p.near_steps if task == "near" else p.far_steps
     reward = "nav" if kind in ("nav", "avnav") else "none"
     env = EnvParams(task=task, max_steps=steps, reward=reward, **rules)
+    # Paper: 0.01 for pi_Q, 0.2 for pi_N; ppo.entropy_coef sets both, nav_entropy_coef pi_N's.
     ent = p.entropy_coef if p.entropy_coef is not None else (0.01 if kind == "quality" else 0.2)
+    if kind != "quality" and p.nav_entropy_coef is not None:
+        ent = p.nav_entropy_coef
     return LearnerSpec(
         net=net, env=env, kind=kind, num_envs=p.num_envs, rollout=p.rollout, gamma=p.gamma,
         gae_lambda=p.gae_lambda, clip=p.clip, clip_value_loss=p.clip_value_loss,
