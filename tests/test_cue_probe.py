@@ -89,3 +89,12 @@ def test_probe_finds_a_planted_cue_only_where_it_is():
     assert all(r["lr_acc"] < 0.6 for r in res["mixture"])
     md = cp.to_markdown(res)
     assert "B~ (f_B)" in md and ">= 4 m" in md
+
+
+def test_command_lines_refuse_bad_counts(capsys):
+    from m2h_jax.eval import oracle
+
+    assert cp.main(["--steps", "0"]) == 2
+    assert "--steps: must be >= 1, got 0" in capsys.readouterr().err
+    assert oracle.main(["--batch", "-1"]) == 2
+    assert "--batch: must be >= 1, got -1" in capsys.readouterr().err

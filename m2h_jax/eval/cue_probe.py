@@ -33,9 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from m2h_jax.config import ConfigError, add_config_args, load_config
+from m2h_jax.config import add_config_args
 from m2h_jax.env import core
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState
+from m2h_jax.eval.tools import load_task, tool_main, write_outputs
 from m2h_jax.nets import NetConfig
 from m2h_jax.rl.pretrain import separate
 
@@ -245,32 +246,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        for name in ("episodes", "steps"):
-            if getattr(args, name) < 1:
-                raise ConfigError(f"--{name}: must be >= 1, got {getattr(args, name)}")
-        run(args)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return tool_main(build_parser(), run, ("episodes", "steps"), argv)
 
 
 def run(args) -> dict:
     from m2h_jax.acoustics.bake import acoustics_hash
     from m2h_jax.bake import load_env_banks
-    from m2h_jax.nets import from_config
-    from m2h_jax.rl.move2hear import spec_from_config
-    from m2h_jax.runlog import atomic_write_json, atomic_write_text
-    from m2h_jax.train import PRESETS, load_separators, task_config_path
 
-    config = args.config if args.config is not None else task_config_path("far")
-    cfg = load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
     t0 = time.perf_counter()
-    seps = load_separators(cfg, args.preset, args.separators)
-    net = from_config(cfg.nets)
-    env = spec_from_config(cfg, "far", net).env  # the far-target episode rules of training
+    cfg, seps, net, env = load_task(args, "far")  # the far-target episode rules of training
     collect = make_collector(net, env, args.episodes, args.steps)
     data = {}
     for i, split in enumerate(("train", args.split)):
@@ -283,13 +267,7 @@ def run(args) -> dict:
                min_distance=cfg.acoustics.min_distance,
                wall_s=round(time.perf_counter() - t0, 1))  # fmt: skip
     out = args.out or Path("runs") / "cue_probe" / f"far-{acoustics_hash(cfg)[:8]}"
-    out.mkdir(parents=True, exist_ok=True)
-    md = to_markdown(res)
-    atomic_write_text(out / "cue_probe.md", md)
-    atomic_write_json(out / "cue_probe.json", res)
-    plot(out / "cue_probe.png", res)
-    print(md)
-    print(f"written to {out} ({res['wall_s']:.0f} s)")
+    write_outputs(out, "cue_probe", to_markdown(res), res, plot)
     return res
 
 

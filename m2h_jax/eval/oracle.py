@@ -28,9 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from m2h_jax import dsp
-from m2h_jax.config import ConfigError, add_config_args, load_config
+from m2h_jax.config import add_config_args
 from m2h_jax.env import core
 from m2h_jax.env.types import Banks, EnvParams
+from m2h_jax.eval.tools import load_task, tool_main, write_outputs
 from m2h_jax.nets import NetConfig
 from m2h_jax.rl.evaluate import score_mixture
 from m2h_jax.rl.pretrain import SeparatorState, separate
@@ -174,16 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        for name in ("episodes", "nodes", "batch"):
-            if getattr(args, name) < 1:
-                raise ConfigError(f"--{name}: must be >= 1, got {getattr(args, name)}")
-        run(args)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+    return tool_main(build_parser(), run, ("episodes", "nodes", "batch"), argv)
 
 
 def run(args) -> dict:
@@ -192,19 +184,12 @@ def run(args) -> dict:
     from m2h_jax.acoustics.bake import acoustics_hash
     from m2h_jax.bake import load_env_banks
     from m2h_jax.eval.cli import SOUNDS
-    from m2h_jax.nets import from_config
-    from m2h_jax.rl.move2hear import spec_from_config
-    from m2h_jax.runlog import atomic_write_json, atomic_write_text
-    from m2h_jax.train import PRESETS, load_separators, task_config_path
 
-    config = args.config if args.config is not None else task_config_path("near")
-    cfg = load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
     t0 = time.perf_counter()
-    seps = load_separators(cfg, args.preset, args.separators)
+    cfg, seps, net, env = load_task(args, "near")
     banks = jax.device_put(load_env_banks(cfg, args.split, not args.no_progress))
-    net = from_config(cfg.nets)
     # The near-target episode rules exactly as training and evaluation draw them.
-    env = spec_from_config(cfg, "near", net).env.replace(sound_split=SOUNDS[args.sounds][1])
+    env = env.replace(sound_split=SOUNDS[args.sounds][1])
     scorer = make_scorer(net, env, args.nodes)
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.episodes)
     parts = []
@@ -217,13 +202,7 @@ def run(args) -> dict:
                    min_distance=cfg.acoustics.min_distance,
                    wall_s=round(time.perf_counter() - t0, 1))  # fmt: skip
     out = args.out or Path("runs") / "oracle" / f"near-{args.split}-{acoustics_hash(cfg)[:8]}"
-    out.mkdir(parents=True, exist_ok=True)
-    md = to_markdown(summary)
-    atomic_write_text(out / "oracle.md", md)
-    atomic_write_json(out / "oracle.json", summary)
-    plot(out / "oracle.png", summary)
-    print(md)
-    print(f"written to {out} ({summary['wall_s']:.0f} s)")
+    write_outputs(out, "oracle", to_markdown(summary), summary, plot)
     return summary
 
 

@@ -1,0 +1,55 @@
+"""What the evaluation's stand-alone diagnostics (`eval.oracle`, `eval.cue_probe`) share: the
+command-line shell, loading a task's config and frozen separators, and writing the outputs."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from m2h_jax.config import ConfigError, load_config
+
+
+def tool_main(parser: argparse.ArgumentParser, run: Callable, positive: tuple[str, ...],
+              argv: list[str] | None = None) -> int:  # fmt: skip
+    """Parse, check that the `positive` integer flags are >= 1, run; a ConfigError becomes one
+    line on stderr and exit status 2."""
+    args = parser.parse_args(argv)
+    try:
+        for name in positive:
+            if getattr(args, name) < 1:
+                raise ConfigError(f"--{name}: must be >= 1, got {getattr(args, name)}")
+        run(args)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def load_task(args, task: str):
+    """(cfg, frozen separators, NetConfig, EnvParams) for `task` ("near" / "far"): the config
+    as training reads it (configs/<task>.yaml unless --config, the preset, --set), the
+    separators of --separators or the ones it names, and the task's episode rules."""
+    from m2h_jax.nets import from_config
+    from m2h_jax.rl.move2hear import spec_from_config
+    from m2h_jax.train import PRESETS, load_separators, task_config_path
+
+    config = args.config if args.config is not None else task_config_path(task)
+    cfg = load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
+    seps = load_separators(cfg, args.preset, args.separators)
+    net = from_config(cfg.nets)
+    return cfg, seps, net, spec_from_config(cfg, task, net).env
+
+
+def write_outputs(out: Path, stem: str, md: str, summary: dict,
+                  plot: Callable[[Path, dict], Path]) -> None:  # fmt: skip
+    """`<stem>.md`, `<stem>.json` and `<stem>.png` into `out` (atomic), and the table printed."""
+    from m2h_jax.runlog import atomic_write_json, atomic_write_text
+
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / f"{stem}.md", md)
+    atomic_write_json(out / f"{stem}.json", summary)
+    plot(out / f"{stem}.png", summary)
+    print(md)
+    print(f"written to {out} ({summary['wall_s']:.0f} s)")
