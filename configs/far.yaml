@@ -3,5 +3,7 @@
 # composite policy runs pi_N for T_N steps, then pi_Q (trained on near-target first if needed).
 # Values here equal the built-in defaults (cycle U = 6, far_steps T = 100, switch_step
 # T_N = 80 are left to the presets: the smoke preset shrinks them).
+# ppo.nav_entropy_coef: pi_N's entropy coefficient (unset: the paper's 0.2); RESULTS.md
+# round 3 trains with 0.01. It never changes pi_Q, so the near run is reused.
 ppo:
   rollout: 20
