@@ -141,3 +141,18 @@ def test_mixture_reference_is_the_observed_mixture_scored_like_a_prediction(worl
                                   stft_kind="orig")  # fmt: skip
     for k in ("si_sdr", "stft_distance"):
         np.testing.assert_allclose(np.asarray(got[k]), np.asarray(want[k]), rtol=1e-4, atol=1e-4)
+
+
+def test_missing_run_hint_repeats_the_flags(tmp_path, monkeypatch):
+    """A learned baseline trained under --set overrides lives in its own folder: the hint to
+    train it must carry the same flags, or the command trains a run the evaluation won't find."""
+    monkeypatch.chdir(tmp_path)
+    cfg = load_config(None, SMOKE + ["ppo.nav_entropy_coef=0.01"])
+    with pytest.raises(S.MissingRun) as e:
+        S._restore_policy(cfg, "smoke", "far", "novelty", None, None,
+                          train_flags=" --set ppo.nav_entropy_coef=0.01")  # fmt: skip
+    msg = str(e.value)
+    assert msg.endswith(
+        "train it with: python -m m2h_jax.train --env far --learner novelty --preset smoke"
+        " --set ppo.nav_entropy_coef=0.01"
+    ), msg

@@ -123,12 +123,16 @@ def evaluate(args) -> dict:
         except S.MissingRun as e:
             raise ConfigError(f"--run-dir {e}") from None
     seps = load_separators(cfg, args.preset)  # never pretrains: evaluation needs a run
+    # A missing run's hint repeats the flags that name it.
+    flags = (f" --config {args.config}" if args.config is not None else "") + "".join(
+        f" --set {o}" for o in args.overrides
+    )
     progress = not args.no_progress
     train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
     try:
         methods, skipped = S.build_methods(
             cfg, args.preset, args.env, seps, train_banks, tuple(args.methods), progress,
-            args.refiner_updates, args.switch_step, args.run_dir,
+            args.refiner_updates, args.switch_step, args.run_dir, flags,
         )  # fmt: skip
     except S.MissingRun as e:
         raise ConfigError(str(e)) from None
@@ -213,7 +217,7 @@ def evaluate(args) -> dict:
         abl: dict = {}
         try:
             novision = S.novision_method(cfg, args.preset, args.env, seps, train_banks,
-                                         main_method)  # fmt: skip
+                                         main_method, flags)  # fmt: skip
         except S.MissingRun as e:
             novision = None
             print(f"ablation w/o vision skipped: {e}")

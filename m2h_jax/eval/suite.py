@@ -82,9 +82,10 @@ def check_run_dir(run_dir: Path, task: str, learner: str = "move2hear") -> None:
 
 
 def _restore_policy(cfg, preset: str, task: str, learner: str, seps, train_banks,
-                    run_dir: Path | None = None):  # fmt: skip
+                    run_dir: Path | None = None, train_flags: str = ""):  # fmt: skip
     """The final TrainState of a finished run, its spec and run dir (MissingRun if absent).
-    `run_dir` overrides the folder the config names (checked for task and learner)."""
+    `run_dir` overrides the folder the config names (checked for task and learner);
+    `train_flags` (e.g. " --set k=v") end the training command the message suggests."""
     from m2h_jax.train import policy_run_dir
     from m2h_jax.train_policy import load_finished
 
@@ -97,7 +98,7 @@ def _restore_policy(cfg, preset: str, task: str, learner: str, seps, train_banks
         raise MissingRun(
             f"{run_dir}: no finished {learner} {task}-target run (ppo.updates="
             f"{cfg.ppo.updates}); train it with: python -m m2h_jax.train --env {task}{flag} "
-            f"--preset {preset}"
+            f"--preset {preset}{train_flags}"
         )
     return done[0], done[1], run_dir
 
@@ -105,13 +106,15 @@ def _restore_policy(cfg, preset: str, task: str, learner: str, seps, train_banks
 def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[str, ...] = (),
                   progress: bool = True, refiner_updates: int | None = None,
                   switch_step: int | None = None,
-                  run_dir: Path | None = None) -> tuple[list[Method], list[str]]:  # fmt: skip
+                  run_dir: Path | None = None,
+                  train_flags: str = "") -> tuple[list[Method], list[str]]:  # fmt: skip
     """The methods of `task`'s table in the paper's order; returns (methods, skipped messages).
 
     Move2Hear is required (MissingRun); a missing learned baseline is skipped with a message.
     `refiner_updates` / `switch_step` override `policy_eval` (evaluation-only settings, so the
     runs are still found under the config they were trained with). `run_dir`: the Move2Hear
-    run of `task` to evaluate (default: the one the config names)."""
+    run of `task` to evaluate (default: the one the config names). `train_flags`: see
+    _restore_policy."""
     import jax
 
     from m2h_jax.agents.policies import Agent, describe
@@ -122,7 +125,7 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
     t_n = pe.switch_step if switch_step is None else switch_step
     near_dir = run_dir if task == "near" else None
     near, near_spec, _ = _restore_policy(cfg, preset, "near", "move2hear", seps, train_banks,
-                                         near_dir)  # fmt: skip
+                                         near_dir, train_flags)  # fmt: skip
     if task == "near":
         main = Method(MAIN, Agent("move2hear", near_spec.net, deterministic=pe.deterministic),
                       {"pi": near.policy.params}, near.refiner, near_spec)  # fmt: skip
@@ -142,7 +145,8 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
         if not wanted(kind):
             continue
         try:
-            st, spec, _ = _restore_policy(cfg, preset, task, kind, seps, train_banks)
+            st, spec, _ = _restore_policy(cfg, preset, task, kind, seps, train_banks,
+                                          train_flags=train_flags)  # fmt: skip
         except MissingRun as e:
             skipped.append(str(e))
             continue
@@ -175,16 +179,19 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
     return methods, skipped
 
 
-def novision_method(cfg, preset: str, task: str, seps, train_banks, main: Method) -> Method:
+def novision_method(cfg, preset: str, task: str, seps, train_banks, main: Method,
+                    train_flags: str = "") -> Method:  # fmt: skip
     """Table 3's "w/o vision": Move2Hear trained and run with blank views (`--learner
     novision`; far: its pi_N with its own near pi_Q). MissingRun if not trained."""
     import dataclasses as dc
 
-    near, near_spec, _ = _restore_policy(cfg, preset, "near", "novision", seps, train_banks)
+    near, near_spec, _ = _restore_policy(cfg, preset, "near", "novision", seps, train_banks,
+                                         train_flags=train_flags)  # fmt: skip
     if task == "near":
         params, st, spec = {"pi": near.policy.params}, near, near_spec
     else:
-        st, spec, _ = _restore_policy(cfg, preset, "far", "novision", seps, train_banks)
+        st, spec, _ = _restore_policy(cfg, preset, "far", "novision", seps, train_banks,
+                                      train_flags=train_flags)  # fmt: skip
         params = {"pi_N": st.policy.params, "pi_Q": near.policy.params}
     return dc.replace(main, name="w/o vision", params=params, refiner=st.refiner, spec=spec,
                       fingerprint=fingerprint(params, st.refiner.params))
