@@ -231,9 +231,12 @@ class PPOConfig:
     # None: 0.01 for pi_Q, 0.2 for pi_N (paper supplement); a value applies to every policy
     entropy_coef: float | None = None
     # pi_N's (and the far/nav learners') own coefficient; wins over entropy_coef for them.
-    # It never touches pi_Q, so a near run's folder does not depend on it (policy_run_dir),
-    # and at its default it is left out of every hash (runs trained before it existed).
-    nav_entropy_coef: float | None = field(default=None, metadata={"hash": "omit_default"})
+    # "nav_only": pi_Q never reads it, so a near run's folder does not depend on it
+    # (policy_run_dir); "omit_default": at its default it is left out of every hash (runs
+    # trained before it existed keep their folders).
+    nav_entropy_coef: float | None = field(
+        default=None, metadata={"hash": "omit_default", "nav_only": True}
+    )
     lr: float = 1e-4
     refiner_lr: float = 5e-4
     adam_eps: float = 1e-5
@@ -538,7 +541,11 @@ def _hash_view(obj: Any) -> Any:
                 continue
             out[f.name] = _hash_view(v)
         return out
-    return to_dict(obj) if isinstance(obj, dict) else json.loads(json.dumps(obj))
+    if isinstance(obj, dict):
+        return {k: _hash_view(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_hash_view(v) for v in obj]
+    return json.loads(json.dumps(obj))
 
 
 def config_hash(*sections: Any, extra: str = "") -> str:

@@ -305,8 +305,9 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
 def policy_run_dir(cfg: Config, preset: str, env: str, learner: str = "move2hear") -> Path:
     ppo = cfg.ppo
     if env == "near" and learner in ("move2hear", "novision"):
-        # pi_Q ignores pi_N's entropy coefficient: a far run with its own finds the same pi_Q.
-        ppo = dataclasses.replace(ppo, nav_entropy_coef=None)
+        # pi_Q reads no "nav_only" field: a far run that sets one finds the same pi_Q.
+        ppo = dataclasses.replace(ppo, **{f.name: f.default for f in dataclasses.fields(ppo)
+                                          if f.metadata.get("nav_only")})  # fmt: skip
     h = config_hash(
         cfg.world,
         cfg.render,

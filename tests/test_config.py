@@ -97,6 +97,13 @@ def test_nav_entropy_coef_hash_and_run_folders():
     before = hashlib.sha256(json.dumps([plain], sort_keys=True).encode()).hexdigest()[:16]
     assert config_hash(ppo) == before
     assert config_hash(dataclasses.replace(ppo, nav_entropy_coef=0.01)) != before
+    # every other section hashes exactly as its plain to_dict did
+    from m2h_jax.config import _hash_view
+
+    cfg = load_config()
+    for f in dataclasses.fields(cfg):
+        if f.name != "ppo":
+            assert _hash_view(getattr(cfg, f.name)) == to_dict(getattr(cfg, f.name)), f.name
 
     base = load_config()
     nav = load_config(None, ["ppo.nav_entropy_coef=0.01"])

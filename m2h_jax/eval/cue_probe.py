@@ -43,7 +43,6 @@ from m2h_jax.rl.pretrain import separate
 N_BANDS = 16
 HIGH_BANDS = slice(8, 16)  # 4-8 kHz at 16 kHz sampling: where the head shadows one ear
 DISTANCE_BINS = ((0.0, 2.0), (2.0, 4.0), (4.0, 6.0), (6.0, 8.0), (8.0, 10.0), (10.0, 99.0))
-DIRECTIONS = ("front", "left", "back", "right")
 
 
 def band_log_power(mag: chex.Array) -> chex.Array:
@@ -154,7 +153,7 @@ def probe(train: dict, val: dict, bins=DISTANCE_BINS) -> dict:
     correlation of the 4-8 kHz ILD with sin(azimuth), the accuracy of left/right from ILD (one
     probe on all train steps) and of the best relative direction from ILD and level (a probe
     per bin), each with its majority-class rate; for B~ and for the mixture."""
-    out: dict = {"bins": [], "steps_train": int(len(train["distance"])),
+    out: dict = {"bins": [list(b) for b in bins], "steps_train": int(len(train["distance"])),
                  "steps_val": int(len(val["distance"]))}  # fmt: skip
     for feat in ("b_sep", "mixture"):
         lr_model = fit_logistic(ild(train[feat]), (train["azimuth"] > 0).astype(int), 2)
@@ -177,7 +176,6 @@ def probe(train: dict, val: dict, bins=DISTANCE_BINS) -> dict:
                 )
             rows.append(row)
         out[feat] = rows
-    out["bins"] = [list(b) for b in bins]
     return out
 
 
@@ -242,6 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="separator run folder (default: the one this config and preset name)")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default runs/cue_probe/far-<acoustics hash>)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars while baking")
     return p
 
 
@@ -258,7 +257,7 @@ def run(args) -> dict:
     collect = make_collector(net, env, args.episodes, args.steps)
     data = {}
     for i, split in enumerate(("train", args.split)):
-        banks = jax.device_put(load_env_banks(cfg, split, True))
+        banks = jax.device_put(load_env_banks(cfg, split, not args.no_progress))
         recs = jax.device_get(collect(jax.random.PRNGKey(args.seed + i), seps, banks))
         data[split] = {k: np.asarray(v).reshape(-1, *v.shape[2:]) for k, v in recs.items()}
         print(f"{split}: {len(data[split]['distance'])} steps", flush=True)
