@@ -237,6 +237,13 @@ class PPOConfig:
     nav_entropy_coef: float | None = field(
         default=None, metadata={"hash": "omit_default", "nav_only": True}
     )
+    # Far-target training starts within this range (m) of every source; unset: the world's
+    # far_start_range. Validation and evaluation always use the world's range, so a run
+    # trained on closer starts (a curriculum where the direction cue exists) is judged on the
+    # task itself. nav_only / omit_default as above.
+    nav_start_range: tuple[float, float] | None = field(
+        default=None, metadata={"hash": "omit_default", "nav_only": True}
+    )
     lr: float = 1e-4
     refiner_lr: float = 5e-4
     adam_eps: float = 1e-5
@@ -283,6 +290,9 @@ class PPOConfig:
         for name in ("entropy_coef", "nav_entropy_coef"):
             v = getattr(self, name)
             _require(v is None or v >= 0, name, "must be >= 0 (or null: the paper's value)")
+        if self.nav_start_range is not None:
+            lo, hi = self.nav_start_range
+            _require(0 <= lo <= hi, "nav_start_range", "must satisfy 0 <= lo <= hi (or null)")
         for name in ("lr", "refiner_lr", "adam_eps", "max_grad_norm"):
             _require(getattr(self, name) > 0, name, "must be > 0")
         _require(self.cycle >= 1, "cycle", "must be >= 1")

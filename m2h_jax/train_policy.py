@@ -83,6 +83,8 @@ def train_policy(
     pc = cfg.ppo
     net = from_config(cfg.nets)
     spec = mh.spec_from_config(cfg, task, net, learner)
+    # Validation, the final table and the evaluation use `spec` (the world's start range).
+    train_spec = mh.training_spec(cfg, spec)
     mesh = sharding.make_mesh(devices)
     if spec.num_envs % mesh.size:
         raise ConfigError(f"ppo.num_envs: {spec.num_envs} is not divisible by {mesh.size} devices")
@@ -95,7 +97,7 @@ def train_policy(
     base = jax.random.PRNGKey(pc.seed)
     seps = sharding.replicate(seps, mesh)
     train_banks = sharding.replicate(train_banks, mesh)
-    state = mh.init_train_state(jax.random.fold_in(base, 0), spec, seps, train_banks)
+    state = mh.init_train_state(jax.random.fold_in(base, 0), train_spec, seps, train_banks)
     hist_path = run_dir / "history.json"
     history: list[dict] = []
     if resume and ckpts.latest_step() is not None:
@@ -105,7 +107,7 @@ def train_policy(
                        if h["update"] <= int(state.update)]  # fmt: skip
         print(f"resumed {task} policy from update {int(state.update)} in {ckpts.folder}")
     state = sharding.place_train_state(state, mesh)
-    chunk = mh.make_chunk(spec, sharding.make_constrain(mesh))
+    chunk = mh.make_chunk(train_spec, sharding.make_constrain(mesh))
     run_key = jax.random.fold_in(base, 1)
 
     val_spec = dataclasses.replace(spec, env=spec.env.replace(sound_split=1))

@@ -93,7 +93,8 @@ def test_nav_entropy_coef_hash_and_run_folders():
 
     ppo = load_config().ppo
     plain = to_dict(ppo)
-    plain.pop("nav_entropy_coef")  # the hash as it was before the field existed
+    for name in ("nav_entropy_coef", "nav_start_range"):
+        plain.pop(name)  # the hash as it was before the fields existed
     before = hashlib.sha256(json.dumps([plain], sort_keys=True).encode()).hexdigest()[:16]
     assert config_hash(ppo) == before
     assert config_hash(dataclasses.replace(ppo, nav_entropy_coef=0.01)) != before
@@ -124,3 +125,19 @@ def test_nav_entropy_coef_hash_and_run_folders():
     assert mh.spec_from_config(both, "far", net).entropy_coef == 0.3
     with pytest.raises(ConfigError, match="ppo.nav_entropy_coef"):
         load_config(None, ["ppo.nav_entropy_coef=-1"])
+
+
+def test_nav_start_range_run_folders():
+    """The far curriculum's start range names the far run's folder, never the near run's."""
+    from m2h_jax.train import policy_run_dir
+
+    base = load_config()
+    cur = load_config(None, ["ppo.nav_start_range=[4, 6]"])
+    assert cur.ppo.nav_start_range == (4.0, 6.0)
+    assert config_hash(cur.ppo) != config_hash(base.ppo)
+    assert policy_run_dir(cur, "cpu", "near") == policy_run_dir(base, "cpu", "near")
+    assert policy_run_dir(cur, "cpu", "far") != policy_run_dir(base, "cpu", "far")
+    with pytest.raises(ConfigError, match="ppo.nav_start_range"):
+        load_config(None, ["ppo.nav_start_range=[6, 4]"])
+    with pytest.raises(ConfigError, match="ppo.nav_start_range"):
+        load_config(None, ["ppo.nav_start_range=[4]"])

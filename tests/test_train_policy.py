@@ -188,3 +188,39 @@ def test_episode_rules_follow_the_world_config():
         spec = mh.spec_from_config(cfg, task, preset("smoke"))
         assert spec.env.min_source_separation == 5.0
         assert spec.env.far_start_range == (3.0, 9.0)
+
+
+def test_nav_start_range_narrows_training_starts_only(world):
+    """ppo.nav_start_range: far-target training episodes start within it of every source;
+    the spec that validation and evaluation use keeps the world's range; near is untouched."""
+    from m2h_jax.env.core import reset_with_info
+
+    banks, _ = world
+    rules = ["world.min_source_separation=3.0", "world.far_start_range=[1, 6]"]
+    cfg = load_config(None, rules + ["ppo.nav_start_range=[1, 2]"])
+    spec = mh.spec_from_config(cfg, "far", NET)
+    train = mh.training_spec(cfg, spec)
+    assert spec.env.far_start_range == (1.0, 6.0)
+    assert train.env.far_start_range == (1.0, 2.0)
+    near = mh.spec_from_config(cfg, "near", NET)
+    assert mh.training_spec(cfg, near) is near
+    plain = load_config(None, rules)
+    far_plain = mh.spec_from_config(plain, "far", NET)
+    assert mh.training_spec(plain, far_plain) is far_plain
+
+    keys = jax.random.split(jax.random.PRNGKey(3), 64)
+
+    def starts(env):
+        draw = jax.vmap(lambda k, b: reset_with_info(k, env, b), in_axes=(0, None))
+        _, state, info = draw(keys, banks)
+        geo = np.asarray(banks.scenes.geodesic)
+        s, n, src = (np.asarray(x) for x in (state.scene, state.node, state.src_nodes))
+        d = geo[s[:, None], n[:, None], src]  # [64, k] start -> every source
+        return d, np.asarray(info["episode_valid"])
+
+    d_train, ok_train = starts(train.env)
+    d_world, ok_world = starts(spec.env)
+    assert ok_train.all() and ok_world.all()
+    assert (d_train >= 1.0).all() and (d_train <= 2.0).all()
+    assert (d_world >= 1.0).all() and (d_world <= 6.0).all()
+    assert d_world.max() > 2.0  # the world's range does reach beyond the curriculum's

@@ -36,6 +36,7 @@ fold_in(key, i), so a run resumed from a checkpoint repeats an uninterrupted one
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -215,6 +216,16 @@ class LearnerSpec:
 
 
 LEARNERS = ("move2hear", "novelty", "avnav", "novision")
+
+
+def training_spec(cfg, spec: LearnerSpec) -> LearnerSpec:
+    """The spec that training episodes are drawn with: far-target starts within
+    `ppo.nav_start_range` of every source when it is set (a curriculum of closer starts),
+    else `spec` itself. Validation and evaluation keep `spec`, the world's range."""
+    r = cfg.ppo.nav_start_range
+    if spec.env.task != "far" or r is None:
+        return spec
+    return dataclasses.replace(spec, env=spec.env.replace(far_start_range=tuple(r)))
 
 
 def spec_from_config(
