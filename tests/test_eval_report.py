@@ -467,3 +467,34 @@ def test_one_row_block_is_not_bolded():
     assert "**" not in ref
     mine = next(line for line in md.splitlines() if line.startswith("| Move2Hear"))
     assert mine.count("**") >= 2
+
+
+def test_start_distance_tables_hand_case():
+    """Far-target rows by start distance: bins at 6 / 8 / 10 m inside [4, 12] (the last closed),
+    means and approach by hand, the KS p against scipy, a bin some seed lacks left out."""
+    from m2h_jax.eval.cli import start_distance_tables
+
+    d0 = np.array([[4.0, 5.5, 7.0, 12.0], [5.0, 9.0, 11.0, 8.0]])  # no 6-8 / 8-10 m in both
+    m2h = {"si_sdr": np.array([[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]]),
+           "start_distance": d0, "distance_to_target": d0 - 1.0}  # fmt: skip
+    stand = {"si_sdr": m2h["si_sdr"] - 0.5, "start_distance": d0, "distance_to_target": d0}
+    tables = start_distance_tables({"Heard": {"Stand In-Place": stand, "Move2Hear": m2h}},
+                                   (4.0, 12.0))  # fmt: skip
+    assert set(tables) == {("start 4-6 m", "Heard"), ("start 10-12 m", "Heard")}
+    rows = {r.method: r for r in tables[("start 4-6 m", "Heard")]}
+    assert rows["Move2Hear"].stats["si_sdr"].mean == pytest.approx((1 + 2 + 5) / 3)
+    assert rows["Move2Hear"].stats["si_sdr"].n_episodes == 3
+    assert rows["Move2Hear"].stats["si_sdr"].std == pytest.approx(np.std([1.5, 5.0], ddof=1))
+    assert rows["Move2Hear"].stats["approach"].mean == pytest.approx(1.0)
+    assert rows["Stand In-Place"].stats["approach"].mean == pytest.approx(0.0)
+    far = {r.method: r for r in tables[("start 10-12 m", "Heard")]}
+    assert far["Move2Hear"].stats["si_sdr"].mean == pytest.approx((4 + 7) / 2)  # 12 m is in
+    d = np.array([4.0, 5.0, 6.0, 7.0, 8.0, 9.0])
+    wide = {"si_sdr": np.stack([d, d + 1]), "start_distance": np.full((2, 6), 5.0),
+            "distance_to_target": np.zeros((2, 6))}  # fmt: skip
+    base = {**wide, "si_sdr": wide["si_sdr"] - 3.0}
+    rows = start_distance_tables({"Heard": {"Stand In-Place": base, "Move2Hear": wide}},
+                                 (4.0, 12.0))[("start 4-6 m", "Heard")]  # fmt: skip
+    p = rows[0].ks["si_sdr"].pvalue
+    want = scipy.stats.ks_2samp(np.r_[d, d + 1], np.r_[d, d + 1] - 3.0).pvalue
+    assert p == pytest.approx(want, rel=1e-6)

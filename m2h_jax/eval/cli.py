@@ -105,6 +105,29 @@ def _rows(results: dict, metrics=("si_sdr", "stft_distance")):
                          metrics)  # fmt: skip
 
 
+def start_distance_tables(results: dict, start_range: tuple[float, float]) -> dict:
+    """Far-target rows per start-distance bin (edges 6, 8, 10 m inside `start_range`, the last
+    bin closed): final SI-SDR and approach (start minus final geodesic distance to the
+    target), KS-tested against Move2Hear. `results`: column label -> method -> per-episode
+    arrays [seeds, episodes], the same episodes for every method. A bin that some seed has no
+    episode in is left out (its seed spread is undefined)."""
+    lo, hi = start_range
+    edges = [lo, *[e for e in (6.0, 8.0, 10.0) if lo < e < hi], hi]
+    tables = {}
+    for label, res in results.items():
+        d0 = next(iter(res.values()))["start_distance"]
+        for a, b in zip(edges[:-1], edges[1:]):
+            mask = (d0 >= a) & ((d0 < b) if b < hi else (d0 <= b))
+            if not mask.any(axis=1).all():
+                continue
+            sub = {m: {"si_sdr": np.where(mask, r["si_sdr"], np.nan),
+                       "approach": np.where(mask, r["start_distance"] - r["distance_to_target"],
+                                            np.nan)}
+                   for m, r in res.items()}  # fmt: skip
+            tables[(f"start {a:g}-{b:g} m", label)] = _rows(sub, ("si_sdr", "approach"))
+    return tables
+
+
 def evaluate(args) -> dict:
     import jax
     from tqdm import tqdm
@@ -211,6 +234,13 @@ def evaluate(args) -> dict:
                 pair_tables[(SOUNDS[c][0], pair)] = _rows(sub, ("si_sdr",))
         report.write_tables(out, f"pairs_{args.env}", pair_tables, metrics=("si_sdr",),
                             title="final SI-SDR by scenario pair (target vs distractor)")
+        if args.env == "far":
+            labelled = {SOUNDS[c][0]: results[c] for c in conds}
+            start_tables = start_distance_tables(labelled, main_method.spec.env.far_start_range)
+            report.write_tables(out, "by_start_far", start_tables,
+                                metrics=("si_sdr", "approach"),
+                                title="final SI-SDR and approach (start minus final geodesic "
+                                "distance to the target) by start distance")  # fmt: skip
 
     if "ablations" in args.suites and results:
         t0 = time.perf_counter()

@@ -52,6 +52,7 @@ METRICS: dict[str, MetricSpec] = {
     "spl": MetricSpec("SPL ↑", True, 1, 100.0),
     "success": MetricSpec("SR ↑", True, 1, 100.0),
     "loss": MetricSpec("L^R ↓", False, 3),
+    "approach": MetricSpec("approach m ↑", True, 2),  # start minus final geodesic distance
 }
 
 
