@@ -5,5 +5,7 @@
 # T_N = 80 are left to the presets: the smoke preset shrinks them).
 # ppo.nav_entropy_coef: pi_N's entropy coefficient (unset: the paper's 0.2); RESULTS.md
 # round 3 trains with 0.01. It never changes pi_Q, so the near run is reused.
+# ppo.nav_start_range: [lo, hi] m, far-target training starts only (a curriculum of closer
+# starts, unset: world.far_start_range); validation and evaluation keep the world's range.
 ppo:
   rollout: 20
