@@ -40,6 +40,8 @@ def test_labels_by_hand_and_collector(world):  # noqa: F811
     assert recs["b_sep"].shape == (3, 4, cp.N_BANDS, 2)
     assert recs["mixture"].shape == (3, 4, cp.N_BANDS, 2)
     assert recs["best_dir"].shape == (3, 4) and np.all(np.isfinite(recs["b_sep"]))
+    share = recs["onset_share_db"]
+    assert share.shape == (3, 4) and np.all(share <= 1e-4) and np.all(share > -60)
 
 
 def test_band_log_power_matches_numpy():
@@ -79,7 +81,7 @@ def test_probe_finds_a_planted_cue_only_where_it_is():
         f[:, :, 0] += np.where(near, 3 * np.sin(az), 0)[:, None]
         f[:, :4, :] += np.where(near[:, None], 3 * np.eye(4)[best], 0)[:, :, None]
         return {"b_sep": f, "mixture": rng.normal(size=(n, 16, 2)), "distance": dist,
-                "azimuth": az, "best_dir": best}  # fmt: skip
+                "azimuth": az, "best_dir": best, "onset_share_db": -dist}  # fmt: skip
 
     res = cp.probe(split(4000), split(4000), bins=((0.0, 4.0), (4.0, 99.0)))
     near, far = res["b_sep"]
@@ -87,8 +89,28 @@ def test_probe_finds_a_planted_cue_only_where_it_is():
     assert near["lr_acc"] > 0.9 and far["lr_acc"] < 0.6
     assert near["dir_acc"] > 0.8 and far["dir_acc"] < 0.35
     assert all(r["lr_acc"] < 0.6 for r in res["mixture"])
+    lo_share, hi_share = res["onset_share_db"]
+    assert -4.0 < lo_share["median"] < -1.0 and hi_share["median"] < -6.0
     md = cp.to_markdown(res)
-    assert "B~ (f_B)" in md and ">= 4 m" in md
+    assert "B~ (f_B)" in md and ">= 4 m" in md and "Onset share" in md
+
+
+def test_onset_share_by_hand():
+    rir = np.zeros((2, 1000), np.float32)
+    rir[0, 50] = 0.05  # below -20 dB of the peak: not the onset
+    rir[0, 100], rir[1, 102] = 1.0, 0.5  # the first arrival, both ears
+    rir[:, 300:400] = 0.1  # a tail
+    early = 1.0 + 0.25
+    total = early + 0.05**2 + 2 * 100 * 0.01
+    got = float(cp.onset_share_db(jnp.asarray(rir)))
+    np.testing.assert_allclose(got, 10 * np.log10(early / total), atol=1e-4)
+    # a 1-sample window keeps only the left ear's arrival
+    got1 = float(cp.onset_share_db(jnp.asarray(rir), window=1))
+    np.testing.assert_allclose(got1, 10 * np.log10(1.0 / total), atol=1e-4)
+    # a lone impulse is all onset
+    one = np.zeros((2, 64), np.float32)
+    one[1, 7] = 2.0
+    np.testing.assert_allclose(float(cp.onset_share_db(jnp.asarray(one))), 0.0, atol=1e-5)
 
 
 def test_command_lines_refuse_bad_counts(capsys):

@@ -11,6 +11,11 @@ uniformly random actions (what an untrained pi_N does), and at every step record
   navigation graph (0 front, 1 left, 2 back, 3 right: the neighbour with the smallest
   geodesic distance, ties to the lower index).
 
+* the *onset share*: the energy of the binaural RIR from the target in 3.75 ms from its
+  onset (the direct sound and the reflections right behind it, which carry the direction),
+  as a share of the whole RIR's, in dB. A direct-to-reverberant-ratio proxy that says how
+  much of what reaches the ears still points at the source.
+
 Linear probes (standardised multinomial logistic regression, fitted on train scenes, scored
 on val scenes) then measure, per band of geodesic distance, how well the features predict
 left/right of the target and the best relative direction, against the majority class. A
@@ -42,6 +47,8 @@ from m2h_jax.rl.pretrain import separate
 
 N_BANDS = 16
 HIGH_BANDS = slice(8, 16)  # 4-8 kHz at 16 kHz sampling: where the head shadows one ear
+ONSET_WINDOW = 60  # samples: 3.75 ms at 16 kHz
+ONSET_FLOOR_DB = -20.0  # the onset: the first sample within this of the RIR's peak power
 DISTANCE_BINS = ((0.0, 2.0), (2.0, 4.0), (4.0, 6.0), (6.0, 8.0), (8.0, 10.0), (10.0, 99.0))
 
 
@@ -51,6 +58,27 @@ def band_log_power(mag: chex.Array) -> chex.Array:
     chex.assert_equal(f % N_BANDS, 0)
     p = jnp.square(mag).reshape(n, N_BANDS, f // N_BANDS, t, c).mean(axis=(2, 3))
     return jnp.log(p + 1e-8)
+
+
+def onset_share_db(rir: chex.Array, window: int = ONSET_WINDOW,
+                   floor_db: float = ONSET_FLOOR_DB) -> chex.Array:  # fmt: skip
+    """Binaural RIR [2, L] -> energy in `window` samples from the onset (the first sample whose
+    two-ear power is within `floor_db` of the peak's) over the whole RIR's energy, in dB."""
+    p = jnp.sum(jnp.square(rir), axis=0)
+    onset = jnp.argmax(p >= p.max() * 10.0 ** (floor_db / 10.0))
+    t = jnp.arange(p.shape[0])
+    early = jnp.sum(jnp.where((t >= onset) & (t < onset + window), p, 0.0))
+    return 10.0 * jnp.log10(jnp.maximum(early, 1e-30) / jnp.maximum(p.sum(), 1e-30))
+
+
+def target_onset_share_db(state: EnvState, banks: Banks) -> chex.Array:
+    """Per env [N]: `onset_share_db` of the target's binaural RIR at the agent's pose."""
+
+    def one(scene, node, heading, src):
+        h = core.rir_spectra(banks.acoustics, scene, node, heading, src[:1])[0]  # [2, F]
+        return onset_share_db(jnp.fft.irfft(h, n=core.N, axis=-1))
+
+    return jax.vmap(one)(state.scene, state.node, state.heading, state.src_nodes)
 
 
 def direction_labels(state: EnvState, banks: Banks) -> dict[str, chex.Array]:
@@ -80,6 +108,7 @@ def make_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int):
                                  obs.target_class, False)  # fmt: skip
         return {"b_sep": band_log_power(bin_sep),
                 "mixture": band_log_power(jnp.expm1(obs.mix_mag)),
+                "onset_share_db": target_onset_share_db(state, banks),
                 **direction_labels(state, banks)}  # fmt: skip
 
     def collect(key, seps, banks):
@@ -176,6 +205,15 @@ def probe(train: dict, val: dict, bins=DISTANCE_BINS) -> dict:
                 )
             rows.append(row)
         out[feat] = rows
+    share = []
+    for lo, hi in bins:
+        m = (val["distance"] >= lo) & (val["distance"] < hi) & (val["distance"] > 0)
+        row = {"lo": lo, "hi": hi, "n": int(m.sum())}
+        if m.any():
+            q = np.percentile(val["onset_share_db"][m], [25, 50, 75])
+            row.update(q25=float(q[0]), median=float(q[1]), q75=float(q[2]))
+        share.append(row)
+    out["onset_share_db"] = share
     return out
 
 
@@ -200,24 +238,49 @@ def to_markdown(res: dict) -> str:
                 f"{r['lr_acc']:.2f} ({r['lr_majority']:.2f}) | "
                 f"{r['dir_acc']:.2f} ({r['dir_majority']:.2f}) |"
             )
+    lines += [
+        "",
+        f"Onset share of the target's binaural RIR ({ONSET_WINDOW / 16:.2f} ms from the onset, "
+        "over the whole RIR; dB, val steps):",
+        "",
+        "| geodesic distance | val steps | median | quartiles |",
+        "|:---|---:|---:|---:|",
+    ]
+    for r in res.get("onset_share_db", []):
+        span = f"{r['lo']:g}-{r['hi']:g} m" if r["hi"] < 99 else f">= {r['lo']:g} m"
+        if "median" in r:
+            lines.append(f"| {span} | {r['n']} | {r['median']:.1f} | "
+                         f"{r['q25']:.1f} to {r['q75']:.1f} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
 def plot(path: Path, res: dict) -> Path:
     from m2h_jax.eval.plots import _finish, new_figure, save_figure
 
-    fig = new_figure((6.0, 3.8))
-    ax = fig.add_subplot()
+    def mid(r):
+        return (r["lo"] + min(r["hi"], 14.0)) / 2
+
+    fig = new_figure((10.0, 3.8))
+    ax = fig.add_subplot(1, 2, 1)
     rows = [r for r in res["b_sep"] if "lr_acc" in r]
-    mid = [(r["lo"] + min(r["hi"], 14.0)) / 2 for r in rows]
-    ax.plot(mid, [r["corr_ild_sin_az"] for r in rows], "o-", label="corr(ILD, sin az)")
-    ax.plot(mid, [r["lr_acc"] - r["lr_majority"] for r in rows], "s-",
+    x = [mid(r) for r in rows]
+    ax.plot(x, [r["corr_ild_sin_az"] for r in rows], "o-", label="corr(ILD, sin az)")
+    ax.plot(x, [r["lr_acc"] - r["lr_majority"] for r in rows], "s-",
             label="left/right acc - majority")  # fmt: skip
-    ax.plot(mid, [r["dir_acc"] - r["dir_majority"] for r in rows], "^-",
+    ax.plot(x, [r["dir_acc"] - r["dir_majority"] for r in rows], "^-",
             label="best-direction acc - majority")  # fmt: skip
     ax.axhline(0.0, color="k", lw=0.8)
     _finish(ax, "geodesic distance to the target (m)", "cue strength (B~)",
             "direction cue in f_B's output vs distance")  # fmt: skip
+    share = [r for r in res.get("onset_share_db", []) if "median" in r]
+    if share:
+        ax = fig.add_subplot(1, 2, 2)
+        x = [mid(r) for r in share]
+        ax.fill_between(x, [r["q25"] for r in share], [r["q75"] for r in share], alpha=0.3,
+                        label="quartiles")  # fmt: skip
+        ax.plot(x, [r["median"] for r in share], "o-", label="median")
+        _finish(ax, "geodesic distance to the target (m)", "dB",
+                f"target RIR: energy in {ONSET_WINDOW / 16:.2f} ms from the onset / all")
     return save_figure(fig, path)
 
 
