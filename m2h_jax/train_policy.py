@@ -52,6 +52,27 @@ def format_table(rows: dict[str, dict], episodes: int) -> str:
     return "\n".join(lines)
 
 
+def check_start_range(spec, banks) -> None:
+    """Refuse a far-target start range (ppo.nav_start_range) under which some train scene
+    hosts no episode: rejection sampling would fall back to rule-breaking episodes there."""
+    import numpy as np
+
+    from m2h_jax.world.navgraph import count_far_episodes
+
+    env = spec.env
+    geo, mask = np.asarray(banks.scenes.geodesic), np.asarray(banks.scenes.node_mask)
+    empty = [i for i in range(geo.shape[0])
+             if count_far_episodes(geo[i][np.ix_(mask[i], mask[i])], env.min_source_separation,
+                                   *env.far_start_range) == 0]  # fmt: skip
+    if empty:
+        lo, hi = env.far_start_range
+        raise ConfigError(
+            f"ppo.nav_start_range: [{lo:g}, {hi:g}] m leaves train scenes {empty} with no "
+            f"far-target episode (sources >= {env.min_source_separation:g} m apart, the start "
+            f"within the range of both); widen it"
+        )
+
+
 def train_policy(
     cfg: Config,
     task: str,
@@ -85,6 +106,8 @@ def train_policy(
     spec = mh.spec_from_config(cfg, task, net, learner)
     # Validation, the final table and the evaluation use `spec` (the world's start range).
     train_spec = mh.training_spec(cfg, spec)
+    if train_spec is not spec:
+        check_start_range(train_spec, train_banks)
     mesh = sharding.make_mesh(devices)
     if spec.num_envs % mesh.size:
         raise ConfigError(f"ppo.num_envs: {spec.num_envs} is not divisible by {mesh.size} devices")

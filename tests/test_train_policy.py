@@ -224,3 +224,12 @@ def test_nav_start_range_narrows_training_starts_only(world):
     assert (d_train >= 1.0).all() and (d_train <= 2.0).all()
     assert (d_world >= 1.0).all() and (d_world <= 6.0).all()
     assert d_world.max() > 2.0  # the world's range does reach beyond the curriculum's
+
+    from m2h_jax.config import ConfigError
+    from m2h_jax.train_policy import check_start_range
+
+    check_start_range(train, banks)  # every fixture scene hosts 1-2 m starts
+    empty = mh.training_spec(load_config(None, rules + ["ppo.nav_start_range=[40, 50]"]), spec)
+    with pytest.raises(ConfigError, match=r"ppo.nav_start_range: \[40, 50\] m leaves train "
+                                          r"scenes \[0, 1\]"):  # fmt: skip
+        check_start_range(empty, banks)
