@@ -240,9 +240,10 @@ class PPOConfig:
     # Far-target training starts within this range (m) of every source; unset: the world's
     # far_start_range. Validation and evaluation always use the world's range, so a run
     # trained on closer starts (a curriculum where the direction cue exists) is judged on the
-    # task itself. nav_only / omit_default as above.
+    # task itself. omit_default as above; "far_only": no near-target run reads it (of any
+    # learner), so no near run's folder depends on it.
     nav_start_range: tuple[float, float] | None = field(
-        default=None, metadata={"hash": "omit_default", "nav_only": True}
+        default=None, metadata={"hash": "omit_default", "nav_only": True, "far_only": True}
     )
     lr: float = 1e-4
     refiner_lr: float = 5e-4

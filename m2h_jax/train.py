@@ -304,10 +304,12 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
 
 def policy_run_dir(cfg: Config, preset: str, env: str, learner: str = "move2hear") -> Path:
     ppo = cfg.ppo
-    if env == "near" and learner in ("move2hear", "novision"):
-        # pi_Q reads no "nav_only" field: a far run that sets one finds the same pi_Q.
+    if env == "near":
+        # No near run reads a "far_only" field, and pi_Q reads no "nav_only" one: a far run
+        # that sets one finds the same near run.
+        key = "nav_only" if learner in ("move2hear", "novision") else "far_only"
         ppo = dataclasses.replace(ppo, **{f.name: f.default for f in dataclasses.fields(ppo)
-                                          if f.metadata.get("nav_only")})  # fmt: skip
+                                          if f.metadata.get(key)})  # fmt: skip
     h = config_hash(
         cfg.world,
         cfg.render,

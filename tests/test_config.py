@@ -137,6 +137,13 @@ def test_nav_start_range_run_folders():
     assert config_hash(cur.ppo) != config_hash(base.ppo)
     assert policy_run_dir(cur, "cpu", "near") == policy_run_dir(base, "cpu", "near")
     assert policy_run_dir(cur, "cpu", "far") != policy_run_dir(base, "cpu", "far")
+    for learner in ("novelty", "avnav", "novision"):  # no near run of any learner reads it
+        assert policy_run_dir(cur, "cpu", "near", learner) == policy_run_dir(
+            base, "cpu", "near", learner
+        )
+        assert policy_run_dir(cur, "cpu", "far", learner) != policy_run_dir(
+            base, "cpu", "far", learner
+        )
     with pytest.raises(ConfigError, match="ppo.nav_start_range"):
         load_config(None, ["ppo.nav_start_range=[6, 4]"])
     with pytest.raises(ConfigError, match="ppo.nav_start_range"):

@@ -177,6 +177,11 @@ def with_level(f: np.ndarray) -> np.ndarray:
     return np.concatenate([ild(f), f.mean(-1)], axis=1)
 
 
+def in_bin(distance: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Steps with geodesic distance in [lo, hi), the target's own node left out."""
+    return (distance >= lo) & (distance < hi) & (distance > 0)
+
+
 def probe(train: dict, val: dict, bins=DISTANCE_BINS) -> dict:
     """Per distance bin (val steps with distance in [lo, hi), the target's node excluded): the
     correlation of the 4-8 kHz ILD with sin(azimuth), the accuracy of left/right from ILD (one
@@ -188,8 +193,7 @@ def probe(train: dict, val: dict, bins=DISTANCE_BINS) -> dict:
         lr_model = fit_logistic(ild(train[feat]), (train["azimuth"] > 0).astype(int), 2)
         rows = []
         for lo, hi in bins:
-            m = (val["distance"] >= lo) & (val["distance"] < hi) & (val["distance"] > 0)
-            mt = (train["distance"] >= lo) & (train["distance"] < hi) & (train["distance"] > 0)
+            m, mt = in_bin(val["distance"], lo, hi), in_bin(train["distance"], lo, hi)
             row = {"lo": lo, "hi": hi, "n": int(m.sum())}
             if m.sum() >= 10 and mt.sum() >= 10:
                 hv = ild(val[feat][m])[:, HIGH_BANDS].mean(1)
@@ -207,7 +211,7 @@ def probe(train: dict, val: dict, bins=DISTANCE_BINS) -> dict:
         out[feat] = rows
     share = []
     for lo, hi in bins:
-        m = (val["distance"] >= lo) & (val["distance"] < hi) & (val["distance"] > 0)
+        m = in_bin(val["distance"], lo, hi)
         row = {"lo": lo, "hi": hi, "n": int(m.sum())}
         if m.any():
             q = np.percentile(val["onset_share_db"][m], [25, 50, 75])
