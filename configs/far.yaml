@@ -11,5 +11,7 @@
 # egocentric direction (cos, sin), weighted by this in the PPO loss: a training-only,
 # privileged goal descriptor (0: the paper). RESULTS.md round 5 trains with 1.0.
 # ppo.nav_lr: pi_N's own policy learning rate (unset: ppo.lr, the paper's 1e-4).
+# ppo.nav_init_from: a far run's directory (runs/far-...): pi_N and its f_R start from its
+# latest weights, with a fresh Adam state and lr schedule (unset: random weights).
 ppo:
   rollout: 20

@@ -253,6 +253,14 @@ class PPOConfig:
     nav_aux_coef: float = field(
         default=0.0, metadata={"hash": "omit_default", "nav_only": True, "far_only": True}
     )
+    # A far-target run directory: pi_N (or the far learner) and its f_R start from that
+    # run's latest checkpoint instead of random weights; Adam, the update count and the
+    # linear lr decay start afresh (a warm start: a curriculum's next stage, or more updates
+    # for a finished run). The path is part of this run's hash. nav_only, far_only and
+    # omit_default as above.
+    nav_init_from: str | None = field(
+        default=None, metadata={"hash": "omit_default", "nav_only": True, "far_only": True}
+    )
     lr: float = 1e-4
     # pi_N's (and the far/nav learners') own policy learning rate; unset: lr (the paper's
     # 1e-4 for every policy). nav_only and omit_default as nav_entropy_coef.

@@ -73,6 +73,38 @@ def check_start_range(spec, banks) -> None:
         )
 
 
+def warm_start(state, source: Path):
+    """`state` with the policy's and f_R's weights (and f_R's BatchNorm statistics) of the
+    latest checkpoint in run directory `source` (ppo.nav_init_from); Adam states, the update
+    count and the env carry stay `state`'s own, so the new run starts its schedule afresh."""
+    from m2h_jax.runlog import Checkpoints
+
+    key = "ppo.nav_init_from"
+    ckpts = Checkpoints(source / "ckpt") if (source / "ckpt").is_dir() else None
+    step = ckpts.latest_step() if ckpts is not None else None
+    if step is None:
+        if ckpts is not None:
+            ckpts.close()
+        raise ConfigError(f"{key}: {source} holds no checkpoint (expected a far-target run "
+                          f"directory with ckpt/ inside; train that run first)")  # fmt: skip
+    like = {"policy": {"params": state.policy.params},
+            "refiner": {"params": state.refiner.params,
+                        "batch_stats": state.refiner.batch_stats}}  # fmt: skip
+    try:
+        got = ckpts.restore(like, step)
+    except ValueError as e:
+        raise ConfigError(f"{key}: {source}'s networks do not match this run's ({e}); the "
+                          f"nets.* settings and ppo.nav_aux_coef (> 0 or not) must agree") from e
+    finally:
+        ckpts.close()
+    print(f"warm start: policy and f_R weights from update {step} of {source}")
+    return state.replace(
+        policy=state.policy.replace(params=got["policy"]["params"]),
+        refiner=state.refiner.replace(params=got["refiner"]["params"],
+                                      batch_stats=got["refiner"]["batch_stats"]),
+    )  # fmt: skip
+
+
 def train_policy(
     cfg: Config,
     task: str,
@@ -123,6 +155,10 @@ def train_policy(
     state = mh.init_train_state(jax.random.fold_in(base, 0), train_spec, seps, train_banks)
     hist_path = run_dir / "history.json"
     history: list[dict] = []
+    if pc.nav_init_from is not None and spec.kind != "quality" and not (
+        resume and ckpts.latest_step() is not None
+    ):
+        state = warm_start(state, Path(pc.nav_init_from))
     if resume and ckpts.latest_step() is not None:
         state = ckpts.restore(state)
         if hist_path.is_file():

@@ -93,7 +93,8 @@ def test_nav_entropy_coef_hash_and_run_folders():
 
     ppo = load_config().ppo
     plain = to_dict(ppo)
-    for name in ("nav_entropy_coef", "nav_start_range", "nav_aux_coef", "nav_lr"):
+    for name in ("nav_entropy_coef", "nav_start_range", "nav_aux_coef", "nav_lr",
+                 "nav_init_from"):
         plain.pop(name)  # the hash as it was before the fields existed
     before = hashlib.sha256(json.dumps([plain], sort_keys=True).encode()).hexdigest()[:16]
     assert config_hash(ppo) == before
@@ -150,10 +151,13 @@ def test_nav_lr_is_the_nav_learners_own():
         load_config(None, ["ppo.lr=fast"])
 
 
-@pytest.mark.parametrize("override", ["ppo.nav_start_range=[4, 6]", "ppo.nav_aux_coef=1.0"])
+@pytest.mark.parametrize(
+    "override",
+    ["ppo.nav_start_range=[4, 6]", "ppo.nav_aux_coef=1.0", "ppo.nav_init_from=runs/far-cpu-0"],
+)
 def test_far_only_fields_name_far_run_folders_only(override):
-    """The far curriculum's start range and pi_N's auxiliary weight name the far run's folder,
-    never the near run's."""
+    """The far curriculum's start range, pi_N's auxiliary weight and its warm-start source
+    name the far run's folder, never the near run's."""
     from m2h_jax.train import policy_run_dir
 
     base = load_config()

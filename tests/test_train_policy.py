@@ -289,3 +289,66 @@ def test_nav_aux_head_far_only_and_trains(world):
     before = np.asarray(state.policy.params["actor_critic"]["aux_head"]["kernel"])
     after = np.asarray(new.policy.params["actor_critic"]["aux_head"]["kernel"])
     assert not np.allclose(before, after)
+
+
+def test_warm_start_copies_weights_not_optimizer(world, tmp_path):
+    """ppo.nav_init_from: pi_N's and f_R's weights (and f_R's BatchNorm statistics) come from
+    the source checkpoint; Adam, the update count and the env carry stay the new run's; a
+    source without a checkpoint or with other networks is a ConfigError naming the key."""
+    from m2h_jax.config import ConfigError
+    from m2h_jax.runlog import Checkpoints
+    from m2h_jax.train_policy import warm_start
+
+    banks, seps = world
+    cfg = load_config(None, SMOKE + ["ppo.rollout=4", "ppo.far_steps=8", "ppo.near_steps=4"])
+    spec = mh.spec_from_config(cfg, "far", NET)
+    src = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
+    src = src.replace(update=jnp.asarray(7, jnp.int32),
+                      refiner=src.refiner.replace(batch_stats=jax.tree.map(
+                          lambda x: x + 1.0, src.refiner.batch_stats)))  # fmt: skip
+    ck = Checkpoints(tmp_path / "src" / "ckpt")
+    ck.save(7, src)
+    ck.close()
+    fresh = mh.init_train_state(jax.random.PRNGKey(2), spec, seps, banks)
+    warm = warm_start(fresh, tmp_path / "src")
+    for a, b in zip(jax.tree.leaves((src.policy.params, src.refiner.params,
+                                     src.refiner.batch_stats)),
+                    jax.tree.leaves((warm.policy.params, warm.refiner.params,
+                                     warm.refiner.batch_stats)), strict=True):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert not all(np.allclose(a, b) for a, b in zip(jax.tree.leaves(fresh.policy.params),
+                                                     jax.tree.leaves(src.policy.params)))
+    for a, b in zip(jax.tree.leaves((fresh.policy.opt_state, fresh.refiner.opt_state,
+                                     fresh.carry, fresh.update)),
+                    jax.tree.leaves((warm.policy.opt_state, warm.refiner.opt_state,
+                                     warm.carry, warm.update)), strict=True):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+    with pytest.raises(ConfigError, match="ppo.nav_init_from: .*holds no checkpoint"):
+        warm_start(fresh, tmp_path / "nowhere")
+    aux_spec = mh.spec_from_config(load_config(None, [*SMOKE, "ppo.rollout=4", "ppo.far_steps=8",
+                                                      "ppo.near_steps=4",
+                                                      "ppo.nav_aux_coef=1.0"]), "far", NET)
+    aux_state = mh.init_train_state(jax.random.PRNGKey(2), aux_spec, seps, banks)
+    with pytest.raises(ConfigError, match="ppo.nav_init_from: .*aux_head"):
+        warm_start(aux_state, tmp_path / "src")
+
+
+def test_warm_started_run_begins_where_its_source_ended(world, tmp_path):
+    """train_policy with ppo.nav_init_from: its update-0 validation equals the source run's
+    last one (same weights, same val episodes), and it then trains its own full schedule."""
+    from m2h_jax.train_policy import train_policy
+
+    banks, seps = world
+    far = SMOKE + ["ppo.rollout=4", "ppo.far_steps=8", "ppo.near_steps=4", "ppo.updates=2"]
+    src, _, h_src = train_policy(load_config(None, far), "far", tmp_path / "a", False, seps,
+                                 banks, banks, progress=False)  # fmt: skip
+    cfg = load_config(None, [*far, f"ppo.nav_init_from={tmp_path / 'a'}"])
+    warm, _, h = train_policy(cfg, "far", tmp_path / "b", False, seps, banks, banks,
+                              progress=False)  # fmt: skip
+    assert int(src.update) == 2 and int(warm.update) == 2
+    assert [x["update"] for x in h] == [0, 2]
+    keys = set(h_src[-1]) - {"update", "env_steps", "wall_s"}
+    assert "si_sdr" in keys
+    for k in keys:
+        np.testing.assert_allclose(h[0][k], h_src[-1][k], rtol=1e-5, err_msg=k)
