@@ -498,3 +498,55 @@ def test_start_distance_tables_hand_case():
     p = rows[0].ks["si_sdr"].pvalue
     want = scipy.stats.ks_2samp(np.r_[d, d + 1], np.r_[d, d + 1] - 3.0).pvalue
     assert p == pytest.approx(want, rel=1e-6)
+
+
+def test_wilcoxon_matches_scipy_with_ties_and_zeros():
+    """Our signed-rank p (normal approximation, zeros dropped, tie-corrected) equals SciPy's
+    method="approx" on rounded data full of ties and zeros."""
+    from m2h_jax.eval.stats import wilcoxon_pvalue
+
+    rng = np.random.default_rng(3)
+    for shift in (0.0, 0.15, 0.4):
+        d = np.round(rng.normal(shift, 1.0, 150), 1)
+        d[:7] = 0.0
+        ref = scipy.stats.wilcoxon(d, method="approx").pvalue
+        assert wilcoxon_pvalue(d) == pytest.approx(ref, rel=1e-9)
+    assert wilcoxon_pvalue(np.zeros(5)) == 1.0
+
+
+def test_paired_test_by_hand_and_tables():
+    """paired_test: the mean difference and share by hand, a NaN pair left out, the interval
+    around the mean; shapes must match. paired_tables signs a lower-is-better metric so that
+    a positive gain means the reference is better, and a spread-only difference (same mean)
+    gives no paired significance."""
+    from m2h_jax.eval.report import paired_tables
+    from m2h_jax.eval.stats import paired_test
+
+    a = np.array([[1.0, 2.0, 3.0, np.nan], [4.0, 5.0, 6.0, 7.0]])
+    b = np.array([[0.5, 2.5, 1.0, 0.0], [4.0, 3.0, 6.5, 5.0]])
+    r = paired_test(a, b, n_boot=2000)
+    d = np.array([0.5, -0.5, 2.0, 0.0, 2.0, -0.5, 2.0])
+    assert r.n == 7 and r.mean == pytest.approx(d.mean())
+    assert r.share_higher == pytest.approx(4 / 7)
+    assert r.ci_low < r.mean < r.ci_high
+    with pytest.raises(ValueError, match="same episodes"):
+        paired_test(a, b[:, :3])
+
+    rng = np.random.default_rng(0)
+    base = rng.normal(0, 1, (3, 64))
+    wide = base * 3.0  # same episodes, same centre, three times the spread
+    better = base + 0.5
+    res = {"Heard": {"Move2Hear": {"si_sdr": better, "stft_distance": -better},
+                     "Stand": {"si_sdr": base, "stft_distance": -base},
+                     "Wide": {"si_sdr": wide, "stft_distance": -wide}}}  # fmt: skip
+    md, js = paired_tables(res, "Move2Hear")
+    stand = js["conditions"]["Heard"]["Stand"]
+    assert stand["si_sdr"]["mean"] == pytest.approx(0.5)
+    assert stand["stft_distance"]["mean"] == pytest.approx(0.5)  # lower distance: positive gain
+    assert stand["si_sdr"]["pvalue"] < 1e-10 and stand["si_sdr"]["share_higher"] == 1.0
+    assert "Move2Hear" not in js["conditions"]["Heard"]
+    assert "| Stand | +0.500" in md and "Wilcoxon" in md
+    # KS tells the wide method apart from Stand; a paired test of Stand vs Wide does not
+    # find a shift in the mean.
+    assert scipy.stats.ks_2samp(base.ravel(), wide.ravel()).pvalue < 1e-6
+    assert paired_test(wide, base).pvalue > 0.05

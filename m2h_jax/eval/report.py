@@ -412,3 +412,56 @@ def write_tables(
         "csv": atomic_write_text(folder / f"{name}.csv", csv_table(tables)),
         "json": atomic_write_json(folder / f"{name}.json", tables_json(tables, name, title)),
     }
+
+
+# --------------------------------------------------------------------------------------------
+# Paired comparison (same episodes), beside the KS columns
+# --------------------------------------------------------------------------------------------
+
+PAIRED_NOTE = (
+    "Paired on the same episodes: the reference's mean gain per episode (reference - method; "
+    "method - reference for a ↓ metric, so positive is better) with a bootstrap 95 % interval "
+    "(4000 resamples, seed 0), the two-sided Wilcoxon signed-rank p, and the share of episodes "
+    "where the reference is better. The KS test of "
+    "the main table compares distributions and also fires when the spread differs; this one "
+    "asks whether the reference is better on the same episode."
+)
+
+
+def paired_tables(results: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]],
+                  reference: str, metrics: Sequence[str] = ("si_sdr", "stft_distance"),
+                  ) -> tuple[str, dict]:  # fmt: skip
+    """Markdown and JSON of :func:`stats.paired_test` of ``reference`` against every other
+    method, per condition (``results[condition][method][metric]`` = ``[seeds, episodes]``).
+    Differences are signed so that a positive mean means the reference is better."""
+    from m2h_jax.eval.stats import paired_test
+
+    sp = {m: metric_spec(m) for m in metrics}
+    out: dict = {"reference": reference, "note": PAIRED_NOTE, "conditions": {}}
+    lines = []
+    for cond, per_method in results.items():
+        if reference not in per_method:
+            raise KeyError(f"paired_tables: reference {reference!r} not in {cond!r}")
+        head = " | ".join(f"{sp[m].label.rstrip(' ↑↓')}: {reference}'s gain (95 % CI), p, "
+                          f"share better" for m in metrics)  # fmt: skip
+        lines += [f"**{cond}**", "", f"| Method | {head} |",
+                  "|:---|" + "---:|" * len(metrics)]  # fmt: skip
+        rows = {}
+        for method, vals in per_method.items():
+            if method == reference:
+                continue
+            cells, rec = [], {}
+            for m in metrics:
+                sign = 1.0 if sp[m].higher_is_better else -1.0
+                r = paired_test(sign * np.asarray(per_method[reference][m]),
+                                sign * np.asarray(vals[m]))  # fmt: skip
+                rec[m] = r.as_dict()
+                share = 100 * r.share_higher
+                cells.append(f"{r.mean:+.3f} ({r.ci_low:+.3f}, {r.ci_high:+.3f}), "
+                             f"p = {format_pvalue(r.pvalue)}, {share:.0f} %")  # fmt: skip
+            rows[method] = rec
+            lines.append(f"| {method} | " + " | ".join(cells) + " |")
+        out["conditions"][cond] = rows
+        lines.append("")
+    lines.append(PAIRED_NOTE)
+    return "\n".join(lines) + "\n", out

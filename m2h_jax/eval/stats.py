@@ -176,3 +176,72 @@ def summarize(values: np.ndarray) -> Summary:
         n_seeds=int(n_seeds),
         n_episodes=int(finite.sum()),
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Paired comparison on the same episodes (beside the paper's unpaired KS test)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PairedResult:
+    """``a - b`` on the same episodes: mean difference with a bootstrap 95 % interval,
+    the Wilcoxon signed-rank p-value, the share of episodes where ``a`` is higher, and ``n``
+    (the finite pairs used)."""
+
+    mean: float
+    ci_low: float
+    ci_high: float
+    pvalue: float
+    share_higher: float
+    n: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        return dict(mean=self.mean, ci_low=self.ci_low, ci_high=self.ci_high,
+                    pvalue=self.pvalue, share_higher=self.share_higher, n=self.n)  # fmt: skip
+
+
+def wilcoxon_pvalue(d: np.ndarray) -> float:
+    """Two-sided Wilcoxon signed-rank test of paired differences ``d`` against zero, normal
+    approximation: zero differences dropped (Wilcoxon's rule), mid-ranks for ties with the
+    tie-corrected variance, no continuity correction (SciPy's ``method="approx"``)."""
+    d = np.asarray(d, np.float64)
+    d = d[d != 0]
+    n = d.size
+    if n == 0:
+        return 1.0
+    a = np.abs(d)
+    order = np.argsort(a, kind="mergesort")
+    ranks = np.empty(n)
+    sorted_a = a[order]
+    # mid-ranks: every tie group gets the mean of the ranks it spans
+    _, first, counts = np.unique(sorted_a, return_index=True, return_counts=True)
+    mid = first + (counts + 1) / 2.0
+    ranks[order] = np.repeat(mid, counts)
+    r_plus = ranks[d > 0].sum()
+    mean = n * (n + 1) / 4.0
+    var = n * (n + 1) * (2 * n + 1) / 24.0 - (counts**3 - counts).sum() / 48.0
+    if var <= 0:
+        return 1.0
+    z = (r_plus - mean) / math.sqrt(var)
+    return float(min(1.0, math.erfc(abs(z) / math.sqrt(2.0))))
+
+
+def paired_test(a: np.ndarray, b: np.ndarray, n_boot: int = 4000, seed: int = 0) -> PairedResult:
+    """Paired comparison of per-episode values ``a`` and ``b`` of the same shape (e.g.
+    ``[seeds, episodes]`` of two methods on the same episodes); pairs with a NaN are left out.
+    The interval resamples the differences with replacement (``n_boot`` times, ``seed``)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.shape != b.shape:
+        raise ValueError(f"paired_test: shapes differ ({a.shape} vs {b.shape}); the methods "
+                         "must run on the same episodes")  # fmt: skip
+    d = (a - b).reshape(-1)
+    d = d[np.isfinite(d)]
+    if d.size == 0:
+        raise ValueError("paired_test: no finite pair")
+    rng = np.random.default_rng(seed)
+    boot = d[rng.integers(0, d.size, (n_boot, d.size))].mean(1)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return PairedResult(mean=float(d.mean()), ci_low=float(lo), ci_high=float(hi),
+                        pvalue=wilcoxon_pvalue(d), share_higher=float((d > 0).mean()),
+                        n=int(d.size))  # fmt: skip
