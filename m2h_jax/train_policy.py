@@ -73,6 +73,14 @@ def check_start_range(spec, banks) -> None:
         )
 
 
+def warm_start_source(pc, task: str, kind: str) -> Path | None:
+    """The run `ppo.nav_init_from` names, for the runs that read it: far-target and not pi_Q
+    (the key is nav_only and far_only, so no other run's folder depends on it)."""
+    if pc.nav_init_from is None or task != "far" or kind == "quality":
+        return None
+    return Path(pc.nav_init_from)
+
+
 def warm_start(state, source: Path):
     """`state` with the policy's and f_R's weights (and f_R's BatchNorm statistics) of the
     latest checkpoint in run directory `source` (ppo.nav_init_from); Adam states, the update
@@ -80,13 +88,15 @@ def warm_start(state, source: Path):
     from m2h_jax.runlog import Checkpoints
 
     key = "ppo.nav_init_from"
-    ckpts = Checkpoints(source / "ckpt") if (source / "ckpt").is_dir() else None
-    step = ckpts.latest_step() if ckpts is not None else None
-    if step is None:
-        if ckpts is not None:
-            ckpts.close()
-        raise ConfigError(f"{key}: {source} holds no checkpoint (expected a far-target run "
+    missing = ConfigError(f"{key}: {source} holds no checkpoint (expected a far-target run "
                           f"directory with ckpt/ inside; train that run first)")  # fmt: skip
+    if not (source / "ckpt").is_dir():
+        raise missing
+    ckpts = Checkpoints(source / "ckpt")
+    step = ckpts.latest_step()
+    if step is None:
+        ckpts.close()
+        raise missing
     like = {"policy": {"params": state.policy.params},
             "refiner": {"params": state.refiner.params,
                         "batch_stats": state.refiner.batch_stats}}  # fmt: skip
@@ -155,11 +165,11 @@ def train_policy(
     state = mh.init_train_state(jax.random.fold_in(base, 0), train_spec, seps, train_banks)
     hist_path = run_dir / "history.json"
     history: list[dict] = []
-    if pc.nav_init_from is not None and spec.kind != "quality" and not (
-        resume and ckpts.latest_step() is not None
-    ):
-        state = warm_start(state, Path(pc.nav_init_from))
-    if resume and ckpts.latest_step() is not None:
+    resuming = resume and ckpts.latest_step() is not None
+    source = warm_start_source(pc, task, spec.kind)
+    if source is not None and not resuming:  # a resumed run continues its own weights
+        state = warm_start(state, source)
+    if resuming:
         state = ckpts.restore(state)
         if hist_path.is_file():
             history = [h for h in json.loads(hist_path.read_text())

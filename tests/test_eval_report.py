@@ -514,11 +514,12 @@ def test_wilcoxon_matches_scipy_with_ties_and_zeros():
     assert wilcoxon_pvalue(np.zeros(5)) == 1.0
 
 
-def test_paired_test_by_hand_and_tables():
+def test_paired_test_by_hand_and_tables(tmp_path):
     """paired_test: the mean difference and share by hand, a NaN pair left out, the interval
     around the mean; shapes must match. paired_tables signs a lower-is-better metric so that
     a positive gain means the reference is better, and a spread-only difference (same mean)
     gives no paired significance."""
+    from m2h_jax.eval import report as report_mod
     from m2h_jax.eval.report import paired_tables
     from m2h_jax.eval.stats import paired_test
 
@@ -546,6 +547,9 @@ def test_paired_test_by_hand_and_tables():
     assert stand["si_sdr"]["pvalue"] < 1e-10 and stand["si_sdr"]["share_higher"] == 1.0
     assert "Move2Hear" not in js["conditions"]["Heard"]
     assert "| Stand | +0.500" in md and "Wilcoxon" in md
+    written = report_mod.write_paired_tables(tmp_path, "paired_far", res, "Move2Hear")
+    assert written == md == (tmp_path / "paired_far.md").read_text()
+    assert json.loads((tmp_path / "paired_far.json").read_text()) == js
     # KS tells the wide method apart from Stand; a paired test of Stand vs Wide does not
     # find a shift in the mean.
     assert scipy.stats.ks_2samp(base.ravel(), wide.ravel()).pvalue < 1e-6

@@ -352,3 +352,17 @@ def test_warm_started_run_begins_where_its_source_ended(world, tmp_path):
     assert "si_sdr" in keys
     for k in keys:
         np.testing.assert_allclose(h[0][k], h_src[-1][k], rtol=1e-5, err_msg=k)
+
+
+def test_warm_start_source_only_for_far_non_quality_runs():
+    """ppo.nav_init_from is nav_only and far_only: pi_Q and every near-target run (whose
+    folders ignore the key) start from random weights; far pi_N and far learners use it."""
+    from m2h_jax.train_policy import warm_start_source
+
+    pc = load_config(None, ["ppo.nav_init_from=runs/far-cpu-x"]).ppo
+    assert warm_start_source(pc, "far", "nav") == Path("runs/far-cpu-x")
+    assert warm_start_source(pc, "far", "avnav") == Path("runs/far-cpu-x")
+    assert warm_start_source(pc, "far", "quality") is None
+    for kind in ("quality", "novelty", "avnav"):
+        assert warm_start_source(pc, "near", kind) is None
+    assert warm_start_source(load_config().ppo, "far", "nav") is None

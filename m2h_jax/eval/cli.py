@@ -213,12 +213,8 @@ def evaluate(args) -> dict:
                                     title=f"{args.env}-target, {args.split} scenes")  # fmt: skip
         print(Path(paths["md"]).read_text())
         # Beside the paper's unpaired KS test: Move2Hear against each method on the same episodes.
-        from m2h_jax.runlog import atomic_write_json, atomic_write_text
-
-        md, js = report.paired_tables({SOUNDS[c][0]: results[c] for c in conds}, S.MAIN)
-        atomic_write_text(out / f"paired_{args.env}.md", md)
-        atomic_write_json(out / f"paired_{args.env}.json", js)
-        print(md)
+        print(report.write_paired_tables(out, f"paired_{args.env}",
+                                         {SOUNDS[c][0]: results[c] for c in conds}, S.MAIN))
         for c in conds:
             curves = {m: r["si_sdr_step_curve"] for m, r in results[c].items()}
             plots.plot_step_curves(out / f"steps_{c}.png", curves,

@@ -29,7 +29,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from m2h_jax.eval.stats import KSMethod, KSResult, Summary, ks_2samp, summarize
+from m2h_jax.eval.stats import (
+    KSMethod,
+    KSResult,
+    Summary,
+    ks_2samp,
+    paired_test,
+    summarize,
+)
 from m2h_jax.runlog import atomic_write_json, atomic_write_text
 
 Results = Mapping[str, Mapping[str, np.ndarray]]  # method -> metric -> [seeds, episodes]
@@ -434,8 +441,6 @@ def paired_tables(results: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]],
     """Markdown and JSON of :func:`stats.paired_test` of ``reference`` against every other
     method, per condition (``results[condition][method][metric]`` = ``[seeds, episodes]``).
     Differences are signed so that a positive mean means the reference is better."""
-    from m2h_jax.eval.stats import paired_test
-
     sp = {m: metric_spec(m) for m in metrics}
     out: dict = {"reference": reference, "note": PAIRED_NOTE, "conditions": {}}
     lines = []
@@ -465,3 +470,12 @@ def paired_tables(results: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]],
         lines.append("")
     lines.append(PAIRED_NOTE)
     return "\n".join(lines) + "\n", out
+
+
+def write_paired_tables(folder: Path, name: str, results, reference: str) -> str:
+    """:func:`paired_tables` as ``<name>.md`` and ``<name>.json`` in ``folder`` (atomic);
+    returns the Markdown."""
+    md, js = paired_tables(results, reference)
+    atomic_write_text(Path(folder) / f"{name}.md", md)
+    atomic_write_json(Path(folder) / f"{name}.json", js)
+    return md
