@@ -1,19 +1,22 @@
 """Heuristic baselines (m2h_jax.agents.heuristics through policies.act) on real lock-step
 episodes of the tiny fixture scenes, driven by core.reset / core.step: Rotate In-Place, DoA,
-Proximity Prior and Move Forward behave as the paper defines them, every agent's act jits and
-is deterministic per key, and evaluate.agent_episode runs the new agents with smoke nets."""
+Proximity Prior and Move Forward behave as the paper defines them, the privileged Shortest Path
+follows a breadth-first search's distances to the target, every agent's act jits and is
+deterministic per key, and evaluate.agent_episode runs the new agents with smoke nets."""
 
 from __future__ import annotations
+
+from collections import deque
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from m2h_jax.agents.heuristics import NOOP, proximity
+from m2h_jax.agents.heuristics import NOOP, proximity, shortest_path
 from m2h_jax.agents.policies import Agent, act, describe, init_memory
 from m2h_jax.env import core
-from m2h_jax.env.types import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, near_params
+from m2h_jax.env.types import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, far_params, near_params
 from m2h_jax.nets import preset
 from m2h_jax.rl.move2hear import EnvCarry
 
@@ -157,6 +160,51 @@ def test_move_forward(banks, env_fns):
     assert (r["next_heading"][~blocked] == r["heading"][~blocked]).all()
     assert (r["action"][blocked] == TURN_RIGHT).all()
     assert (r["next_heading"][blocked] == (r["heading"][blocked] - 1) % 4).all()
+
+
+def bfs_hops(next_node: np.ndarray, target: int) -> np.ndarray:
+    """Hop counts to `target` over the scene graph's moves (our own BFS, not the baked table)."""
+    hops = np.full(len(next_node), -1)
+    hops[target], todo = 0, deque([target])
+    while todo:
+        u = todo.popleft()
+        for v in next_node[u]:  # the graph is undirected: u's neighbours reach u in one hop
+            if hops[v] < 0:
+                hops[v] = hops[u] + 1
+                todo.append(v)
+    return hops
+
+
+def test_shortest_path_reaches_the_target(banks):
+    """From far-target starts every step moves one hop closer or turns toward such a hop (at
+    most two turns per hop), so the agent arrives within 3 d steps and then holds (NOOP)."""
+    params = far_params(min_source_separation=3.0, far_start_range=(1.0, 6.0))
+    reset = jax.jit(lambda k: jax.vmap(core.reset, (0, None, None))(
+        jax.random.split(k, N_ENVS), params, banks))  # fmt: skip
+    step = jax.jit(lambda k, s, a: jax.vmap(core.step, (0, 0, 0, None, None))(
+        jax.random.split(k, N_ENVS), s, a, params, banks))  # fmt: skip
+    policy = jax.jit(lambda s: shortest_path(s, banks))
+    _, state = reset(jax.random.PRNGKey(11))
+    sc, tgt = np.asarray(state.scene), np.asarray(state.src_nodes[:, 0])
+    nn = np.asarray(banks.scenes.next_node)
+    hops = np.stack([bfs_hops(nn[s], t)[: nn.shape[1]] for s, t in zip(sc, tgt, strict=True)])
+    d0 = hops[np.arange(N_ENVS), np.asarray(state.node)]
+    assert (d0 >= 1).all() and len(set(d0.tolist())) > 1
+    d, turns = d0.copy(), np.zeros(N_ENVS, int)
+    for i in range(3 * int(d0.max()) + 2):
+        action = np.asarray(policy(state))
+        _, state, _, _, _ = step(jax.random.PRNGKey(i), state, jnp.asarray(action))
+        new = hops[np.arange(N_ENVS), np.asarray(state.node)]
+        at = d == 0
+        assert (action[at] == NOOP).all() and (new[at] == 0).all()
+        moved = action == MOVE_FORWARD
+        np.testing.assert_array_equal(new[moved], d[moved] - 1)  # never a wasted move
+        assert np.isin(action[~moved & ~at], [TURN_LEFT, TURN_RIGHT]).all()
+        np.testing.assert_array_equal(new[~moved], d[~moved])
+        turns = np.where(moved, 0, turns + ~at)
+        assert (turns <= 2).all()
+        d = new
+    np.testing.assert_array_equal(d, 0)
 
 
 @pytest.mark.parametrize("kind", ["stand", "random", "rotate", "doa", "proximity", "forward"])

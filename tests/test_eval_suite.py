@@ -168,3 +168,28 @@ def test_far_novision_hint_names_both_runs(tmp_path, monkeypatch):
     msg = str(e.value)
     assert "python -m m2h_jax.train --env near --learner novision --preset smoke" in msg, msg
     assert msg.endswith("then train its far pi_N with --env far --learner novision)"), msg
+
+
+def test_oracle_nav_walks_the_shortest_path_then_hands_over(world):  # noqa: F811
+    """The privileged bound of the far ablations: pi_N replaced by the shortest path. With
+    T_N = T it ends on the target wherever 3 d <= T (at most two turns per hop) and never
+    farther than it started; it keeps pi_Q and f_R, and its own fingerprint."""
+    banks, seps = world
+    cfg = load_config(None, SMOKE + ["world.min_source_separation=3.0",
+                                     "world.far_start_range=[1, 4]"])  # fmt: skip
+    spec = mh.spec_from_config(cfg, "far", NET)
+    st = mh.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
+    T = spec.env.max_steps
+    params = {"pi_N": st.policy.params, "pi_Q": st.policy.params}
+    main = S.Method(S.MAIN, Agent("composite", NET, switch_step=T), params, st.refiner, spec)
+    main.fingerprint = S.fingerprint(params, st.refiner.params)
+    om = S.oracle_nav_method(main)
+    assert om.params.keys() == {"pi_Q"} and om.refiner is main.refiner
+    assert om.agent.switch_step == T and om.fingerprint != main.fingerprint
+    r = S.Runner(seps, banks, n_envs=4, seed=7).run(om, episodes=8, seeds=1)
+    d0, d = r["start_distance"], r["distance_to_target"]
+    reach = 3 * d0 <= T
+    assert reach.any() and (d0 >= 1).all()
+    np.testing.assert_array_equal(d[reach], 0)
+    assert (d <= d0).all()
+    np.testing.assert_array_equal(r["path_length"][reach], d0[reach])  # no wasted move

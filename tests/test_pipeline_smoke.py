@@ -45,7 +45,8 @@ def test_smoke_pipeline_far(tmp_path):
     for f in ("steps_heard.png", "steps_unheard.png", "noise.png", "k3.png", "switch_time.png",
               "ablations_far.md", "pairs_far.md", "results_heard.npz"):
         assert (folder / f).stat().st_size > 0, f
-    assert "w/o pi_N" in (folder / "ablations_far.md").read_text()
+    ablations = (folder / "ablations_far.md").read_text()
+    assert "w/o pi_N" in ablations and "oracle pi_N (privileged)" in ablations
     wavs = list((folder / "media" / "Move2Hear").glob("*.wav"))
     assert len(wavs) == 4
     assert "Move2Hear" in out

@@ -9,7 +9,9 @@ steps (only DoA needs one: its phase). Actions follow the env: 0 MoveForward, 1 
 
 Rotate In-Place and DoA are "audio-only"/passive baselines of the separation task; Proximity
 Prior uses an oracle distance to the target that Move2Hear never gets; Move Forward is the
-navigation-literature baseline of the supplement's AV-navigation table.
+navigation-literature baseline of the supplement's AV-navigation table. Shortest Path is not a
+baseline: it follows the geodesic to the target (privileged), the upper bound of what a
+navigation policy pi_N could do (far-target ablations).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from m2h_jax.env.core import direction_labels
 from m2h_jax.env.types import MOVE_FORWARD, NUM_ACTIONS, TURN_LEFT, TURN_RIGHT, Banks, EnvState
 
 NOOP = -1
@@ -106,3 +109,15 @@ def move_forward(state: EnvState, banks: Banks) -> chex.Array:
     """Move Forward (supp. "AV Navigation with Distractors"): "always moves forward unless
     faced with an obstacle, then it turns right" (blocked: next_node is the current node)."""
     return jnp.where(front_free(state, banks), MOVE_FORWARD, TURN_RIGHT).astype(jnp.int32)
+
+
+def shortest_path(state: EnvState, banks: Banks) -> chex.Array:
+    """Follows the geodesic to the target (privileged: reads the target's node and the
+    all-pairs distances). MoveForward when the node in front is a nearest neighbour to the
+    target, else turn toward one (left when the best is behind: two turns); NOOP on the
+    target's node. Every step either moves one hop closer or turns toward such a hop, so an
+    agent d hops away arrives within about 3d steps."""
+    lab = direction_labels(state, banks)
+    turn = jnp.where(lab["best_dir"] == 3, TURN_RIGHT, TURN_LEFT)  # offsets: 1 left, 2 back
+    action = jnp.where(lab["best_dir"] == 0, MOVE_FORWARD, turn)
+    return jnp.where(lab["distance"] > 0, action, NOOP).astype(jnp.int32)

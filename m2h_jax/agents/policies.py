@@ -1,8 +1,9 @@
 """Agents for evaluation: the learned Move2Hear policy (pi_Q), the far-target composite
 (pi_N for the first T_N steps, then pi_Q; paper §3.2), the Stand In-Place and Random baselines
 and the heuristic baselines of m2h_jax.agents.heuristics (Rotate In-Place, DoA, Proximity Prior,
-paper §4; Move Forward, supp. AV navigation). Pure functions over batched envs, usable inside
-jit.
+paper §4; Move Forward, supp. AV navigation), and the privileged `oracle_nav` bound: the
+composite with pi_N replaced by the shortest path to the target. Pure functions over batched
+envs, usable inside jit.
 
 An agent acts on the carried observation: `act(agent, key, params, memory, carry, t, banks) ->
 (action [N], memory)`; `memory` is the agent's per-env state (a dict: GRU states of learned
@@ -33,17 +34,18 @@ from m2h_jax.rl.move2hear import EnvCarry, policy_step
 
 AgentKind = Literal[
     "move2hear", "composite", "novelty", "avnav", "stand", "random", "rotate", "doa", "proximity",
-    "forward",
+    "forward", "oracle_nav",
 ]
 HEURISTIC_KINDS = ("stand", "random", "rotate", "doa", "proximity", "forward")
-LEARNED_KINDS = ("move2hear", "composite", "novelty", "avnav")
+LEARNED_KINDS = ("move2hear", "composite", "novelty", "avnav", "oracle_nav")
 
 
 @dataclass(frozen=True)
 class Agent:
     """Static agent description. `params`: {"pi": ...} (move2hear) or {"pi_N", "pi_Q"}
-    (composite); heuristic baselines take no parameters (pass {}). `radius`: Proximity Prior's
-    circle around the target (m; paper: 2 m, selected via validation)."""
+    (composite), {"pi_Q"} (oracle_nav); heuristic baselines take no parameters (pass {}).
+    `radius`: Proximity Prior's circle around the target (m; paper: 2 m, selected via
+    validation)."""
 
     kind: AgentKind
     net: NetConfig
@@ -54,12 +56,12 @@ class Agent:
     @property
     def policies(self) -> tuple[str, ...]:
         if self.kind in LEARNED_KINDS:
-            return ("pi_N", "pi_Q") if self.kind == "composite" else ("pi",)
+            return {"composite": ("pi_N", "pi_Q"), "oracle_nav": ("pi_Q",)}.get(self.kind, ("pi",))
         return ()
 
     def policy_kind(self, name: str) -> str:
         """The LearnerSpec kind (m2h_jax.rl.move2hear) of one of `policies`."""
-        if self.kind == "composite":
+        if self.kind in ("composite", "oracle_nav"):
             return "nav" if name == "pi_N" else "quality"
         return {"move2hear": "quality"}.get(self.kind, self.kind)
 
@@ -92,7 +94,7 @@ def act(
     observation fields serves them."""
     if agent.kind in HEURISTIC_KINDS:
         return _heuristic_actions(agent, key, memory, carry.env_state, banks)
-    return _learned_actions(agent, key, params, memory, carry, t)
+    return _learned_actions(agent, key, params, memory, carry, t, banks)
 
 
 def _heuristic_actions(
@@ -115,7 +117,13 @@ def _heuristic_actions(
 
 
 def _learned_actions(
-    agent: Agent, key: chex.PRNGKey, params: dict, memory: dict, carry: EnvCarry, t: chex.Array
+    agent: Agent,
+    key: chex.PRNGKey,
+    params: dict,
+    memory: dict,
+    carry: EnvCarry,
+    t: chex.Array,
+    banks: Banks,
 ) -> tuple[chex.Array, dict]:
     if agent.kind not in LEARNED_KINDS:
         raise ValueError(f"unknown agent kind: {agent.kind!r}")
@@ -127,7 +135,9 @@ def _learned_actions(
         h, logits, _ = policy_step(agent.policy_net, params[name], c, agent.policy_kind(name))
         actions[name], _ = ppo.sample_action(k, logits, agent.deterministic)
         new[name] = h
-    if agent.kind != "composite":
+    if agent.kind == "oracle_nav":
+        actions["pi_N"] = heuristics.shortest_path(carry.env_state, banks)
+    elif agent.kind != "composite":
         return actions["pi"], new
     return jnp.where(t < agent.switch_step, actions["pi_N"], actions["pi_Q"]), new
 
@@ -144,6 +154,7 @@ def describe(kind: str) -> str:
         "doa": "DoA",
         "proximity": "Proximity Prior",
         "forward": "Move Forward",
+        "oracle_nav": "oracle pi_N (privileged)",
     }[kind]
 
 

@@ -94,6 +94,7 @@ def _check(args) -> None:
 
 REFERENCE = "Reference (no separation)"
 MIXTURE_ROW = "Mixture at the start pose"
+ORACLE_BLOCK = "Bound (privileged, not a baseline)"
 
 
 def _rows(results: dict, metrics=("si_sdr", "stft_distance")):
@@ -246,6 +247,7 @@ def evaluate(args) -> dict:
     if "ablations" in args.suites and results:
         t0 = time.perf_counter()
         abl: dict = {}
+        oracle_rows: dict = {}
         try:
             novision = S.novision_method(cfg, args.preset, args.env, seps, train_banks,
                                          main_method, flags)  # fmt: skip
@@ -265,7 +267,16 @@ def evaluate(args) -> dict:
                 for name, sw in (("w/o pi_N", 0), ("w/o pi_Q", T)):
                     rows[name] = run(f"ablation-{c}-sw{sw}", main_method, extra_eps,
                                      sound_split=split, switch_step=sw)
+                # Not an ablation: the bound a perfect pi_N would reach (same pi_Q and f_R).
+                om = S.oracle_nav_method(main_method)
+                oracle = run(f"ablation-{c}-oracle", om, extra_eps, sound_split=split)
+                oracle_rows[(ORACLE_BLOCK, label)] = _rows({om.name: oracle})
+                summary.setdefault("oracle_nav", {})[c] = {
+                    k: float(np.mean(oracle[k])) for k in
+                    ("si_sdr", "si_sdr_passive", "distance_to_target", "start_distance")
+                }  # fmt: skip
             abl[label] = _rows(rows)
+        abl.update(oracle_rows)  # after every condition's ablation block
         note = "" if novision is not None else " (w/o vision: not trained, see summary.json)"
         report.write_tables(out, f"ablations_{args.env}", abl, title=f"ablations{note}")
         timed("ablations", t0)

@@ -211,6 +211,21 @@ def novision_method(cfg, preset: str, task: str, seps, train_banks, main: Method
                       fingerprint=fingerprint(params, st.refiner.params))
 
 
+def oracle_nav_method(main: Method) -> Method:
+    """Far-target "oracle pi_N": the composite with pi_N replaced by the shortest path to the
+    target (m2h_jax.agents.heuristics.shortest_path; privileged), then the same pi_Q and f_R.
+    Not a baseline: the bound on what a better pi_N could add to the composite."""
+    import dataclasses as dc
+
+    from m2h_jax.agents.policies import Agent, describe
+
+    agent = Agent("oracle_nav", main.agent.net, switch_step=main.agent.switch_step,
+                  deterministic=main.agent.deterministic)  # fmt: skip
+    params = {"pi_Q": main.params["pi_Q"]}
+    return dc.replace(main, name=describe("oracle_nav"), agent=agent, params=params,
+                      fingerprint=fingerprint(params, main.refiner.params, extra="oracle_nav"))
+
+
 def method_variant(m: Method, **kw) -> Method:
     """The same method under other episode rules (`env` fields: sound_split, noise_snr_db,
     num_sources, ...) or another switch step (`switch_step`) / deterministic flag."""
