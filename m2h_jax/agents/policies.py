@@ -94,7 +94,11 @@ def act(
     observation fields serves them."""
     if agent.kind in HEURISTIC_KINDS:
         return _heuristic_actions(agent, key, memory, carry.env_state, banks)
-    return _learned_actions(agent, key, params, memory, carry, t, banks)
+    action, memory = _learned_actions(agent, key, params, memory, carry, t)
+    if agent.kind == "oracle_nav":  # the composite with pi_N's actions replaced
+        nav = heuristics.shortest_path(carry.env_state, banks)
+        action = jnp.where(t < agent.switch_step, nav, action)
+    return action, memory
 
 
 def _heuristic_actions(
@@ -117,13 +121,7 @@ def _heuristic_actions(
 
 
 def _learned_actions(
-    agent: Agent,
-    key: chex.PRNGKey,
-    params: dict,
-    memory: dict,
-    carry: EnvCarry,
-    t: chex.Array,
-    banks: Banks,
+    agent: Agent, key: chex.PRNGKey, params: dict, memory: dict, carry: EnvCarry, t: chex.Array
 ) -> tuple[chex.Array, dict]:
     if agent.kind not in LEARNED_KINDS:
         raise ValueError(f"unknown agent kind: {agent.kind!r}")
@@ -135,10 +133,8 @@ def _learned_actions(
         h, logits, _ = policy_step(agent.policy_net, params[name], c, agent.policy_kind(name))
         actions[name], _ = ppo.sample_action(k, logits, agent.deterministic)
         new[name] = h
-    if agent.kind == "oracle_nav":
-        actions["pi_N"] = heuristics.shortest_path(carry.env_state, banks)
-    elif agent.kind != "composite":
-        return actions["pi"], new
+    if agent.kind != "composite":
+        return actions[agent.policies[0]], new
     return jnp.where(t < agent.switch_step, actions["pi_N"], actions["pi_Q"]), new
 
 
