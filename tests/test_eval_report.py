@@ -554,3 +554,25 @@ def test_paired_test_by_hand_and_tables(tmp_path):
     # find a shift in the mean.
     assert scipy.stats.ks_2samp(base.ravel(), wide.ravel()).pvalue < 1e-6
     assert paired_test(wide, base).pvalue > 0.05
+
+
+def test_end_distance_table_hand_case():
+    """Shares and means per final-distance bin by hand (episodes pooled across seeds; each
+    method binned by its own end poses; the last bin open; an empty bin shows 0 %)."""
+    d = np.array([[0.0, 0.5, 2.0, 12.0], [4.0, 11.0, 30.0, 0.0]])
+    s = np.array([[8.0, 6.0, 3.0, -9.0], [1.0, -5.0, -7.0, 10.0]])
+    stand = {"distance_to_target": np.full((2, 4), 9.0), "si_sdr": s - 1.0}
+    md, js = report.end_distance_table(
+        {"Heard": {"Stand In-Place": stand, "Move2Hear": {"distance_to_target": d, "si_sdr": s}}},
+        edges=(0.0, 1.0, 3.0, 8.0, 11.0, math.inf),
+    )
+    rows = js["conditions"]["Heard"]["Move2Hear"]
+    assert [r["episodes"] for r in rows] == [3, 1, 1, 0, 3]
+    assert rows[0]["si_sdr"] == pytest.approx(8.0) and rows[0]["share"] == pytest.approx(3 / 8)
+    assert rows[4]["si_sdr"] == pytest.approx(-7.0) and rows[3]["si_sdr"] is None
+    st = js["conditions"]["Heard"]["Stand In-Place"]
+    assert [r["share"] for r in st] == [0, 0, 0, 1, 0]
+    assert st[3]["si_sdr"] == pytest.approx(s.mean() - 1.0)
+    assert js["bins"] == ["0-1 m", "1-3 m", "3-8 m", "8-11 m", "≥ 11 m"]
+    line = next(x for x in md.splitlines() if x.startswith("| Move2Hear"))
+    assert line == "| Move2Hear | 38 % · +8.00 | 12 % · +3.00 | 12 % · +1.00 | 0 % | 38 % · -7.00 |"

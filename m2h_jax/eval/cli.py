@@ -243,6 +243,7 @@ def evaluate(args) -> dict:
                                 metrics=("si_sdr", "approach"),
                                 title="final SI-SDR and approach (start minus final geodesic "
                                 "distance to the target) by start distance")  # fmt: skip
+            report.write_end_distance_table(out, "by_end_far", labelled)
 
     if "ablations" in args.suites and results:
         t0 = time.perf_counter()

@@ -479,3 +479,51 @@ def write_paired_tables(folder: Path, name: str, results, reference: str) -> str
     atomic_write_text(Path(folder) / f"{name}.md", md)
     atomic_write_json(Path(folder) / f"{name}.json", js)
     return md
+
+
+# --------------------------------------------------------------------------------------------
+# Where the episodes end (far-target): share and final SI-SDR by final distance to the target
+# --------------------------------------------------------------------------------------------
+
+END_EDGES = (0.0, 1.0, 3.0, 5.0, 8.0, 11.0, math.inf)
+
+
+def end_distance_table(results: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]],
+                       edges: Sequence[float] = END_EDGES) -> tuple[str, dict]:  # fmt: skip
+    """Markdown and JSON: per condition and method, the share of episodes whose final geodesic
+    distance to the target (``distance_to_target``) falls in each bin ``[edges[i],
+    edges[i + 1])``, and their mean final SI-SDR (episodes pooled across seeds). Each method
+    is binned by its own end poses, so this says how often an agent arrives and what arriving
+    is worth, not a same-episode comparison."""
+    names = [f"{a:g}-{b:g} m" if math.isfinite(b) else f"≥ {a:g} m"
+             for a, b in zip(edges[:-1], edges[1:], strict=True)]  # fmt: skip
+    out: dict = {"edges": [float(e) for e in edges], "bins": names, "conditions": {}}
+    lines = []
+    for cond, per_method in results.items():
+        lines += [f"**{cond}**: share of episodes · mean final SI-SDR (dB)", "",
+                  "| Method | " + " | ".join(names) + " |",
+                  "|:---|" + "---:|" * len(names)]  # fmt: skip
+        rows = {}
+        for method, vals in per_method.items():
+            d = np.asarray(vals["distance_to_target"], np.float64).ravel()
+            s = np.asarray(vals["si_sdr"], np.float64).ravel()
+            rec, cells = [], []
+            for a, b in zip(edges[:-1], edges[1:], strict=True):
+                k = (d >= a) & (d < b)
+                mean = float(np.nanmean(s[k])) if k.any() else None
+                rec.append({"share": float(k.mean()), "si_sdr": mean, "episodes": int(k.sum())})
+                cells.append(f"{100 * k.mean():.0f} % · {mean:+.2f}" if k.any() else "0 %")
+            rows[method] = rec
+            lines.append(f"| {method} | " + " | ".join(cells) + " |")
+        out["conditions"][cond] = rows
+        lines.append("")
+    return "\n".join(lines), out
+
+
+def write_end_distance_table(folder: Path, name: str, results) -> str:
+    """:func:`end_distance_table` as ``<name>.md`` and ``<name>.json`` in ``folder`` (atomic);
+    returns the Markdown."""
+    md, js = end_distance_table(results)
+    atomic_write_text(Path(folder) / f"{name}.md", md)
+    atomic_write_json(Path(folder) / f"{name}.json", js)
+    return md
