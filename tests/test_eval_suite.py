@@ -193,3 +193,32 @@ def test_oracle_nav_walks_the_shortest_path_then_hands_over(world):  # noqa: F81
     np.testing.assert_array_equal(d[reach], 0)
     assert (d <= d0).all()
     np.testing.assert_array_equal(r["path_length"][reach], d0[reach])  # no wasted move
+
+
+def test_learned_baselines_restore_under_their_own_config(monkeypatch):
+    """`baseline_cfg` / `baseline_flags` (eval --baseline-set) name the learned baselines'
+    runs; Move2Hear's two runs keep the main config (here one with a pi_N warm start)."""
+    from types import SimpleNamespace
+
+    calls = []
+
+    def fake_restore(cfg, preset, task, learner, seps, banks, run_dir=None, train_flags=""):
+        calls.append((task, learner, cfg.ppo.nav_init_from, train_flags))
+        st = SimpleNamespace(policy=SimpleNamespace(params={"w": np.ones(2)}),
+                             refiner=SimpleNamespace(params={"r": np.ones(1)}))  # fmt: skip
+        return st, SimpleNamespace(net=NET), None
+
+    monkeypatch.setattr(S, "_restore_policy", fake_restore)
+    cfg = load_config(None, SMOKE + ["ppo.nav_init_from=runs/far-x"])
+    base = load_config(None, SMOKE + ["ppo.nav_entropy_coef=0.01"])
+    flags = " --set ppo.nav_entropy_coef=0.01"
+    methods, skipped = S.build_methods(cfg, "smoke", "far", None, None, ("novelty", "avnav"),
+                                       False, baseline_cfg=base, baseline_flags=flags)  # fmt: skip
+    assert [m.name for m in methods] == ["Novelty", "AV Navigator", S.MAIN] and not skipped
+    assert [c[:3] for c in calls] == [("near", "move2hear", "runs/far-x"),
+                                      ("far", "move2hear", "runs/far-x"),
+                                      ("far", "novelty", None), ("far", "avnav", None)]  # fmt: skip
+    assert calls[2][3] == calls[3][3] == flags
+    calls.clear()
+    S.build_methods(cfg, "smoke", "far", None, None, ("novelty",), False)  # default: cfg
+    assert calls[-1][1:3] == ("novelty", "runs/far-x")

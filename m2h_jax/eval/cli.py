@@ -50,6 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the training preset of the runs to evaluate (as given to train)")
     add_config_args(p, "YAML config of the runs, as given to train (default: "
                     "configs/<env>.yaml); it names the run folders", "ppo.updates=600")
+    p.add_argument("--baseline-set", dest="baseline_overrides", action="append", default=None,
+                   metavar="KEY=VALUE",
+                   help="the learned baselines' (Novelty, AV Navigator) own --set flags, used "
+                   "instead of --set to find their runs, when they were trained with other "
+                   "settings than Move2Hear's (e.g. without ppo.nav_init_from); repeatable "
+                   "(default: the --set flags)")  # fmt: skip
     p.add_argument("--refiner-updates", type=int, default=None,
                    help="updates that adapt each heuristic baseline's own f_R (from Move2Hear's) "
                    "on its own train episodes (default policy_eval.baseline_refiner_updates)")
@@ -149,12 +155,16 @@ def evaluate(args) -> dict:
     seps = load_separators(cfg, args.preset)  # never pretrains: evaluation needs a run
     # A missing run's hint repeats the flags that name it.
     flags = S.train_flags(args.config, args.overrides)
+    bcfg, bflags = None, None
+    if args.baseline_overrides is not None:
+        bcfg = load_config(config, args.baseline_overrides, base_overrides=PRESETS[args.preset])
+        bflags = S.train_flags(args.config, args.baseline_overrides)
     progress = not args.no_progress
     train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
     try:
         methods, skipped = S.build_methods(
             cfg, args.preset, args.env, seps, train_banks, tuple(args.methods), progress,
-            args.refiner_updates, args.switch_step, args.run_dir, flags,
+            args.refiner_updates, args.switch_step, args.run_dir, flags, bcfg, bflags,
         )  # fmt: skip
     except S.MissingRun as e:
         raise ConfigError(str(e)) from None

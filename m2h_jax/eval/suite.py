@@ -115,14 +115,17 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
                   progress: bool = True, refiner_updates: int | None = None,
                   switch_step: int | None = None,
                   run_dir: Path | None = None,
-                  train_flags: str = "") -> tuple[list[Method], list[str]]:  # fmt: skip
+                  train_flags: str = "", baseline_cfg=None,
+                  baseline_flags: str | None = None) -> tuple[list[Method], list[str]]:  # fmt: skip
     """The methods of `task`'s table in the paper's order; returns (methods, skipped messages).
 
     Move2Hear is required (MissingRun); a missing learned baseline is skipped with a message.
     `refiner_updates` / `switch_step` override `policy_eval` (evaluation-only settings, so the
     runs are still found under the config they were trained with). `run_dir`: the Move2Hear
     run of `task` to evaluate (default: the one the config names). `train_flags`: see
-    _restore_policy."""
+    _restore_policy. `baseline_cfg` / `baseline_flags`: the config and flags that name the
+    learned baselines' runs, when they were trained with other settings than Move2Hear's
+    (default: `cfg` / `train_flags`)."""
     import jax
 
     from m2h_jax.agents.policies import Agent, describe
@@ -153,8 +156,10 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
         if not wanted(kind):
             continue
         try:
-            st, spec, _ = _restore_policy(cfg, preset, task, kind, seps, train_banks,
-                                          train_flags=train_flags)  # fmt: skip
+            st, spec, _ = _restore_policy(
+                baseline_cfg or cfg, preset, task, kind, seps, train_banks,
+                train_flags=train_flags if baseline_flags is None else baseline_flags,
+            )  # fmt: skip
         except MissingRun as e:
             skipped.append(str(e))
             continue
