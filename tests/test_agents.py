@@ -187,7 +187,7 @@ def test_shortest_path_reaches_the_target(banks):
     _, state = reset(jax.random.PRNGKey(11))
     sc, tgt = np.asarray(state.scene), np.asarray(state.src_nodes[:, 0])
     nn = np.asarray(banks.scenes.next_node)
-    hops = np.stack([bfs_hops(nn[s], t)[: nn.shape[1]] for s, t in zip(sc, tgt, strict=True)])
+    hops = np.stack([bfs_hops(nn[s], t) for s, t in zip(sc, tgt, strict=True)])
     d0 = hops[np.arange(N_ENVS), np.asarray(state.node)]
     assert (d0 >= 1).all() and len(set(d0.tolist())) > 1
     d, turns = d0.copy(), np.zeros(N_ENVS, int)

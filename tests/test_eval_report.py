@@ -576,3 +576,13 @@ def test_end_distance_table_hand_case():
     assert js["bins"] == ["0-1 m", "1-3 m", "3-8 m", "8-11 m", "≥ 11 m"]
     line = next(x for x in md.splitlines() if x.startswith("| Move2Hear"))
     assert line == "| Move2Hear | 38 % · +8.00 | 12 % · +3.00 | 12 % · +1.00 | 0 % | 38 % · -7.00 |"
+
+
+def test_write_end_distance_table_round_trips(tmp_path):
+    """The written Markdown and JSON equal what end_distance_table returns."""
+    res = {"Heard": {"Move2Hear": {"distance_to_target": np.array([[0.0, 12.0]]),
+                                   "si_sdr": np.array([[8.0, -9.0]])}}}  # fmt: skip
+    md, js = report.end_distance_table(res)
+    assert report.write_end_distance_table(tmp_path, "by_end_far", res) == md
+    assert (tmp_path / "by_end_far.md").read_text() == md
+    assert json.loads((tmp_path / "by_end_far.json").read_text()) == js

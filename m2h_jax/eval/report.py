@@ -472,13 +472,16 @@ def paired_tables(results: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]],
     return "\n".join(lines) + "\n", out
 
 
-def write_paired_tables(folder: Path, name: str, results, reference: str) -> str:
-    """:func:`paired_tables` as ``<name>.md`` and ``<name>.json`` in ``folder`` (atomic);
-    returns the Markdown."""
-    md, js = paired_tables(results, reference)
+def _write_md_json(folder: Path, name: str, md: str, js: dict) -> str:
+    """``<name>.md`` and ``<name>.json`` in ``folder`` (atomic); returns the Markdown."""
     atomic_write_text(Path(folder) / f"{name}.md", md)
     atomic_write_json(Path(folder) / f"{name}.json", js)
     return md
+
+
+def write_paired_tables(folder: Path, name: str, results, reference: str) -> str:
+    """:func:`paired_tables` as ``<name>.md`` and ``<name>.json`` in ``folder``."""
+    return _write_md_json(folder, name, *paired_tables(results, reference))
 
 
 # --------------------------------------------------------------------------------------------
@@ -521,9 +524,5 @@ def end_distance_table(results: Mapping[str, Mapping[str, Mapping[str, np.ndarra
 
 
 def write_end_distance_table(folder: Path, name: str, results) -> str:
-    """:func:`end_distance_table` as ``<name>.md`` and ``<name>.json`` in ``folder`` (atomic);
-    returns the Markdown."""
-    md, js = end_distance_table(results)
-    atomic_write_text(Path(folder) / f"{name}.md", md)
-    atomic_write_json(Path(folder) / f"{name}.json", js)
-    return md
+    """:func:`end_distance_table` as ``<name>.md`` and ``<name>.json`` in ``folder``."""
+    return _write_md_json(folder, name, *end_distance_table(results))
