@@ -1,8 +1,15 @@
 """Env-steps/s of the full Move2Hear training chunk (env + f_B/f_M + f_R + policy + PPO + refiner
 updates), compile time separately, and the achieved fraction of the machine's measured matmul
-peak (FLOPs of the chunk from XLA's cost analysis). Prints one JSON line.
+peak. Prints one JSON line.
 
-    python benchmarks/train_throughput.py [--presets cpu,paper] [--chunks 2]
+    python benchmarks/train_throughput.py [--presets cpu,paper] [--chunks 2] [--breakdown]
+
+The FLOPs are the chunk's matmuls and convolutions counted from its jaxpr with every scan's
+trip count (benchmarks/flops.py). XLA's own cost analysis counts each loop body once, which
+for a chunk (scans over updates, rollout steps, PPO epochs, GRU steps) undercounts about 15x;
+it is printed beside ours for reference. `--breakdown` also times the three phases of one
+update separately (rollout, PPO policy update, one refiner update) with their FLOPs, so the
+time per update can be split among them.
 
 Uses a small synthetic world (2 scenes, dense RIRs as in tests/conftest.py) so it needs no bake;
 the nets, env batch and PPO settings are the preset's.
@@ -23,6 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.flops import matmul_flops  # noqa: E402
 
 
 def matmul_peak(n: int = 2048, reps: int = 5) -> float:
@@ -45,7 +54,51 @@ def world(render: int):
     return banks.replace(scenes=banks.scenes.replace(rgb=jnp.asarray(rgb)))
 
 
-def bench(preset_name: str, n_chunks: int, peak: float) -> dict:
+def _timed(fn, *args, reps: int = 2) -> tuple[float, float]:
+    """(seconds per call after a warm-up, matmul/conv FLOPs per call) of jit(fn)(*args)."""
+    compiled = jax.jit(fn).lower(*args).compile()
+    jax.block_until_ready(compiled(*args))
+    t = time.perf_counter()
+    for _ in range(reps):
+        out = compiled(*args)
+    jax.block_until_ready(out)
+    return (time.perf_counter() - t) / reps, matmul_flops(fn, *args)
+
+
+def breakdown(spec, state, key, seps, banks, peak: float) -> dict:
+    """Seconds and FLOPs of one update's phases: a rollout, the PPO policy update, and one
+    refiner update over a cycle's worth of stored steps (a cycle runs `spec.cycle` of each)."""
+    from m2h_jax.rl import move2hear as mh
+
+    def roll(k, params, refiner, carry):
+        return mh.rollout(k, spec, params, refiner, seps, banks, carry)
+
+    t_roll, f_roll = _timed(roll, key, state.policy.params, state.refiner, state.carry)
+    carry, trs, _ = jax.jit(roll)(key, state.policy.params, state.refiner, state.carry)
+    popt, ropt = mh.policy_optimizer(spec), mh.refiner_optimizer(spec)
+    boot = jnp.zeros((spec.num_envs,))
+
+    def ppo_update(k, policy, trs, h0):
+        return mh.ppo_policy_update(k, spec, policy, popt, trs, h0, boot, jnp.int32(0))
+
+    t_ppo, f_ppo = _timed(ppo_update, key, state.policy, trs, state.carry.h)
+    one = mh.flatten_refiner_data(mh.refiner_batch_from(trs, carry))
+    data = jax.tree.map(lambda x: jnp.concatenate([x] * spec.cycle, 0), one)
+
+    def refiner_update(k, refiner, data):
+        return mh.refiner_update(k, spec, refiner, ropt, data)
+
+    t_ref, f_ref = _timed(refiner_update, key, state.refiner, data)
+    total = t_roll + t_ppo + t_ref
+    return {
+        name: {"s": t, "share": t / total, "gflop": f / 1e9,
+               "fraction_of_matmul_peak": f / t / peak}
+        for name, t, f in (("rollout", t_roll, f_roll), ("ppo_update", t_ppo, f_ppo),
+                           ("refiner_update", t_ref, f_ref))
+    }  # fmt: skip
+
+
+def bench(preset_name: str, n_chunks: int, peak: float, split: bool = False) -> dict:
     from m2h_jax.config import load_config
     from m2h_jax.nets import from_config
     from m2h_jax.rl import move2hear as mh
@@ -68,7 +121,8 @@ def bench(preset_name: str, n_chunks: int, peak: float) -> dict:
     compile_s = time.perf_counter() - t
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
-    flops = float(cost.get("flops", float("nan")))
+    xla_flops = float(cost.get("flops", float("nan")))  # loop bodies counted once
+    flops = matmul_flops(mh.make_chunk(spec, jit=False), state, key, seps, banks)
     state, m = compiled(state, key, seps, banks)  # warm-up
     jax.block_until_ready(m)
     t = time.perf_counter()
@@ -77,6 +131,7 @@ def bench(preset_name: str, n_chunks: int, peak: float) -> dict:
     jax.block_until_ready(m)
     dt = (time.perf_counter() - t) / n_chunks
     steps = spec.cycle * spec.rollout * spec.num_envs
+    phases = breakdown(spec, state, key, seps, banks, peak) if split else None
     return {
         "preset": preset_name,
         "num_envs": spec.num_envs,
@@ -85,15 +140,20 @@ def bench(preset_name: str, n_chunks: int, peak: float) -> dict:
         "chunk_s": dt,
         "compile_s": compile_s,
         "chunk_gflop": flops / 1e9,
+        "xla_cost_analysis_gflop": xla_flops / 1e9,
         "achieved_gflops": flops / dt / 1e9,
         "fraction_of_matmul_peak": flops / dt / peak,
+        **({"breakdown": phases} if phases else {}),
     }
 
 
 def main() -> int:
-    p = argparse.ArgumentParser()
-    p.add_argument("--presets", default="cpu,paper")
-    p.add_argument("--chunks", type=int, default=2)
+    p = argparse.ArgumentParser(description="Env-steps/s and fraction of matmul peak of the "
+                                "jitted Move2Hear training chunk (synthetic 2-scene world).")
+    p.add_argument("--presets", default="cpu,paper", help="comma-separated presets")
+    p.add_argument("--chunks", type=int, default=2, help="timed chunks per preset")
+    p.add_argument("--breakdown", action="store_true",
+                   help="also time one update's rollout, PPO update and refiner update")
     args = p.parse_args()
     peak = matmul_peak()
     out = {
@@ -106,7 +166,8 @@ def main() -> int:
             "devices": [str(d) for d in jax.devices()],
         },
         "matmul_peak_gflops": peak / 1e9,
-        "results": [bench(name, args.chunks, peak) for name in args.presets.split(",")],
+        "results": [bench(name, args.chunks, peak, args.breakdown)
+                    for name in args.presets.split(",")],  # fmt: skip
     }
     print(json.dumps(out))
     return 0
