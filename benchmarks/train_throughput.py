@@ -54,15 +54,15 @@ def world(render: int):
     return banks.replace(scenes=banks.scenes.replace(rgb=jnp.asarray(rgb)))
 
 
-def _timed(fn, *args, reps: int = 2) -> tuple[float, float]:
-    """(seconds per call after a warm-up, matmul/conv FLOPs per call) of jit(fn)(*args)."""
+def _timed(fn, *args, reps: int = 2):
+    """(seconds per call after a warm-up, matmul/conv FLOPs per call, output) of
+    jit(fn)(*args)."""
     compiled = jax.jit(fn).lower(*args).compile()
-    jax.block_until_ready(compiled(*args))
+    out = jax.block_until_ready(compiled(*args))
     t = time.perf_counter()
     for _ in range(reps):
-        out = compiled(*args)
-    jax.block_until_ready(out)
-    return (time.perf_counter() - t) / reps, matmul_flops(fn, *args)
+        jax.block_until_ready(compiled(*args))
+    return (time.perf_counter() - t) / reps, matmul_flops(fn, *args), out
 
 
 def breakdown(spec, state, key, seps, banks, peak: float) -> dict:
@@ -73,22 +73,22 @@ def breakdown(spec, state, key, seps, banks, peak: float) -> dict:
     def roll(k, params, refiner, carry):
         return mh.rollout(k, spec, params, refiner, seps, banks, carry)
 
-    t_roll, f_roll = _timed(roll, key, state.policy.params, state.refiner, state.carry)
-    carry, trs, _ = jax.jit(roll)(key, state.policy.params, state.refiner, state.carry)
+    t_roll, f_roll, (carry, trs, _) = _timed(roll, key, state.policy.params, state.refiner,
+                                             state.carry)  # fmt: skip
     popt, ropt = mh.policy_optimizer(spec), mh.refiner_optimizer(spec)
     boot = jnp.zeros((spec.num_envs,))
 
     def ppo_update(k, policy, trs, h0):
         return mh.ppo_policy_update(k, spec, policy, popt, trs, h0, boot, jnp.int32(0))
 
-    t_ppo, f_ppo = _timed(ppo_update, key, state.policy, trs, state.carry.h)
+    t_ppo, f_ppo, _ = _timed(ppo_update, key, state.policy, trs, state.carry.h)
     one = mh.flatten_refiner_data(mh.refiner_batch_from(trs, carry))
     data = jax.tree.map(lambda x: jnp.concatenate([x] * spec.cycle, 0), one)
 
     def refiner_update(k, refiner, data):
         return mh.refiner_update(k, spec, refiner, ropt, data)
 
-    t_ref, f_ref = _timed(refiner_update, key, state.refiner, data)
+    t_ref, f_ref, _ = _timed(refiner_update, key, state.refiner, data)
     total = t_roll + t_ppo + t_ref
     return {
         name: {"s": t, "share": t / total, "gflop": f / 1e9,

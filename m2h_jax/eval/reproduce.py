@@ -12,10 +12,10 @@ its latest checkpoint; a step counts as done when its output marker exists (a tr
 below follow from the flags (tests check them against `policy_run_dir`), and later steps name
 earlier ones by them (`ppo.nav_init_from`, `--run-dir`-free evaluations of the default run).
 
-Budget, from RESULTS.md's timings on the project's 2-core CPU machine (beside other jobs):
+Budget, from RESULTS.md's timings on the project's 2-core CPU machines (beside other jobs):
 about 10 h in all, of which the three far Move2Hear budgets, which must run one after the
-other, take 2-3 h; the other training runs may run beside them (at most three at once in
-24 GB).
+other, take 2-3 h (round 8's slower machine: about 4.5 h). The other training runs may run
+beside them: at most two at once while tests run too (about 6-7 GB each in 24 GB).
 """
 
 from __future__ import annotations
