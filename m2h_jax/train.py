@@ -172,6 +172,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--resume", action="store_true", help="continue from the run directory's latest checkpoint"
     )
+    p.add_argument(
+        "--no-final-table",
+        action="store_true",
+        help="end a finished policy run without its final val table (and a far run without "
+        "waiting for or training pi_Q): for a budget that only seeds a warm start "
+        "(ppo.nav_init_from); final_eval.json then holds the training history only",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -386,6 +393,7 @@ def main(argv: list[str] | None = None) -> int:
             out = run_policy(
                 cfg, args.preset, args.env, run_dir, args.resume,
                 progress=not args.no_progress, devices=args.devices, learner=args.learner,
+                with_table=not args.no_final_table,
             )  # fmt: skip
             print(out["table"])
             print(f"policy training done -> {run_dir}")

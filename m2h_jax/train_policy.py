@@ -321,10 +321,13 @@ def run_policy(
     devices: int | None = None,
     max_chunks: int | None = None,
     learner: str = "move2hear",
+    with_table: bool = True,
 ) -> dict:
     """`--env near|far`: separators (pretrained if needed), policy training, final table.
     A learned baseline (`learner` novelty / avnav) trains alone; `python -m m2h_jax.eval`
-    compares it with the others."""
+    compares it with the others. `with_table=False` (`--no-final-table`) ends a finished run
+    without the table, and a far run without waiting for pi_Q: for a budget whose weights only
+    seed a warm start (`ppo.nav_init_from`)."""
     import jax
 
     from m2h_jax.bake import load_env_banks
@@ -342,7 +345,8 @@ def run_policy(
             cfg, task, run_dir, resume, seps, train_banks, val_banks, progress, devices,
             max_chunks, learner,
         )  # fmt: skip
-    if task == "far" and learner == "move2hear" and int(state.update) == cfg.ppo.updates:
+    finished = int(state.update) == cfg.ppo.updates
+    if task == "far" and learner == "move2hear" and finished and with_table:
         # pi_N trains on its own reward; pi_Q is needed only for the composite's final table,
         # so a near run may train alongside in another process (we then wait for it).
         near_dir = policy_run_dir(cfg, preset_name, "near")
@@ -363,11 +367,15 @@ def run_policy(
     if int(state.update) < cfg.ppo.updates:
         out["table"] = f"stopped at update {int(state.update)} of {cfg.ppo.updates}"
         return out
-    if learner != "move2hear":
+    if learner != "move2hear" or not with_table:
         last = history[-1] if history else {}
         sdr = last.get("si_sdr", float("nan"))
-        out["table"] = f"{learner} ({task}): final val SI-SDR {sdr:.2f} dB (see m2h_jax.eval)"
+        skipped = "" if with_table else ", final table skipped (--no-final-table)"
+        out["table"] = (f"{learner} ({task}): final val SI-SDR {sdr:.2f} dB{skipped} "
+                        "(see m2h_jax.eval)")  # fmt: skip
         out["env_steps"] = int(state.update) * spec.rollout * spec.num_envs
+        if history and learner == "move2hear":
+            _plot_curve(run_dir / "curve.png", history, {}, f"{task}-target, {preset_name} preset")
         atomic_write_json(run_dir / "final_eval.json", out)
         return out
     rows, table = final_table(cfg, task, states, spec, seps, train_banks, val_banks, progress)

@@ -1,6 +1,7 @@
-"""End to end at the smoke preset, as a user types it: train Move2Hear far (pi_Q first), the AV
-Navigator and Novelty, then `python -m m2h_jax.eval --env far` writes every table, figure and
-media file, and a second evaluation is served from its cache. Slow (~15 min): not in CI."""
+"""End to end at the smoke preset, as a user types it: train Move2Hear far (first without its
+final table, then resumed for it, which trains pi_Q), the AV Navigator and Novelty, then
+`python -m m2h_jax.eval --env far` writes every table, figure and media file, and a second
+evaluation is served from its cache. Slow (~15 min): not in CI."""
 
 from __future__ import annotations
 
@@ -25,9 +26,16 @@ def _run(args: list[str], cwd: Path) -> str:
 
 @pytest.mark.slow
 def test_smoke_pipeline_far(tmp_path):
-    for extra in ([], ["--learner", "avnav"], ["--learner", "novelty"]):
-        _run(["m2h_jax.train", "--env", "far", "--preset", "smoke", "--no-progress", *extra],
-             tmp_path)  # fmt: skip
+    train = ["m2h_jax.train", "--env", "far", "--preset", "smoke", "--no-progress"]
+    # --no-final-table ends the far run without pi_Q; resumed without it, the table follows.
+    out = _run([*train, "--no-final-table"], tmp_path)
+    assert "final table skipped" in out and not list(tmp_path.glob("runs/near-smoke-*"))
+    (far_run,) = tmp_path.glob("runs/far-smoke-*")
+    assert "final" not in json.loads((far_run / "final_eval.json").read_text())
+    assert "Move2Hear" in _run([*train, "--resume"], tmp_path)
+    assert "final" in json.loads((far_run / "final_eval.json").read_text())
+    for extra in (["--learner", "avnav"], ["--learner", "novelty"]):
+        _run([*train, *extra], tmp_path)
     ev = ["m2h_jax.eval", "--env", "far", "--preset", "smoke", "--episodes", "4", "--seeds",
           "2", "--batch", "2", "--extra-episodes", "2", "--media-episodes", "1",
           "--snrs", "20", "5", "--no-progress"]  # fmt: skip

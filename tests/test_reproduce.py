@@ -14,7 +14,7 @@ from m2h_jax.config import load_config
 from m2h_jax.eval import cli as eval_cli
 from m2h_jax.eval import report
 from m2h_jax.eval import reproduce as R
-from m2h_jax.train import PRESETS, build_parser, policy_run_dir, task_config_path
+from m2h_jax.train import PRESETS, build_parser, default_run_dir, policy_run_dir, task_config_path
 
 
 def _parse(step: R.Step):
@@ -30,6 +30,8 @@ def _config(args):
 def _run_dir(step: R.Step) -> str:
     """The run folder the step's flags name, as train / eval compute it."""
     args = _parse(step)
+    if getattr(args, "stage", None) == "pretrain":
+        return str(default_run_dir(_config(args), args.preset))
     learner = getattr(args, "learner", "move2hear")
     return str(policy_run_dir(_config(args), args.preset, args.env, learner))
 
@@ -39,35 +41,63 @@ def test_every_step_parses_and_names_its_own_folder():
     assert len(set(names)) == len(names)
     for step in R.STEPS:
         args = _parse(step)
-        assert args.env in ("near", "far")
+        assert args.env in ("near", "far") or step.name == "separators"
         # The done marker lies in the run folder the flags hash to (train: the run itself;
         # eval: the default Move2Hear run it evaluates).
         assert step.done.startswith(_run_dir(step) + "/"), step.name
         if step.module == "m2h_jax.train":
-            assert step.argv[-1] == "--resume" and step.done.endswith("/final_eval.json")
+            marker = "/pretrain_metrics.json" if step.name == "separators" else "/final_eval.json"
+            assert step.argv[-1] == "--resume" and step.done.endswith(marker)
         else:
             eval_cli._check(args)  # the eval's own flag checks
 
 
-def test_steps_come_after_the_runs_they_read():
-    made: set[str] = set()
-    for step in R.STEPS:
-        args = _parse(step)
-        cfg = _config(args)
+def _reads(step: R.Step) -> set[str]:
+    """The run folders a step reads, from its flags alone: the separators (every step after
+    them), a training run's warm start, and for an evaluation the Move2Hear run (with pi_Q's
+    near run when far), the learned baselines it compares and the w/o-vision run whose row it
+    must hold."""
+    if step.name == "separators":
+        return set()
+    args = _parse(step)
+    cfg = _config(args)
+    reads = {str(default_run_dir(cfg, args.preset))}
+    near = str(policy_run_dir(cfg, args.preset, "near"))
+    if step.module == "m2h_jax.train":
         if cfg.ppo.nav_init_from is not None:
-            assert cfg.ppo.nav_init_from in made, f"{step.name} warm-starts from a later run"
-        if step.module == "m2h_jax.eval":
-            assert _run_dir(step) in made, f"{step.name} evaluates a run not trained before it"
-            bargs = args.overrides if args.baseline_overrides is None else args.baseline_overrides
-            for kind in {"novelty", "avnav"} & set(args.methods):
-                bcfg = load_config(task_config_path(args.env), bargs,
-                                   base_overrides=PRESETS[args.preset])  # fmt: skip
-                assert str(policy_run_dir(bcfg, args.preset, args.env, kind)) in made, kind
-        else:
-            made.add(_run_dir(step))
-    # The far Table 2's Move2Hear is the third budget, warm-started twice.
+            reads.add(cfg.ppo.nav_init_from)
+        if args.env == "far" and args.learner == "move2hear" and not args.no_final_table:
+            reads.add(near)  # the composite's final table
+        return reads
+    reads.add(_run_dir(step))
+    if args.env == "far":
+        reads.add(near)
+    bargs = args.overrides if args.baseline_overrides is None else args.baseline_overrides
+    bcfg = load_config(task_config_path(args.env), bargs, base_overrides=PRESETS[args.preset])
+    learned = {"novelty", "avnav"} if args.env == "far" else {"novelty"}
+    kinds = learned & set(args.methods) if args.methods else learned  # none given: all
+    if "| w/o vision" in step.holds:  # elsewhere the ablations say "not trained" and go on
+        kinds.add("novision")
+    for kind in kinds:
+        c = cfg if kind == "novision" else bcfg
+        reads.add(str(policy_run_dir(c, args.preset, args.env, kind)))
+    return reads
+
+
+def test_steps_need_the_runs_they_read_and_come_after_them():
+    folder = {_run_dir(s): s.name for s in R.STEPS if s.module == "m2h_jax.train"}
+    seen: set[str] = set()
+    for step in R.STEPS:
+        need = {folder[r] for r in _reads(step)}
+        assert need == set(step.needs), step.name
+        assert need <= seen, f"{step.name} is listed before a step it needs"
+        seen.add(step.name)
+    # The far Table 2's Move2Hear is the third budget, warm-started twice; the first two
+    # budgets skip their final tables (so they need no pi_Q).
     t2 = next(s for s in R.STEPS if s.name == "eval-far-table2")
     assert _run_dir(t2) == "runs/far-cpu-697730f9"
+    skip = {s.name for s in R.STEPS if "--no-final-table" in s.args}
+    assert skip == {"far-m2h-1", "far-m2h-2"}
 
 
 def _write_table(folder, methods: list[str], name: str):
@@ -95,28 +125,112 @@ def test_done_markers_read_real_tables(tmp_path):
     assert abl.is_done(tmp_path)
 
 
+class _FakeRuns:
+    """Stands in for subprocess.Popen: each step "runs" for two polls, then writes its done
+    marker (with the rows it must hold; not with `write=False`) and exits with `rc[name]`
+    (default 0)."""
+
+    def __init__(self, root, rc=None, write=True):
+        self.root, self.rc, self.write = root, rc or {}, write
+        self.started: list[str] = []
+        self.running: set[str] = set()
+        self.peak = 0
+        self.done_before: dict[str, set[str]] = {}  # what had finished when each started
+        self.finished: set[str] = set()
+
+    def __call__(self, argv, cwd, **kw):
+        logged = "stdout" in kw  # into a log: without progress bars
+        assert (argv[-1] == "--no-progress") == logged
+        step = next(s for s in R.STEPS if s.argv == argv[: len(argv) - logged])
+        assert cwd == self.root
+        self.started.append(step.name)
+        self.done_before[step.name] = set(self.finished)
+        self.running.add(step.name)
+        self.peak = max(self.peak, len(self.running))
+        runs, polls = self, iter([None, None])
+
+        class Proc:
+            def poll(self):
+                p = next(polls, "exit")
+                if p is None:
+                    return None
+                runs.running.discard(step.name)
+                rc = runs.rc.get(step.name, 0)
+                if rc == 0 and runs.write:
+                    path = runs.root / step.done
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    path.write_text(" ".join(step.holds) or "{}")
+                    runs.finished.add(step.name)
+                return rc
+
+            def terminate(self):
+                pass
+
+            def wait(self):
+                return 0
+
+        return Proc()
+
+
 def test_main_skips_done_steps_and_runs_the_rest(tmp_path, monkeypatch, capsys):
-    calls = []
-    monkeypatch.setattr(R.subprocess, "call", lambda argv, cwd: calls.append(argv) or 0)
-    first = R.STEPS[0]
+    monkeypatch.setattr(R, "POLL_S", 0.0)
+    fake = _FakeRuns(tmp_path)
+    monkeypatch.setattr(R.subprocess, "Popen", fake)
+    first, second = R.STEPS[0], R.STEPS[1]
     (tmp_path / first.done).parent.mkdir(parents=True)
     (tmp_path / first.done).write_text("{}")
-    assert R.main(["--root", str(tmp_path), "--only", first.name, R.STEPS[1].name]) == 0
-    assert calls == [R.STEPS[1].argv]
-    assert calls[0][:3] == [sys.executable, "-m", "m2h_jax.train"]
+    assert R.main(["--root", str(tmp_path), "--only", first.name, second.name]) == 0
+    assert fake.started == [second.name]
+    assert second.argv[:3] == [sys.executable, "-m", "m2h_jax.train"]
     out = capsys.readouterr().out
-    assert "[1/1] near-novelty" in out and shlex.join(R.STEPS[1].args) in out
-    # A failing step stops the run with its exit code.
-    monkeypatch.setattr(R.subprocess, "call", lambda argv, cwd: 3)
-    assert R.main(["--root", str(tmp_path), "--only", R.STEPS[1].name, R.STEPS[2].name]) == 3
-    assert "failed with exit code 3" in capsys.readouterr().err
+    assert f"start {second.name}: {second.command}" in out and f"done {second.name}" in out
+    assert shlex.join(second.args) in out
+    # A need that is neither done nor selected is refused before anything runs.
+    with pytest.raises(SystemExit, match="far-m2h-3 needs far-m2h-2, near-m2h"):
+        R.main(["--root", str(tmp_path), "--only", "far-m2h-3"])
+    assert fake.started == [second.name]
+    # A failing step stops the run with its exit code; what needs it is not started.
+    fake = _FakeRuns(tmp_path, rc={"far-m2h-2": 3})
+    monkeypatch.setattr(R.subprocess, "Popen", fake)
+    assert R.main(["--root", str(tmp_path), "--only", "far-m2h-2", "far-m2h-3",
+                   "near-m2h"]) == 3  # fmt: skip
+    err = capsys.readouterr().err
+    assert "step far-m2h-2 failed with exit code 3" in err and "not started: far-m2h-3" in err
+    assert fake.started == ["near-m2h", "far-m2h-2"]
+    # A step that exits 0 without its marker counts as failed.
+    fake = _FakeRuns(tmp_path, write=False)
+    monkeypatch.setattr(R.subprocess, "Popen", fake)
+    assert R.main(["--root", str(tmp_path), "--only", "near-novelty"]) == 1
+    assert "exited 0 but runs/novelty-near" in capsys.readouterr().err
     # --list and --dry-run run nothing; an unknown name is refused by name.
-    calls.clear()
-    monkeypatch.setattr(R.subprocess, "call", lambda argv, cwd: calls.append(argv) or 0)
+    started = list(fake.started)
     assert R.main(["--root", str(tmp_path), "--list"]) == 0
     assert R.main(["--root", str(tmp_path), "--dry-run"]) == 0
-    assert calls == []
+    assert fake.started == started
     listing = capsys.readouterr().out
     assert f"{first.name:16s} done" in listing and "near-novelty     to do" in listing
+    assert "(after separators, far-m2h-2, near-m2h)" in listing
     with pytest.raises(SystemExit, match="unknown step.*far-m2h-9"):
         R.main(["--only", "far-m2h-9"])
+    with pytest.raises(SystemExit):
+        R.main(["--jobs", "0"])
+    assert "--jobs: must be >= 1" in capsys.readouterr().err
+
+
+def test_jobs_run_side_by_side_in_dependency_order(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(R, "POLL_S", 0.0)
+    fake = _FakeRuns(tmp_path)
+    monkeypatch.setattr(R.subprocess, "Popen", fake)
+    assert R.main(["--root", str(tmp_path), "--jobs", "2"]) == 0
+    assert sorted(fake.started) == sorted(s.name for s in R.STEPS)
+    assert fake.peak == 2
+    for s in R.STEPS:
+        assert set(s.needs) <= fake.done_before[s.name], s.name
+    # The separators run alone first; then the far chain and the near run side by side.
+    assert fake.started[:3] == ["separators", "far-m2h-1", "near-m2h"]
+    assert fake.done_before["near-m2h"] == {"separators"}
+    # Each step's output goes to its own log.
+    out = capsys.readouterr().out
+    assert f"(log: {tmp_path / 'runs/logs/reproduce/far-m2h-1.log'})" in out
+    assert R.main(["--root", str(tmp_path), "--jobs", "2"]) == 0
+    assert "every step is done" in capsys.readouterr().out

@@ -1,8 +1,9 @@
 """`python -m m2h_jax.eval.reproduce`: every training run and evaluation behind RESULTS.md's
-current tables ("The tables as they stand"), in dependency order, each skipped once done.
+current tables ("The tables as they stand"), each after the runs it reads, skipped once done.
 
     python -m m2h_jax.eval.reproduce --list          # the steps, their commands and status
     python -m m2h_jax.eval.reproduce                 # run what is not done yet, in order
+    python -m m2h_jax.eval.reproduce --jobs 2        # two at once (logs in runs/logs/reproduce/)
     python -m m2h_jax.eval.reproduce --only far-m2h-1 far-m2h-2 --dry-run
 
 Each step is one `python -m m2h_jax.train` or `python -m m2h_jax.eval` command line, exactly as
@@ -10,14 +11,16 @@ RESULTS.md gives it. Training steps pass `--resume`, so a step killed half-way c
 its latest checkpoint; a step counts as done when its output marker exists (a training run's
 `final_eval.json`, an evaluation's table holding the rows it adds). The run folders' hashes
 below follow from the flags (tests check them against `policy_run_dir`), and later steps name
-earlier ones by them (`ppo.nav_init_from`, `--run-dir`-free evaluations of the default run).
+earlier ones by them (`ppo.nav_init_from`, `--run-dir`-free evaluations of the default run);
+each step lists those it reads in `needs`, and starts only once they are done. The first two
+far Move2Hear budgets only seed warm starts, so they skip their final tables
+(`--no-final-table`) and do not wait for pi_Q.
 
 Budget, from RESULTS.md's timings on the project's 2-core CPU machines (beside other jobs):
-about 10 h in all, of which the three far Move2Hear budgets, which must run one after the
-other, take 2-3 h (round 8's slower machine: about 4.5 h). The other training runs may run
-beside them: at most two at once while tests run too (about 6-7 GB each in 24 GB).
+about 10 h in all one at a time, of which the three far Move2Hear budgets, which must run one
+after the other, take 2-3 h (round 8's slower machine: about 4.5 h). With `--jobs 2` the other
+runs go beside them: at most two at once on 24 GB (about 6-7 GB each), tests included.
 """
-
 from __future__ import annotations
 
 import argparse
@@ -25,7 +28,10 @@ import dataclasses
 import shlex
 import subprocess
 import sys
+import time
 from pathlib import Path
+
+POLL_S = 5.0  # seconds between checks on running steps
 
 # Round 6's pi_N settings: its own entropy, the auxiliary direction head, 10x the learning rate.
 NAV = "--set ppo.nav_entropy_coef=0.01 --set ppo.nav_aux_coef=1.0"
@@ -35,9 +41,10 @@ FAR_EVAL = "--env far --episodes 64 --seeds 3 --batch 32"
 
 @dataclasses.dataclass(frozen=True)
 class Step:
-    """One command of the reproduction. `done` is the file that marks it finished, and
-    `holds` the strings that file must contain (an evaluation's table gains rows over time:
-    "| Novelty" is that method's row)."""
+    """One command of the reproduction. `done` is the file that marks it finished, `holds` the
+    strings that file must contain (an evaluation's table gains rows over time: "| Novelty" is
+    that method's row), and `needs` the steps whose runs it reads (tests derive them from the
+    flags)."""
 
     name: str
     module: str  # "m2h_jax.train" or "m2h_jax.eval"
@@ -45,6 +52,7 @@ class Step:
     done: str
     feeds: str  # what in RESULTS.md it produces
     holds: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ()  # the steps that must be done before this one starts
 
     @property
     def argv(self) -> list[str]:
@@ -64,56 +72,70 @@ class Step:
         return all(h in text for h in self.holds)
 
 
-def _train(name: str, run: str, feeds: str, args: str) -> Step:
-    return Step(name, "m2h_jax.train", tuple(shlex.split(args)), f"runs/{run}/final_eval.json",
-                feeds)  # fmt: skip
+def _train(name: str, run: str, feeds: str, args: str, *needs: str, table: bool = True) -> Step:
+    """A training step into runs/<run>; every one reads the separators. `table=False`: a budget
+    that only seeds a warm start skips its final table (and so does not wait for pi_Q)."""
+    argv = (*shlex.split(args), *(() if table else ("--no-final-table",)))
+    return Step(name, "m2h_jax.train", argv, f"runs/{run}/final_eval.json", feeds,
+                needs=("separators", *needs))  # fmt: skip
 
 
-def _eval(name: str, out: str, feeds: str, args: str, *holds: str) -> Step:
-    return Step(name, "m2h_jax.eval", tuple(shlex.split(args)), out, feeds, holds)
+def _eval(name: str, out: str, feeds: str, args: str, needs: tuple[str, ...], *holds: str) -> Step:
+    return Step(name, "m2h_jax.eval", tuple(shlex.split(args)), out, feeds, holds,
+                ("separators", *needs))  # fmt: skip
 
 
+SEPARATORS = "separators-cpu-8f3d12ca"
+
+# In priority order: with --jobs 2 the far Move2Hear budgets (which must run one after the
+# other) take one lane and everything Table 2 needs beside them the other.
 STEPS: tuple[Step, ...] = (
-    _train("near-m2h", "near-cpu-66b9ec84", "separators; Table 1 Move2Hear (pi_Q + f_R)",
-           "--env near"),
-    _train("near-novelty", "novelty-near-cpu-f12d05ff", "Table 1 Novelty",
-           "--env near --learner novelty"),
-    _train("near-novision", "novision-near-cpu-6f6aa593", "Table 3 near w/o vision",
-           "--env near --learner novision"),
-    _train("far-m2h-1", "far-cpu-25b27472", "Table 3 far (first budget)", f"--env far {LR1}"),
+    Step("separators", "m2h_jax.train", ("--stage", "pretrain"),
+         f"runs/{SEPARATORS}/pretrain_metrics.json",
+         "the bake, f_B and f_M (every run reads them)"),
+    _train("far-m2h-1", "far-cpu-25b27472", "Table 3 far (first budget)", f"--env far {LR1}",
+           table=False),
+    _train("near-m2h", "near-cpu-66b9ec84", "Table 1 Move2Hear (pi_Q + f_R); pi_Q of the far "
+           "composite", "--env near"),
     _train("far-m2h-2", "far-cpu-ae6da6ed", "the privileged bound (second budget)",
-           f"--env far {LR1} --set ppo.nav_init_from=runs/far-cpu-25b27472"),
-    _train("far-m2h-3", "far-cpu-697730f9", "Table 2 Move2Hear (third budget)",
-           f"--env far {NAV} --set ppo.nav_lr=5e-4 --set ppo.nav_init_from=runs/far-cpu-ae6da6ed"),
-    # The learned far baselines keep rounds 3-4's settings: pi_N's entropy only.
+           f"--env far {LR1} --set ppo.nav_init_from=runs/far-cpu-25b27472", "far-m2h-1",
+           table=False),
     _train("far-novelty", "novelty-far-cpu-a20faeef", "Table 2 Novelty",
+           # The learned far baselines keep rounds 3-4's settings: pi_N's entropy only.
            "--env far --learner novelty --set ppo.nav_entropy_coef=0.01"),
+    _train("far-m2h-3", "far-cpu-697730f9", "Table 2 Move2Hear (third budget)",
+           f"--env far {NAV} --set ppo.nav_lr=5e-4 --set ppo.nav_init_from=runs/far-cpu-ae6da6ed",
+           "far-m2h-2", "near-m2h"),
     _train("far-avnav", "avnav-far-cpu-60c1153f", "Table 2 AV Navigator",
            "--env far --learner avnav --set ppo.nav_entropy_coef=0.01"),
-    _train("far-novision", "novision-far-cpu-da0ed8ee", "Table 3 far w/o vision",
-           f"--env far --learner novision {LR1}"),
-    _eval("eval-near", "runs/near-cpu-66b9ec84/eval/near-test/ablations_near.md",
-          "Table 1, Table 3 near, near noise and k = 3",
-          "--env near --episodes 128 --seeds 3 --batch 64 --extra-episodes 64 --snrs 20 10 0",
-          "| w/o vision"),
     _eval("eval-far-table2", "runs/far-cpu-697730f9/eval/far-test/table_far.md",
           "Table 2, per-step curves",
           f"{FAR_EVAL} --methods stand rotate random novelty avnav --suites main {NAV} "
           "--set ppo.nav_lr=5e-4 --set ppo.nav_init_from=runs/far-cpu-ae6da6ed "
           "--baseline-set ppo.nav_entropy_coef=0.01",
-          "| Novelty", "| AV Navigator"),
+          ("far-m2h-3", "near-m2h", "far-novelty", "far-avnav"), "| Novelty", "| AV Navigator"),
+    _train("near-novelty", "novelty-near-cpu-f12d05ff", "Table 1 Novelty",
+           "--env near --learner novelty"),
+    _train("near-novision", "novision-near-cpu-6f6aa593", "Table 3 near w/o vision",
+           "--env near --learner novision"),
+    _train("far-novision", "novision-far-cpu-da0ed8ee", "Table 3 far w/o vision",
+           f"--env far --learner novision {LR1}"),
+    _eval("eval-near", "runs/near-cpu-66b9ec84/eval/near-test/ablations_near.md",
+          "Table 1, Table 3 near, near noise and k = 3",
+          "--env near --episodes 128 --seeds 3 --batch 64 --extra-episodes 64 --snrs 20 10 0",
+          ("near-m2h", "near-novelty", "near-novision"), "| w/o vision"),
     _eval("eval-far-table3", "runs/far-cpu-25b27472/eval/far-test/ablations_far.md",
           "Table 3 far", f"{FAR_EVAL} --methods stand rotate random --suites main ablations {LR1}",
-          "| w/o vision"),
+          ("far-m2h-1", "near-m2h", "far-novision"), "| w/o vision"),
     _eval("eval-far-bound", "runs/far-cpu-ae6da6ed/eval/far-test/ablations_far.md",
           "the privileged bound",
           f"{FAR_EVAL} --methods stand rotate random --suites main ablations {LR1} "
           "--set ppo.nav_init_from=runs/far-cpu-25b27472",
-          "| oracle pi_N"),
+          ("far-m2h-2", "near-m2h"), "| oracle pi_N"),
     _eval("eval-far-noise", "runs/far-cpu-25b27472/eval/far-test/k3.png", "far noise and k = 3",
           f"{FAR_EVAL} --methods stand proximity --suites noise k3 --extra-methods "
           "'Stand In-Place' 'Proximity Prior' Move2Hear --extra-episodes 32 --snrs 20 10 0 "
-          f"{LR1}"),
+          f"{LR1}", ("far-m2h-1", "near-m2h")),
 )  # fmt: skip
 
 
@@ -129,11 +151,19 @@ def select(names: list[str] | None) -> list[Step]:
     return [s for s in STEPS if s.name in names]
 
 
+def _positive(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m m2h_jax.eval.reproduce",
-        description="Run, in order, every training and evaluation behind RESULTS.md's current "
-        "tables, skipping the steps already done (run from the repository root).",
+        description="Run every training and evaluation behind RESULTS.md's current tables, each "
+        "after the steps it reads, skipping the steps already done (run from the repository "
+        "root).",
     )
     p.add_argument(
         "--list",
@@ -152,6 +182,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="print the commands that would run (steps not yet done); run nothing",
     )
     p.add_argument(
+        "--jobs",
+        type=_positive,
+        default=1,
+        help="run up to this many steps at once, each as soon as the steps it reads are done "
+        "(default 1, in order). With 2 or more each step's output goes to "
+        "runs/logs/reproduce/<step>.log (without progress bars). On the 2-core, 24 GB CPU "
+        "machine use at most 2: each training takes about 6-7 GB and both cores are shared",
+    )
+    p.add_argument(
         "--root",
         type=Path,
         default=Path("."),
@@ -160,28 +199,103 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_needs(todo: list[Step], root: Path) -> None:
+    """Every step's needs are either done already or among the steps to run."""
+    names = {s.name for s in todo}
+    by_name = {s.name: s for s in STEPS}
+    for s in todo:
+        missing = [n for n in s.needs if n not in names and not by_name[n].is_done(root)]
+        if missing:
+            raise SystemExit(f"error: step {s.name} needs {', '.join(missing)}, which is not "
+                             f"done: add it to --only (or run without --only)")  # fmt: skip
+
+
+def _launch(step: Step, root: Path, log: Path | None) -> subprocess.Popen:
+    """Start the step; with `log`, its output goes there (appended, without progress bars),
+    else to our stdout."""
+    if log is None:
+        return subprocess.Popen(step.argv, cwd=root)
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "ab") as f:  # the child keeps its own handle
+        return subprocess.Popen([*step.argv, "--no-progress"], cwd=root, stdout=f,
+                                stderr=subprocess.STDOUT)  # fmt: skip
+
+
+def _say(msg: str) -> None:
+    print(f"{time.strftime('%H:%M:%S')} {msg}", flush=True)
+
+
+def run_steps(todo: list[Step], root: Path, jobs: int) -> int:
+    """Run `todo` (in priority order), at most `jobs` at once, each once its needs are done.
+    A failure starts nothing new, lets the running steps finish and returns its exit code."""
+    pending = {s.name for s in todo}  # not finished yet (waiting or running)
+    waiting = list(todo)
+    running: dict[str, tuple[Step, subprocess.Popen, float]] = {}
+    failed = 0
+    logs = root / "runs" / "logs" / "reproduce" if jobs > 1 else None
+    try:
+        while waiting or running:
+            while not failed and len(running) < jobs:
+                ready = next((s for s in waiting if not pending & set(s.needs)), None)
+                if ready is None:
+                    break
+                waiting.remove(ready)
+                log = logs / f"{ready.name}.log" if logs is not None else None
+                where = f" (log: {log})" if log is not None else ""
+                _say(f"start {ready.name}{where}: {ready.command}")
+                running[ready.name] = (ready, _launch(ready, root, log), time.monotonic())
+            if not running:
+                break  # a failure left steps waiting
+            time.sleep(POLL_S)
+            for name, (step, proc, t0) in list(running.items()):
+                rc = proc.poll()
+                if rc is None:
+                    continue
+                del running[name]
+                took = f"{(time.monotonic() - t0) / 60:.1f} min"
+                if rc == 0 and not step.is_done(root):
+                    rc = 1
+                    print(f"error: step {name} exited 0 but {step.done} is missing or lacks "
+                          f"{', '.join(step.holds)}", file=sys.stderr)  # fmt: skip
+                if rc != 0:
+                    failed = failed or rc
+                    print(f"error: step {name} failed with exit code {rc} after {took}; rerun "
+                          f"to continue from it (training steps resume from their latest "
+                          f"checkpoint)", file=sys.stderr)  # fmt: skip
+                    continue
+                pending.discard(name)
+                _say(f"done {name} in {took}")
+    except KeyboardInterrupt:
+        for _, proc, _ in running.values():
+            proc.terminate()
+        for _, proc, _ in running.values():
+            proc.wait()
+        print("interrupted; rerun to continue (training steps resume)", file=sys.stderr)
+        return 130
+    if waiting and failed:
+        print(f"not started: {', '.join(s.name for s in waiting)}", file=sys.stderr)
+    return failed
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     steps = select(args.only)
     if args.list:
         for s in steps:
             state = "done" if s.is_done(args.root) else "to do"
-            print(f"{s.name:16s} {state:6s} {s.feeds}\n    {s.command}")
+            needs = f" (after {', '.join(s.needs)})" if s.needs else ""
+            print(f"{s.name:16s} {state:6s} {s.feeds}{needs}\n    {s.command}")
         return 0
     todo = [s for s in steps if not s.is_done(args.root)]
-    for i, s in enumerate(todo, 1):
-        print(f"[{i}/{len(todo)}] {s.name}: {s.command}", flush=True)
-        if args.dry_run:
-            continue
-        rc = subprocess.call(s.argv, cwd=args.root)
-        if rc != 0:
-            print(f"error: step {s.name} failed with exit code {rc}; rerun to continue "
-                  f"from it (training steps resume from their latest checkpoint)",
-                  file=sys.stderr)  # fmt: skip
-            return rc
     if not todo:
         print("every step is done")
-    return 0
+        return 0
+    _check_needs(todo, args.root)
+    if args.dry_run:
+        for i, s in enumerate(todo, 1):
+            print(f"[{i}/{len(todo)}] {s.name}: {s.command}")
+        return 0
+    return run_steps(todo, args.root, args.jobs)
 
 
 if __name__ == "__main__":
