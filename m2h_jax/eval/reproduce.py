@@ -295,7 +295,10 @@ def main(argv: list[str] | None = None) -> int:
         for i, s in enumerate(todo, 1):
             print(f"[{i}/{len(todo)}] {s.name}: {s.command}")
         return 0
-    return run_steps(todo, args.root, args.jobs)
+    rc = run_steps(todo, args.root, args.jobs)
+    if rc == 0:
+        print("the tables, beside the paper's: python -m m2h_jax.eval.paper_tables")
+    return rc
 
 
 if __name__ == "__main__":

@@ -1,0 +1,253 @@
+"""`python -m m2h_jax.eval.paper_tables`: the paper's Tables 1-3 in its layout, our numbers
+beside the paper's, read from the evaluations that `m2h_jax.eval.reproduce` runs.
+
+    python -m m2h_jax.eval.paper_tables                 # print; also writes runs/tables.md
+    python -m m2h_jax.eval.paper_tables --out -         # print only
+
+Each table comes from one evaluation's `<table>.json` (written by `python -m m2h_jax.eval`):
+Table 1 from `eval-near`'s `table_near.json`, Table 2 from `eval-far-table2`'s
+`table_far.json` with the privileged bound of `eval-far-bound`, Table 3 from the ablation
+tables of `eval-near` and `eval-far-table3`. A cell reads "mean ± std over seeds / STFT
+distance"; p is the two-sided KS p-value of Move2Hear against the row, in SI-SDR (the paper's
+test); **bold** marks our best row per column. An evaluation not run yet is named with the
+command that runs it, so the output never mixes in numbers from elsewhere.
+
+The paper's numbers (Matterport3D scenes, recorded sounds, 38 M training steps per policy) are
+copied from its Tables 1-3 (Majumder et al., "Move2Hear", ICCV 2021); tests check them
+against the paper's source where it is available.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from m2h_jax.eval import reproduce
+from m2h_jax.eval.report import Row, format_pvalue, tables_from_json
+
+Paper = dict[str, tuple[float, float, float, float]]  # row -> heard SI-SDR, STFT, unheard ...
+
+# Table 1 (near-target), Table 2 (far-target) and Table 3 (far-target ablations).
+PAPER_NEAR: Paper = {
+    "Stand In-Place": (3.49, 0.287, 2.40, 0.325),
+    "Rotate In-Place": (3.45, 0.285, 2.50, 0.321),
+    "DoA": (3.63, 0.280, 2.59, 0.316),
+    "Random": (3.68, 0.280, 2.57, 0.319),
+    "Proximity Prior": (3.74, 0.276, 2.63, 0.315),
+    "Novelty": (3.82, 0.276, 2.86, 0.318),
+    "Move2Hear": (4.31, 0.260, 3.20, 0.298),
+}
+PAPER_FAR: Paper = {
+    "Stand In-Place": (0.74, 0.390, 0.09, 0.416),
+    "Rotate In-Place": (1.01, 0.382, 0.26, 0.412),
+    "Random": (1.15, 0.378, 0.46, 0.402),
+    "Novelty": (1.74, 0.356, 1.31, 0.367),
+    "AV Navigator": (1.46, 0.368, 0.72, 0.396),
+    "Move2Hear": (3.50, 0.291, 2.33, 0.333),
+}
+PAPER_ABLATIONS: Paper = {
+    "Move2Hear": (3.50, 0.291, 2.33, 0.333),
+    "w/o f_R": (2.64, 0.320, 1.57, 0.361),
+    "w/o vision": (3.32, 0.300, 2.12, 0.343),
+    "w/o pi_N": (2.64, 0.318, 1.88, 0.347),
+    "w/o pi_Q": (3.08, 0.304, 1.99, 0.343),
+}
+BOUND = "Bound (privileged, not a baseline)"  # the far ablation table's block (eval.cli)
+GROUPS = ("Heard", "Unheard")
+
+
+@dataclass(frozen=True)
+class Source:
+    """One evaluation's table: the reproduction step that writes it and the file's name in
+    that step's output folder."""
+
+    step: str
+    file: str
+
+    def path(self, root: Path) -> Path:
+        step = next(s for s in reproduce.STEPS if s.name == self.step)
+        return root / Path(step.done).parent / self.file
+
+    def command(self) -> str:
+        return f"python -m m2h_jax.eval.reproduce --only {self.step}"
+
+
+SOURCES = {
+    "table1": Source("eval-near", "table_near.json"),
+    "table2": Source("eval-far-table2", "table_far.json"),
+    "bound": Source("eval-far-bound", "ablations_far.json"),
+    "ablations_near": Source("eval-near", "ablations_near.json"),
+    "ablations_far": Source("eval-far-table3", "ablations_far.json"),
+}
+
+Tables = dict[str, dict[str, Row]]  # "Heard" / "Unheard" -> method -> row (one block)
+
+
+def load(root: Path, source: Source, block: str | None = None) -> Tables | None:
+    """The rows of one block of an evaluation's table (None: the file does not exist)."""
+    path = source.path(root)
+    if not path.is_file():
+        return None
+    tables = tables_from_json(json.loads(path.read_text()))
+    out: Tables = {}
+    for key, rows in tables.items():
+        kb, group = key if isinstance(key, tuple) else (None, key)
+        if kb == block:
+            out[group] = {r.method: r for r in rows}
+    return out
+
+
+def _mean(row: Row | None, metric: str) -> float:
+    return row.stats[metric].mean if row is not None and metric in row.stats else math.nan
+
+
+def _best(rows: dict[str, Row], metric: str, higher: bool) -> float:
+    vals = [round(_mean(r, metric), 2 if metric == "si_sdr" else 3) for r in rows.values()]
+    vals = [v for v in vals if math.isfinite(v)]
+    return (max if higher else min)(vals) if vals else math.nan
+
+
+def _bold(text: str, value: float, best: float, digits: int) -> str:
+    return f"**{text}**" if math.isfinite(value) and round(value, digits) == best else text
+
+
+def _cell(row: Row | None, rows: dict[str, Row], with_std: bool = True) -> str:
+    """ "mean ± std / STFT" of one row, our best per column in bold; "—" when missing."""
+    if row is None:
+        return "—"
+    sdr, stft = row.stats["si_sdr"], row.stats["stft_distance"]
+    s = _bold(f"{sdr.mean:.2f}", sdr.mean, _best(rows, "si_sdr", True), 2)
+    if with_std and math.isfinite(sdr.std):
+        s += f" ± {sdr.std:.2f}"
+    return s + " / " + _bold(f"{stft.mean:.3f}", stft.mean, _best(rows, "stft_distance", False), 3)
+
+
+def _p(row: Row | None) -> str:
+    ks = None if row is None else row.ks.get("si_sdr")
+    return "" if ks is None else format_pvalue(ks.pvalue)
+
+
+def _paper(p: tuple[float, float, float, float] | None, group: int) -> str:
+    return "" if p is None else f"{p[2 * group]:.2f} / {p[2 * group + 1]:.3f}"
+
+
+def _episodes(t: Tables) -> str:
+    """ "192 episodes per cell over 3 seeds" (every distinct count, should cells differ)."""
+    stats = [s for rows in t.values() for r in rows.values() for s in r.stats.values()]
+    n = "/".join(str(v) for v in sorted({s.n_episodes for s in stats}))
+    seeds = "/".join(str(v) for v in sorted({s.n_seeds for s in stats}))
+    return f"{n} episodes per cell over {seeds} seeds"
+
+
+def _missing(what: str, source: Source, root: Path) -> str:
+    return (f"*{what}: not evaluated yet ({source.path(root)} is missing); run "
+            f"`{source.command()}`.*\n")  # fmt: skip
+
+
+def main_table(title: str, ours: Tables, paper: Paper, bound: Tables | None = None) -> str:
+    """Table 1 or 2: a row per method in the paper's order (ours not in the paper after)."""
+    head = ("| Model | ours *Heard* SI-SDR / STFT | p | paper | ours *Unheard* SI-SDR / STFT "
+            "| p | paper |\n|:---|---:|---:|---:|---:|---:|---:|")  # fmt: skip
+    names = list(paper) + [m for g in GROUPS for m in ours.get(g, {}) if m not in paper]
+    lines = [f"### {title} ({_episodes(ours)})", "", head]
+    for m in dict.fromkeys(names):
+        cells = []
+        for i, g in enumerate(GROUPS):
+            rows = ours.get(g, {})
+            cells += [_cell(rows.get(m), rows), _p(rows.get(m)), _paper(paper.get(m), i)]
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    bound = bound or {}
+    for m in dict.fromkeys(n for g in GROUPS for n in bound.get(g, {})):
+        cells = []
+        for g in GROUPS:  # not a baseline: never bold, no test
+            cells += [_cell(bound.get(g, {}).get(m), {}, with_std=False), "", ""]
+        lines.append(f"| bound: {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def ablation_table(near: Tables | None, far: Tables | None, paper: Paper) -> str:
+    """Table 3: near and far columns of ours, the paper's far columns beside (it has no near
+    ablations); each cell "SI-SDR / STFT (KS p)"."""
+    head = ("| Model | near *Heard* | near *Unheard* | far *Heard* | paper far *Heard* "
+            "| far *Unheard* | paper far *Unheard* |\n"
+            "|:---|---:|---:|---:|---:|---:|---:|")  # fmt: skip
+    names = list(paper) + [m for t in (near, far) if t for g in GROUPS for m in t.get(g, {})]
+    lines = ["### Table 3: ablations", "", head]
+    for m in dict.fromkeys(names):
+        cells = []
+        for t, with_paper in ((near, False), (far, True)):
+            for i, g in enumerate(GROUPS):
+                rows = (t or {}).get(g, {})
+                p = _p(rows.get(m))
+                cells.append(_cell(rows.get(m), rows, with_std=False) + (f" (p {p})" if p else ""))
+                if with_paper:
+                    cells.append(_paper(paper.get(m), i))
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def render(root: Path) -> str:
+    """Every table, from what is evaluated under `root`; a missing evaluation is named."""
+    parts = ["# Tables 1-3, ours beside the paper's\n",
+             "Ours: final step, test scenes (unseen), SI-SDR (dB, ground-truth phase) ± std over "
+             "seeds / STFT distance; p: KS test of Move2Hear against the row (SI-SDR). Paper: "
+             "Majumder et al. 2021, Tables 1-3.\n"]  # fmt: skip
+    def source(*keys: str) -> str:
+        return "From " + ", ".join(f"`{SOURCES[k].path(root)}`" for k in keys) + ".\n"
+
+    t1, t2 = load(root, SOURCES["table1"]), load(root, SOURCES["table2"])
+    if t1:
+        parts += [main_table("Table 1: near-target", t1, PAPER_NEAR), source("table1")]
+    else:
+        parts.append(_missing("Table 1", SOURCES["table1"], root))
+    if t2:
+        bound = load(root, SOURCES["bound"], BOUND)
+        parts += [main_table("Table 2: far-target", t2, PAPER_FAR, bound),
+                  source("table2", *(["bound"] if bound else []))]  # fmt: skip
+        if bound is None:
+            parts.append(_missing("The privileged bound", SOURCES["bound"], root))
+    else:
+        parts.append(_missing("Table 2", SOURCES["table2"], root))
+    an, af = load(root, SOURCES["ablations_near"]), load(root, SOURCES["ablations_far"])
+    parts.append(ablation_table(an, af, PAPER_ABLATIONS))
+    done = [k for k, t in (("ablations_near", an), ("ablations_far", af)) if t is not None]
+    if done:
+        parts.append(source(*done))
+    for t, key in ((an, "ablations_near"), (af, "ablations_far")):
+        if t is None:
+            parts.append(_missing(f"Table 3 ({key.split('_')[1]})", SOURCES[key], root))
+    return "\n".join(parts)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m m2h_jax.eval.paper_tables",
+        description="Print the paper's Tables 1-3 in its layout, ours beside the paper's, from "
+        "the evaluations of python -m m2h_jax.eval.reproduce (run from the repository root).",
+    )
+    p.add_argument("--root", type=Path, default=Path("."),
+                   help="the repository root, where runs/ lives (default: the current folder)")
+    p.add_argument("--out", default="runs/tables.md",
+                   help="also write the Markdown here, relative to --root (default "
+                   "runs/tables.md; - to print only)")  # fmt: skip
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    text = render(args.root)
+    print(text)
+    if args.out != "-":
+        from m2h_jax.runlog import atomic_write_text
+
+        path = atomic_write_text(args.root / args.out, text)
+        print(f"written to {path}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,128 @@
+"""Tables 1-3 in the paper's layout (m2h_jax.eval.paper_tables): each cell holds the numbers of
+the evaluation's own table (checked against NumPy and SciPy on the same episodes), the
+paper's numbers are the paper's (checked against its LaTeX source when it is beside the
+repository), and an evaluation not run yet is named, never filled in."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from m2h_jax.eval import paper_tables as P
+from m2h_jax.eval import report
+
+PAPER_TEX = Path(__file__).resolve().parents[2] / "shared" / "paper" / "move2hear_iccv21.tex"
+
+
+def _results(methods: list[str], rng, shift: float = 0.0) -> dict:
+    """method -> metric -> [3 seeds, 8 episodes]; Move2Hear `shift` dB better."""
+    return {m: {"si_sdr": rng.normal(shift * (m == "Move2Hear"), 1.0, (3, 8)),
+                "stft_distance": rng.uniform(0.1, 0.6, (3, 8))} for m in methods}  # fmt: skip
+
+
+def _write(root: Path, key: str, tables: dict) -> None:
+    path = P.SOURCES[key].path(root)
+    report.write_tables(path.parent, path.stem, tables, title="t")
+
+
+def test_cells_hold_the_evaluation_numbers(tmp_path):
+    rng = np.random.default_rng(0)
+    far = {g: _results(list(P.PAPER_FAR), rng, 2.0) for g in P.GROUPS}
+    _write(tmp_path, "table2", {g: report.results_table(far[g]) for g in P.GROUPS})
+    oracle = {g: _results(["oracle pi_N (privileged)"], rng) for g in P.GROUPS}
+    _write(tmp_path, "bound", {**{g: report.results_table(_results(["Move2Hear"], rng))
+                                  for g in P.GROUPS},
+                               **{(P.BOUND, g): report.results_table(oracle[g], None)
+                                  for g in P.GROUPS}})  # fmt: skip
+    text = P.render(tmp_path)
+    t2, t3 = text.split("### Table 3")
+    rows = {line.split(" | ")[0][2:]: line.strip("| ").split(" | ")
+            for line in t2.splitlines() if line.startswith("| ")}  # fmt: skip
+    # Stand In-Place, unheard: mean over all episodes, std over the seeds' means, KS p of
+    # Move2Hear against it over the pooled episodes, then the paper's unheard numbers.
+    r = far["Unheard"]["Stand In-Place"]
+    want = f"{r['si_sdr'].mean():.2f} ± {r['si_sdr'].mean(axis=1).std(ddof=1):.2f} / "
+    p = stats.ks_2samp(far["Unheard"]["Move2Hear"]["si_sdr"].ravel(), r["si_sdr"].ravel()).pvalue
+    cells = rows["Stand In-Place"]
+    assert cells[4].startswith(want) and cells[4].endswith(f"{r['stft_distance'].mean():.3f}")
+    assert cells[5] == report.format_pvalue(p)
+    assert cells[6] == "0.09 / 0.416" and cells[3] == "0.74 / 0.390"
+    # Move2Hear (2 dB better by construction) is bold in SI-SDR and has no p of its own.
+    assert rows["Move2Hear"][1].startswith("**") and rows["Move2Hear"][2] == ""
+    assert rows["Move2Hear"][3] == "3.50 / 0.291"
+    # The bound row: its own numbers, no test, never bold.
+    b = oracle["Heard"]["oracle pi_N (privileged)"]
+    bound = rows["bound: oracle pi_N (privileged)"]
+    assert bound[1] == f"{b['si_sdr'].mean():.2f} / {b['stft_distance'].mean():.3f}"
+    assert "**" not in " ".join(bound)
+    assert "(24 episodes per cell over 3 seeds)" in text
+    src = P.SOURCES["table2"].path(tmp_path), P.SOURCES["bound"].path(tmp_path)
+    assert f"From `{src[0]}`, `{src[1]}`" in t2
+    # What is not evaluated is named with its command, and nothing is made up for it.
+    assert "Table 1: not evaluated yet" in text and "--only eval-near`" in text
+    assert "Table 3 (far): not evaluated yet" in text
+    (abl,) = [x for x in t3.splitlines() if x.startswith("| w/o f_R |")]
+    assert abl.strip("| ").split(" | ")[1:] == ["—", "—", "—", "2.64 / 0.320", "—", "1.57 / 0.361"]
+
+
+def test_ablation_cells_carry_their_p(tmp_path):
+    rng = np.random.default_rng(1)
+    abl = {g: _results(["Move2Hear", "w/o f_R", "w/o vision"], rng, 1.0) for g in P.GROUPS}
+    _write(tmp_path, "ablations_near", {g: report.results_table(abl[g]) for g in P.GROUPS})
+    text = P.render(tmp_path)
+    (line,) = [x for x in text.splitlines() if x.startswith("| w/o vision |")]
+    r, ref = abl["Heard"]["w/o vision"], abl["Heard"]["Move2Hear"]["si_sdr"].ravel()
+    p = report.format_pvalue(stats.ks_2samp(ref, r["si_sdr"].ravel()).pvalue)
+    near_heard = line.strip("| ").split(" | ")[1].replace("**", "")
+    assert near_heard == f"{r['si_sdr'].mean():.2f} / {r['stft_distance'].mean():.3f} (p {p})"
+    assert "Table 3 (near)" not in text and "Table 3 (far): not evaluated" in text
+
+
+def test_main_writes_the_markdown(tmp_path, capsys):
+    assert P.main(["--root", str(tmp_path)]) == 0
+    out = (tmp_path / "runs" / "tables.md").read_text()
+    assert out.strip() == capsys.readouterr().out.strip()
+    assert P.main(["--root", str(tmp_path), "--out", "-"]) == 0
+
+
+# The paper's row labels, as its LaTeX writes them.
+TEX_NAMES = {"Novelty": "Novelty~\\citep{bellemare2016unifying}",
+             "AV Navigator": "AV Navigator~\\citep{chen2020soundspaces}",
+             "Move2Hear": "Move2Hear (Ours)", "w/o f_R": "Move2Hear w/o $f^R$",
+             "w/o vision": "Move2Hear w/o $V_t$", "w/o pi_N": "Move2Hear w/o $\\pi^\\mathcal{N}$",
+             "w/o pi_Q": "Move2Hear w/o $\\pi^\\mathcal{Q}$"}  # fmt: skip
+
+
+def _tex_rows(tex: str, caption: str) -> dict[str, tuple[float, ...]]:
+    """label -> the four numbers of each row of the tabular just before `caption`."""
+    end = tex.index(caption)
+    body = tex[tex.rindex("\\begin{tabular}", 0, end):end]
+    rows = {}
+    for line in body.splitlines():
+        parts = [p.strip() for p in line.split("&")]
+        if len(parts) == 5:
+            nums = [re.sub(r"\\textbf\{([^}]*)\}", r"\1", p).strip(" \\") for p in parts[1:]]
+            try:
+                rows[parts[0]] = tuple(float(n) for n in nums)
+            except ValueError:
+                continue  # the header
+    return rows
+
+
+@pytest.mark.skipif(not PAPER_TEX.is_file(), reason="the paper's source is not beside the repo")
+def test_paper_numbers_are_the_papers():
+    tex = PAPER_TEX.read_text()
+    near = _tex_rows(tex, "\\caption{Near-Target AAViSS")
+    far = _tex_rows(tex, "\\caption{Far-Target AAViSS")
+    for ours, theirs in ((P.PAPER_NEAR, near), (P.PAPER_FAR, far)):
+        assert len(theirs) == len(ours)
+        for name, nums in ours.items():
+            assert theirs[TEX_NAMES.get(name, name)] == nums, name
+    abl = _tex_rows(tex, "\\caption{Ablation of our Move2Hear model on Far-Target")
+    assert len(abl) == len(P.PAPER_ABLATIONS)
+    for name, nums in P.PAPER_ABLATIONS.items():
+        assert abl["Move2Hear" if name == "Move2Hear" else TEX_NAMES[name]] == nums, name
