@@ -272,8 +272,9 @@ def run_steps(todo: list[Step], root: Path, jobs: int) -> int:
             proc.wait()
         print("interrupted; rerun to continue (training steps resume)", file=sys.stderr)
         return 130
-    if waiting and failed:
+    if waiting:  # after a failure; or needs that never come (a cycle: tests rule it out)
         print(f"not started: {', '.join(s.name for s in waiting)}", file=sys.stderr)
+        return failed or 1
     return failed
 
 
