@@ -14,6 +14,13 @@ holding its arrays plus a `__meta__` JSON record with:
 own `validate` hook (index ranges, finiteness), and raises `BankError` naming the file and the
 field. `save_bank` writes to a temporary file in the same folder and renames it, so an
 interrupted bake never leaves a file that loads.
+
+Hashing and scanning a multi-GB bank takes a minute or more on a CPU machine, and every
+training or evaluation process loads its banks again. So a full check leaves a stamp beside
+the file (`<file>.verified`: its size, mtime and inode, the schema, the fields checked); a
+later load of the same, untouched file skips the checksums and value scans of those fields
+and keeps the cheap checks (kind, schema, config hash, dtypes, shapes). Rewriting the file
+changes its stat, so it is fully checked again; `verify="full"` always checks everything.
 """
 
 from __future__ import annotations
@@ -116,14 +123,56 @@ def read_bank_meta(path: str | Path) -> dict:
         ) from None
 
 
+def _stamp_path(path: Path) -> Path:
+    return path.with_name(path.name + ".verified")
+
+
+def _stat_key(path: Path) -> list[int]:
+    st = path.stat()
+    return [st.st_size, st.st_mtime_ns, st.st_ino]
+
+
+def _verified_fields(path: Path) -> set[str]:
+    """The fields a stamp vouches for: those fully checked in this very file (else none)."""
+    try:
+        stamp = json.loads(_stamp_path(path).read_text())
+        if stamp.get("stat") == _stat_key(path) and stamp.get("schema_version") == SCHEMA_VERSION:
+            return set(stamp.get("fields", ()))
+    except (OSError, ValueError):
+        pass
+    return set()
+
+
+def _write_stamp(path: Path, stat: list[int], fields: set[str]) -> None:
+    """Record a full check (atomic; silently none where the folder is read-only)."""
+    stamp = _stamp_path(path)
+    tmp = stamp.with_name(f".{stamp.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(json.dumps({"stat": stat, "schema_version": SCHEMA_VERSION,
+                                   "fields": sorted(fields)}))  # fmt: skip
+        os.replace(tmp, stamp)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+
+
 def load_bank(
     path: str | Path,
     kind: str,
     specs: Mapping[str, FieldSpec],
     expected_hash: str | None = None,
     skip: tuple[str, ...] = (),
+    validate: Callable[[dict[str, np.ndarray], str], Any] | None = None,
+    verify: str = "stamp",
 ) -> tuple[dict[str, np.ndarray], dict]:
-    """Load and validate a bank file; return (arrays, record). Fields in `skip` are not read."""
+    """Load and check a bank file; return (arrays, record). Fields in `skip` are not read.
+
+    `validate(arrays, where)` is the bank's own value check (ranges, finiteness, graph).
+    `verify`: "stamp" skips the checksums and value scans (the finiteness part of the spec
+    check, and `validate`) when a stamp shows that this untouched file was fully checked
+    before, for every field read now; "full" always runs them. A full check writes the stamp.
+    """
+    if verify not in ("stamp", "full"):
+        raise ValueError(f"load_bank: verify must be 'stamp' or 'full', got {verify!r}")
     path = Path(path)
     record = read_bank_meta(path)
     if record.get("kind") != kind:
@@ -139,6 +188,7 @@ def load_bank(
         )
     arrays: dict[str, np.ndarray] = {}
     try:
+        stat = _stat_key(path)  # before reading: a rewrite meanwhile cannot get stamped
         with zipfile.ZipFile(path) as zf:
             names = {n[:-4] for n in zf.namelist() if n.endswith(".npy")}
             for field_name in specs:
@@ -155,11 +205,19 @@ def load_bank(
         raise BankError(
             f"{path}: not a valid bank file (truncated or corrupt: {e.__class__.__name__}: {e})"
         ) from None
-    sums = record.get("checksums") or {}
-    for name, a in arrays.items():
-        if sums.get(name) != _array_digest(name, a):
-            raise BankError(f"{path}: field {name!r} checksum mismatch (file modified or damaged)")
-    check_specs(arrays, specs, str(path))
+    trusted = verify == "stamp" and set(arrays) <= _verified_fields(path)
+    if not trusted:
+        sums = record.get("checksums") or {}
+        for name, a in arrays.items():
+            if sums.get(name) != _array_digest(name, a):
+                raise BankError(
+                    f"{path}: field {name!r} checksum mismatch (file modified or damaged)"
+                )
+    check_specs(arrays, specs, str(path), values=not trusted)
+    if validate is not None and not trusted:
+        validate(arrays, str(path))
+    if not trusted:
+        _write_stamp(path, stat, set(arrays) | _verified_fields(path))
     return arrays, record
 
 
@@ -195,9 +253,13 @@ def cached_bank(
 
 
 def check_specs(
-    arrays: Mapping[str, np.ndarray], specs: Mapping[str, FieldSpec], where: str
+    arrays: Mapping[str, np.ndarray],
+    specs: Mapping[str, FieldSpec],
+    where: str,
+    values: bool = True,
 ) -> dict[str, int]:
-    """Check dtypes and symbolic shapes consistently across fields; return the symbol sizes."""
+    """Check dtypes and symbolic shapes consistently across fields, and with `values` that
+    float fields are finite; return the symbol sizes."""
     dims: dict[str, int] = {}
     for name, spec in specs.items():
         if name not in arrays:
@@ -220,7 +282,7 @@ def check_specs(
                 raise BankError(
                     f"{where}: field {name!r} axis {axis} has size {n}, expected {expect}"
                 )
-        if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+        if values and np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
             raise BankError(f"{where}: field {name!r} holds non-finite values")
     return dims
 
@@ -407,8 +469,8 @@ def load_scene_bank(
     `with_depth=False` skips reading the depth images (the agent sees RGB only).
     """
     skip = () if with_depth else ("depth",)
-    arrays, record = load_bank(path, "scene_bank", SCENE_SPECS, expected_hash, skip=skip)
-    validate_scene_arrays(arrays, str(path))
+    arrays, record = load_bank(path, "scene_bank", SCENE_SPECS, expected_hash, skip=skip,
+                               validate=validate_scene_arrays)  # fmt: skip
     return scene_bank_from_arrays(arrays), record
 
 
@@ -536,9 +598,9 @@ def save_sound_bank(
 
 def load_sound_bank(path: str | Path, expected_hash: str | None = None) -> tuple[SoundBank, dict]:
     """Load a SoundBank file; returns (bank, record); record['meta'] names classes/recordings."""
-    arrays, record = load_bank(path, "sound_bank", SOUND_SPECS, expected_hash)
-    power = float(record.get("meta", {}).get("power", SOUND_POWER))
-    validate_sound_arrays(arrays, str(path), power)
+    power = float(read_bank_meta(path).get("meta", {}).get("power", SOUND_POWER))
+    arrays, record = load_bank(path, "sound_bank", SOUND_SPECS, expected_hash,
+                               validate=lambda a, where: validate_sound_arrays(a, where, power))
     return sound_bank_from_arrays(arrays), record
 
 
@@ -663,8 +725,8 @@ def load_acoustic_bank(
     path: str | Path, expected_hash: str | None = None
 ) -> tuple[AcousticBank, dict]:
     """Load an AcousticBank file; returns (bank, record)."""
-    arrays, record = load_bank(path, "acoustic_bank", ACOUSTIC_SPECS, expected_hash)
-    validate_acoustic_arrays(arrays, str(path))
+    arrays, record = load_bank(path, "acoustic_bank", ACOUSTIC_SPECS, expected_hash,
+                               validate=validate_acoustic_arrays)  # fmt: skip
     return acoustic_bank_from_arrays(arrays), record
 
 
@@ -720,6 +782,6 @@ def load_dense_rir_bank(
     dtype = str(read_bank_meta(path).get("meta", {}).get("rir_dtype", "float32"))
     if dtype not in DENSE_RIR_DTYPES:
         raise BankError(f"{path}: field 'rir' has dtype {dtype}, expected {DENSE_RIR_DTYPES}")
-    arrays, record = load_bank(path, DENSE_RIR_KIND, dense_rir_specs(dtype), expected_hash)
-    validate_dense_rir_arrays(arrays, str(path))
+    arrays, record = load_bank(path, DENSE_RIR_KIND, dense_rir_specs(dtype), expected_hash,
+                               validate=validate_dense_rir_arrays)  # fmt: skip
     return arrays, record

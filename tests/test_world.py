@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import zipfile
 from collections import deque
 
@@ -331,3 +333,54 @@ def test_scene_room_kinds_come_from_the_baked_banks_metadata(tiny_cfg, tmp_path,
     kinds = scene_room_kinds(tiny_cfg, "val")
     assert kinds == [[r.kind for r in bake_scene(tiny_cfg, "val", 0).floorplan.rooms]]
     assert any(tmp_path.iterdir())  # baked under M2H_DATA, not the user cache
+
+
+def test_a_verified_stamp_skips_the_checks_of_an_untouched_bank(tiny_scenes, tmp_path,
+                                                                monkeypatch):  # fmt: skip
+    import m2h_jax.banks as B
+
+    bank = assemble_bank(tiny_scenes[:1])
+    good = save_scene_bank(tmp_path / "good.npz", bank, "h1", {"scene_names": ["x"]})
+    stamp = tmp_path / "good.npz.verified"
+    digests = []
+    real_digest = B._array_digest
+    monkeypatch.setattr(B, "_array_digest", lambda n, a: digests.append(n) or real_digest(n, a))
+    # A partial load checks (and stamps) only what it reads.
+    load_scene_bank(good, with_depth=False)
+    assert stamp.is_file() and "depth" not in digests and "rgb" in digests
+    digests.clear()
+    load_scene_bank(good, with_depth=False)
+    assert digests == []  # untouched file, every field read was checked before
+    load_scene_bank(good)  # depth was never checked: everything is, again
+    assert "depth" in digests
+    digests.clear()
+    loaded, _ = load_scene_bank(good)
+    assert digests == [] and np.array_equal(loaded.rgb, bank.rgb)
+    B.load_bank(good, "scene_bank", B.SCENE_SPECS, verify="full")  # checks despite the stamp
+    assert "rgb" in digests
+    # A file written again at the same path is fully checked again: bad values are refused,
+    arrays = bank.arrays()
+    arrays["next_node"] = arrays["next_node"].copy()
+    arrays["next_node"][0, 0, 0] = 10_000
+    save_bank(good, "scene_bank", arrays, "h1")
+    with pytest.raises(BankError, match="good.npz: field 'next_node' indices must be in"):
+        load_scene_bank(good)
+    # and so is one changed in place (same inode and size, later mtime).
+    good = save_scene_bank(tmp_path / "good.npz", bank, "h1", {"scene_names": ["x"]})
+    load_scene_bank(good)
+    raw = bytearray(good.read_bytes())
+    with zipfile.ZipFile(good) as zf:
+        raw[zf.getinfo("rgb.npy").header_offset + 200] ^= 0xFF
+    st = good.stat()
+    good.write_bytes(bytes(raw))
+    os.utime(good, ns=(st.st_atime_ns, st.st_mtime_ns + 10**6))
+    with pytest.raises(BankError, match="good.npz"):
+        load_scene_bank(good)
+    # A stamp from another schema vouches for nothing.
+    good = save_scene_bank(tmp_path / "good.npz", bank, "h1", {"scene_names": ["x"]})
+    load_scene_bank(good)
+    rec = json.loads(stamp.read_text())
+    stamp.write_text(json.dumps({**rec, "schema_version": -1}))
+    digests.clear()
+    load_scene_bank(good)
+    assert "rgb" in digests
