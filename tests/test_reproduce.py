@@ -210,6 +210,11 @@ def test_main_skips_done_steps_and_runs_the_rest(tmp_path, monkeypatch, capsys):
     listing = capsys.readouterr().out
     assert f"{first.name:16s} done" in listing and "near-novelty     to do" in listing
     assert "(after separators, far-m2h-2, near-m2h)" in listing
+    # A training step under way shows its latest checkpoint.
+    for n in ("12", "24", "24.orbax-checkpoint-tmp-1"):
+        (tmp_path / "runs/far-cpu-697730f9/ckpt" / n).mkdir(parents=True)
+    assert R.main(["--root", str(tmp_path), "--list", "--only", "far-m2h-3"]) == 0
+    assert "(after separators, far-m2h-2, near-m2h); checkpoint 24\n" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="unknown step.*far-m2h-9"):
         R.main(["--only", "far-m2h-9"])
     with pytest.raises(SystemExit):

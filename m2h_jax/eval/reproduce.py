@@ -64,6 +64,12 @@ class Step:
         """The command line as a user types it."""
         return "python " + shlex.join(self.argv[1:])
 
+    def progress(self, root: Path) -> str:
+        """ "checkpoint 120" for a training step under way (its latest checkpoint), else ""."""
+        ckpt = root / Path(self.done).parent / "ckpt"
+        steps = [int(p.name) for p in ckpt.iterdir() if p.name.isdigit()] if ckpt.is_dir() else []
+        return f"checkpoint {max(steps)}" if self.module == "m2h_jax.train" and steps else ""
+
     def is_done(self, root: Path) -> bool:
         path = root / self.done
         if not path.is_file():
@@ -168,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--list",
         action="store_true",
-        help="print each step's status, what it feeds and its command; run nothing",
+        help="print each step's status (with a training step's latest checkpoint), what it "
+        "feeds, what it waits for and its command; run nothing",
     )
     p.add_argument(
         "--only",
@@ -285,7 +292,9 @@ def main(argv: list[str] | None = None) -> int:
         for s in steps:
             state = "done" if s.is_done(args.root) else "to do"
             needs = f" (after {', '.join(s.needs)})" if s.needs else ""
-            print(f"{s.name:16s} {state:6s} {s.feeds}{needs}\n    {s.command}")
+            at = s.progress(args.root) if state == "to do" else ""
+            at = f"; {at}" if at else ""
+            print(f"{s.name:16s} {state:6s} {s.feeds}{needs}{at}\n    {s.command}")
         return 0
     todo = [s for s in steps if not s.is_done(args.root)]
     if not todo:
