@@ -663,7 +663,7 @@ def refiner_update(
         upd, o = opt.update(g, r.opt_state, r.params)
         new = RefinerState(params=optax.apply_updates(r.params, upd), batch_stats=stats,
                            opt_state=o)  # fmt: skip
-        return new, {"refiner_loss": loss, "refiner_grad_norm": optax.global_norm(g)}
+        return new, {"refiner_loss": loss, "refiner_grad_norm": optax.tree.norm(g)}
 
     def epoch(r, kk):
         perm = jax.random.permutation(kk, k)[: mb * spec.refiner_minibatches]

@@ -224,7 +224,7 @@ def ppo_update(
         sub = _take_envs(seq, idx, axis=1)
         mbatch = SequenceBatch(h0=jnp.take(batch.h0, idx, axis=0), **sub)
         (_, m), grads = grad_fn(p, mbatch)
-        m["grad_norm"] = optax.global_norm(grads)
+        m["grad_norm"] = optax.tree.norm(grads)
         upd, o = opt.update(grads, o, p)
         return (optax.apply_updates(p, upd), o), m
 

@@ -154,7 +154,7 @@ def update(
     upd, opt_state = opt.update(grads, state.opt_state, state.params)
     params = optax.apply_updates(state.params, upd)
     new = SeparatorState(params=params, batch_stats=stats, opt_state=opt_state, step=state.step + 1)
-    return new, {"loss": loss, "L_B": l_b, "L_M": l_m, "grad_norm": optax.global_norm(grads)}
+    return new, {"loss": loss, "L_B": l_b, "L_M": l_m, "grad_norm": optax.tree.norm(grads)}
 
 
 def make_pretrain_chunk(
