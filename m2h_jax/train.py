@@ -421,6 +421,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from m2h_jax.paths import enable_compile_cache
+
+    enable_compile_cache()  # the command line only: tests that call main() leave JAX as it is
     if os.environ.get("M2H_DISTRIBUTED") == "1":
         import jax
 

@@ -3,5 +3,7 @@
 import sys
 
 from m2h_jax.eval.cli import main
+from m2h_jax.paths import enable_compile_cache
 
+enable_compile_cache()
 sys.exit(main())

@@ -225,4 +225,7 @@ def run(args) -> dict:
 
 
 if __name__ == "__main__":
+    from m2h_jax.paths import enable_compile_cache
+
+    enable_compile_cache()
     sys.exit(main())
