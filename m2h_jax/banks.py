@@ -214,9 +214,9 @@ def load_bank(
                     f"{path}: field {name!r} checksum mismatch (file modified or damaged)"
                 )
     check_specs(arrays, specs, str(path), values=not trusted)
-    if validate is not None and not trusted:
-        validate(arrays, str(path))
     if not trusted:
+        if validate is not None:
+            validate(arrays, str(path))
         _write_stamp(path, stat, set(arrays) | _verified_fields(path))
     return arrays, record
 

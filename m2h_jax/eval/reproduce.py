@@ -67,8 +67,10 @@ class Step:
     def progress(self, root: Path) -> str:
         """ "checkpoint 120" for a training step under way (its latest checkpoint), else ""."""
         ckpt = root / Path(self.done).parent / "ckpt"
-        steps = [int(p.name) for p in ckpt.iterdir() if p.name.isdigit()] if ckpt.is_dir() else []
-        return f"checkpoint {max(steps)}" if self.module == "m2h_jax.train" and steps else ""
+        if self.module != "m2h_jax.train" or not ckpt.is_dir():
+            return ""
+        steps = [int(p.name) for p in ckpt.iterdir() if p.name.isdigit()]
+        return f"checkpoint {max(steps)}" if steps else ""
 
     def is_done(self, root: Path) -> bool:
         path = root / self.done
