@@ -4,6 +4,7 @@ and done steps are skipped."""
 
 from __future__ import annotations
 
+import os
 import shlex
 import sys
 
@@ -214,7 +215,8 @@ def test_main_skips_done_steps_and_runs_the_rest(tmp_path, monkeypatch, capsys):
     for n in ("12", "24", "24.orbax-checkpoint-tmp-1"):
         (tmp_path / "runs/far-cpu-697730f9/ckpt" / n).mkdir(parents=True)
     assert R.main(["--root", str(tmp_path), "--list", "--only", "far-m2h-3"]) == 0
-    assert "(after separators, far-m2h-2, near-m2h); checkpoint 24\n" in capsys.readouterr().out
+    listing = capsys.readouterr().out
+    assert "(after separators, far-m2h-2, near-m2h); checkpoint 24 of 360\n" in listing
     with pytest.raises(SystemExit, match="unknown step.*far-m2h-9"):
         R.main(["--only", "far-m2h-9"])
     with pytest.raises(SystemExit):
@@ -239,3 +241,32 @@ def test_jobs_run_side_by_side_in_dependency_order(tmp_path, monkeypatch, capsys
     assert f"(log: {tmp_path / 'runs/logs/reproduce/far-m2h-1.log'})" in out
     assert R.main(["--root", str(tmp_path), "--jobs", "2"]) == 0
     assert "every step is done" in capsys.readouterr().out
+
+
+def test_progress_gives_the_time_left_from_this_runs_checkpoints(tmp_path, monkeypatch, capsys):
+    step = next(s for s in R.STEPS if s.name == "far-m2h-3")
+    assert step.updates() == 360 and R.STEPS[0].updates() is None  # the cpu preset's budget
+    ckpt = tmp_path / "runs/far-cpu-697730f9/ckpt"
+    t0 = 1.0e9
+    # 12 was written by an earlier process (then a 3 h stop); 24 and 36 by this one, 240 s apart.
+    for update, t in ((12, t0), (24, t0 + 3 * 3600), (36, t0 + 3 * 3600 + 240)):
+        (ckpt / str(update)).mkdir(parents=True)
+        os.utime(ckpt / str(update), (t, t))
+    assert step.checkpoints(tmp_path)[0] == (12, t0)
+    assert step.progress(tmp_path) == "checkpoint 36 of 360"  # no start time: no pace
+    # 240 s per 12 updates = 20 s per update; 324 updates left = 6480 s.
+    since = t0 + 3 * 3600 - 60
+    pace = "checkpoint 36 of 360, 1.8 h to update 360 at 20 s per update"
+    assert step.progress(tmp_path, since) == pace
+    # One checkpoint since the start is no pace yet.
+    assert step.progress(tmp_path, t0 + 3 * 3600 + 1) == "checkpoint 36 of 360"
+    assert R._duration(2400) == "40 min" and R._duration(9000) == "2.5 h"
+    # run_steps says where each running step is, every HEARTBEAT_S.
+    monkeypatch.setattr(R, "POLL_S", 0.0)
+    monkeypatch.setattr(R, "HEARTBEAT_S", 0.0)
+    monkeypatch.setattr(R.subprocess, "Popen", _FakeRuns(tmp_path))
+    only = ["separators", "near-novelty", "near-novision"]
+    assert R.main(["--root", str(tmp_path), "--only", *only, "--jobs", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "running: separators (running for 0 min)" in out
+    assert "running: near-novelty (running for 0 min); near-novision (running for 0 min)" in out

@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 POLL_S = 5.0  # seconds between checks on running steps
+HEARTBEAT_S = 900.0  # seconds between the lines that say how far the running steps are
 
 # Round 6's pi_N settings: its own entropy, the auxiliary direction head, 10x the learning rate.
 NAV = "--set ppo.nav_entropy_coef=0.01 --set ppo.nav_aux_coef=1.0"
@@ -64,13 +65,42 @@ class Step:
         """The command line as a user types it."""
         return "python " + shlex.join(self.argv[1:])
 
-    def progress(self, root: Path) -> str:
-        """ "checkpoint 120" for a training step under way (its latest checkpoint), else ""."""
+    def updates(self) -> int | None:
+        """A policy training step's PPO updates in all (from its flags), else None."""
+        if self.module != "m2h_jax.train":
+            return None
+        from m2h_jax.config import load_config
+        from m2h_jax.train import PRESETS, build_parser, task_config_path
+
+        args = build_parser().parse_args(list(self.args))
+        if args.stage == "pretrain":
+            return None
+        config = args.config if args.config is not None else task_config_path(args.env)
+        return load_config(config, args.overrides, base_overrides=PRESETS[args.preset]).ppo.updates
+
+    def checkpoints(self, root: Path) -> list[tuple[int, float]]:
+        """A training step's kept checkpoints as (update, time written), oldest first."""
         ckpt = root / Path(self.done).parent / "ckpt"
         if self.module != "m2h_jax.train" or not ckpt.is_dir():
+            return []
+        return sorted((int(p.name), p.stat().st_mtime) for p in ckpt.iterdir() if p.name.isdigit())
+
+    def progress(self, root: Path, since: float | None = None) -> str:
+        """ "checkpoint 120 of 360" for a training step under way, else "". With `since` (when
+        this process started it, epoch seconds), the pace of the checkpoints written since then
+        gives the time left to the last update (a resumed run's older ones would include the
+        time it was down)."""
+        ck = self.checkpoints(root)
+        if not ck:
             return ""
-        steps = [int(p.name) for p in ckpt.iterdir() if p.name.isdigit()]
-        return f"checkpoint {max(steps)}" if steps else ""
+        update, total = ck[-1][0], self.updates()
+        text = f"checkpoint {update}" + (f" of {total}" if total else "")
+        mine = [c for c in ck if since is not None and c[1] >= since]
+        if total and len(mine) >= 2 and update < total:
+            per_update = (mine[-1][1] - mine[0][1]) / (mine[-1][0] - mine[0][0])
+            text += (f", {_duration((total - update) * per_update)} to update {total} at "
+                     f"{per_update:.0f} s per update")  # fmt: skip
+        return text
 
     def is_done(self, root: Path) -> bool:
         path = root / self.done
@@ -234,13 +264,28 @@ def _say(msg: str) -> None:
     print(f"{time.strftime('%H:%M:%S')} {msg}", flush=True)
 
 
+def _duration(seconds: float) -> str:
+    """About how long: "40 min", "2.5 h"."""
+    return f"{seconds / 60:.0f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
+
+
+def _heartbeat(running: dict, root: Path) -> str:
+    """One line on every running step: its checkpoint and the time left, else its run time."""
+    parts = []
+    for name, (step, _, t0, wall0) in running.items():
+        at = step.progress(root, since=wall0)
+        parts.append(f"{name} ({at or 'running for ' + _duration(time.monotonic() - t0)})")
+    return "running: " + "; ".join(parts)
+
+
 def run_steps(todo: list[Step], root: Path, jobs: int) -> int:
     """Run `todo` (in priority order), at most `jobs` at once, each once its needs are done.
     A failure starts nothing new, lets the running steps finish and returns its exit code."""
     pending = {s.name for s in todo}  # not finished yet (waiting or running)
     waiting = list(todo)
-    running: dict[str, tuple[Step, subprocess.Popen, float]] = {}
+    running: dict[str, tuple[Step, subprocess.Popen, float, float]] = {}
     failed = 0
+    beat = time.monotonic()
     logs = root / "runs" / "logs" / "reproduce" if jobs > 1 else None
     try:
         while waiting or running:
@@ -252,11 +297,15 @@ def run_steps(todo: list[Step], root: Path, jobs: int) -> int:
                 log = logs / f"{ready.name}.log" if logs is not None else None
                 where = f" (log: {log})" if log is not None else ""
                 _say(f"start {ready.name}{where}: {ready.command}")
-                running[ready.name] = (ready, _launch(ready, root, log), time.monotonic())
+                proc = _launch(ready, root, log)
+                running[ready.name] = (ready, proc, time.monotonic(), time.time())
             if not running:
                 break  # a failure left steps waiting
             time.sleep(POLL_S)
-            for name, (step, proc, t0) in list(running.items()):
+            if time.monotonic() - beat >= HEARTBEAT_S:
+                beat = time.monotonic()
+                _say(_heartbeat(running, root))
+            for name, (step, proc, t0, _) in list(running.items()):
                 rc = proc.poll()
                 if rc is None:
                     continue
@@ -275,9 +324,9 @@ def run_steps(todo: list[Step], root: Path, jobs: int) -> int:
                 pending.discard(name)
                 _say(f"done {name} in {took}")
     except KeyboardInterrupt:
-        for _, proc, _ in running.values():
+        for _, proc, *_ in running.values():
             proc.terminate()
-        for _, proc, _ in running.values():
+        for _, proc, *_ in running.values():
             proc.wait()
         print("interrupted; rerun to continue (training steps resume)", file=sys.stderr)
         return 130
