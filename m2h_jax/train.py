@@ -376,16 +376,23 @@ def ensure_separators(cfg: Config, preset: str, progress: bool):
     return load_separators(cfg, preset, sep_dir)
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def resolve(args: argparse.Namespace) -> tuple[str, Config]:
+    """(stage, config) of parsed arguments: pretrain unless --env or --stage says otherwise,
+    --env near for a policy stage without one (set on `args`), then configs/<env>.yaml unless
+    --config, the preset and --set. Raises ConfigError on a bad config."""
     stage = args.stage or ("all" if args.env else "pretrain")
     if stage != "pretrain" and args.env is None:
         args.env = "near"
+    config = args.config
+    if config is None and args.env is not None:
+        config = task_config_path(args.env)
+    return stage, load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
-        config = args.config
-        if config is None and args.env is not None:
-            config = task_config_path(args.env)
-        cfg = load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
+        stage, cfg = resolve(args)
         if stage != "pretrain":
             from m2h_jax.train_policy import run_policy
 

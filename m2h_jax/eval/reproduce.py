@@ -69,14 +69,10 @@ class Step:
         """A policy training step's PPO updates in all (from its flags), else None."""
         if self.module != "m2h_jax.train":
             return None
-        from m2h_jax.config import load_config
-        from m2h_jax.train import PRESETS, build_parser, task_config_path
+        from m2h_jax.train import build_parser, resolve
 
-        args = build_parser().parse_args(list(self.args))
-        if args.stage == "pretrain":
-            return None
-        config = args.config if args.config is not None else task_config_path(args.env)
-        return load_config(config, args.overrides, base_overrides=PRESETS[args.preset]).ppo.updates
+        stage, cfg = resolve(build_parser().parse_args(list(self.args)))
+        return None if stage == "pretrain" else cfg.ppo.updates
 
     def checkpoints(self, root: Path) -> list[tuple[int, float]]:
         """A training step's kept checkpoints as (update, time written), oldest first."""
@@ -95,7 +91,7 @@ class Step:
             return ""
         update, total = ck[-1][0], self.updates()
         text = f"checkpoint {update}" + (f" of {total}" if total else "")
-        mine = [c for c in ck if since is not None and c[1] >= since]
+        mine = [c for c in ck if c[1] >= since] if since is not None else []
         if total and len(mine) >= 2 and update < total:
             per_update = (mine[-1][1] - mine[0][1]) / (mine[-1][0] - mine[0][0])
             text += (f", {_duration((total - update) * per_update)} to update {total} at "
