@@ -586,3 +586,14 @@ def test_write_end_distance_table_round_trips(tmp_path):
     assert report.write_end_distance_table(tmp_path, "by_end_far", res) == md
     assert (tmp_path / "by_end_far.md").read_text() == md
     assert json.loads((tmp_path / "by_end_far.json").read_text()) == js
+
+
+def test_end_distance_table_by_the_nearest_distractor():
+    """key= bins by another distance (the nearest distractor's) and the header names it."""
+    res = {"Heard": {"Move2Hear": {"distance_to_target": np.array([[0.0, 12.0]]),
+                                   "distance_to_distractor": np.array([[12.0, 0.5]]),
+                                   "si_sdr": np.array([[8.0, -9.0]])}}}  # fmt: skip
+    md, js = report.end_distance_table(res, edges=(0.0, 1.0, math.inf),
+                                       key="distance_to_distractor", what="the nearest distractor")
+    assert [r["si_sdr"] for r in js["conditions"]["Heard"]["Move2Hear"]] == [-9.0, 8.0]
+    assert "by the final geodesic distance to the nearest distractor" in md

@@ -4,6 +4,8 @@ a missing run is refused with the command that trains it."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -119,6 +121,50 @@ def test_cached_run_reuses_matching_results(world, methods, tmp_path, monkeypatc
         S.cached_run(runner, tmp_path, "heard", methods[1], 8, 1, sound_split=0)
     with pytest.raises(AssertionError, match="recomputed"):
         S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=2)
+
+
+def test_cached_run_recomputes_a_file_without_a_newer_field(world, methods, tmp_path):  # noqa: F811
+    """A cache file written before a per-episode field existed is stale: it is run again and
+    rewritten with every field, not served without it."""
+    banks, seps = world
+    runner = S.Runner(seps, banks, n_envs=4, seed=7)
+    first = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
+    (path,) = tmp_path.glob("heard__*.npz")
+    with np.load(path) as z:
+        old = {k: z[k] for k in z.files if k != "distance_to_distractor"}
+    np.savez(path, **old)
+    again = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
+    np.testing.assert_array_equal(again["distance_to_distractor"], first["distance_to_distractor"])
+    with np.load(path) as z:
+        assert "distance_to_distractor" in z.files
+
+
+def test_distance_to_the_nearest_distractor_by_hand(world):  # noqa: F811
+    """distance_to_distractor (start and end) is the geodesic table read at the episode's
+    scene, pose and distractor nodes, the minimum over distractors (k = 3 here); an agent
+    that does not move ends where it started."""
+    from m2h_jax.rl import evaluate as ev
+
+    banks, seps = world
+    spec = mh.spec_from_config(load_config(None, SMOKE), "near", NET)
+    spec = dataclasses.replace(spec, env=spec.env.replace(num_sources=3))
+    st = mh.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
+    geo = np.asarray(banks.scenes.geodesic)
+    for kind in ("random", "stand"):
+        out, _ = ev.run_episodes(jax.random.PRNGKey(11), spec, Agent(kind, NET), {}, st.refiner,
+                                 seps, banks, 4)  # fmt: skip
+        out = jax.device_get(out)
+        sc, nodes, src = out["scene"], out["node"], out["src_nodes"]
+        assert src.shape == (4, 3)
+        for i in range(4):
+            for t, name in ((0, "start_distance_to_distractor"), (-1, "distance_to_distractor")):
+                want = min(geo[sc[i], nodes[t, i], src[i, j]] for j in (1, 2))
+                assert out[name][i] == pytest.approx(want), (kind, i, name)
+        if kind == "stand":
+            np.testing.assert_array_equal(out["distance_to_distractor"],
+                                          out["start_distance_to_distractor"])  # fmt: skip
+        else:
+            assert (nodes[-1] != nodes[0]).any()  # the random agent moved
 
 
 def test_mixture_reference_is_the_observed_mixture_scored_like_a_prediction(world):  # noqa: F811

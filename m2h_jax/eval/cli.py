@@ -254,6 +254,9 @@ def evaluate(args) -> dict:
                                 title="final SI-SDR and approach (start minus final geodesic "
                                 "distance to the target) by start distance")  # fmt: skip
             report.write_end_distance_table(out, "by_end_far", labelled)
+            report.write_end_distance_table(out, "by_distractor_far", labelled,
+                                            key="distance_to_distractor",
+                                            what="the nearest distractor")  # fmt: skip
 
     if "ablations" in args.suites and results:
         t0 = time.perf_counter()

@@ -492,23 +492,26 @@ END_EDGES = (0.0, 1.0, 3.0, 5.0, 8.0, 11.0, math.inf)
 
 
 def end_distance_table(results: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]],
-                       edges: Sequence[float] = END_EDGES) -> tuple[str, dict]:  # fmt: skip
+                       edges: Sequence[float] = END_EDGES, key: str = "distance_to_target",
+                       what: str = "the target") -> tuple[str, dict]:  # fmt: skip
     """Markdown and JSON: per condition and method, the share of episodes whose final geodesic
-    distance to the target (``distance_to_target``) falls in each bin ``[edges[i],
-    edges[i + 1])``, and their mean final SI-SDR (episodes pooled across seeds). Each method
-    is binned by its own end poses, so this says how often an agent arrives and what arriving
-    is worth, not a same-episode comparison."""
+    distance to the target (``key``: ``distance_to_target``; or ``distance_to_distractor``,
+    the nearest distractor, named ``what``) falls in each bin ``[edges[i], edges[i + 1])``, and
+    their mean final SI-SDR (episodes pooled across seeds). Each method is binned by its own
+    end poses, so this says how often an agent arrives and what arriving is worth, not a
+    same-episode comparison."""
     names = [f"{a:g}-{b:g} m" if math.isfinite(b) else f"≥ {a:g} m"
              for a, b in zip(edges[:-1], edges[1:], strict=True)]  # fmt: skip
     out: dict = {"edges": [float(e) for e in edges], "bins": names, "conditions": {}}
     lines = []
     for cond, per_method in results.items():
-        lines += [f"**{cond}**: share of episodes · mean final SI-SDR (dB)", "",
+        lines += [f"**{cond}**: share of episodes · mean final SI-SDR (dB), by the final "
+                  f"geodesic distance to {what}", "",
                   "| Method | " + " | ".join(names) + " |",
                   "|:---|" + "---:|" * len(names)]  # fmt: skip
         rows = {}
         for method, vals in per_method.items():
-            d = np.asarray(vals["distance_to_target"], np.float64).ravel()
+            d = np.asarray(vals[key], np.float64).ravel()
             s = np.asarray(vals["si_sdr"], np.float64).ravel()
             rec, cells = [], []
             for a, b in zip(edges[:-1], edges[1:], strict=True):
@@ -523,6 +526,7 @@ def end_distance_table(results: Mapping[str, Mapping[str, Mapping[str, np.ndarra
     return "\n".join(lines), out
 
 
-def write_end_distance_table(folder: Path, name: str, results) -> str:
-    """:func:`end_distance_table` as ``<name>.md`` and ``<name>.json`` in ``folder``."""
-    return _write_md_json(folder, name, *end_distance_table(results))
+def write_end_distance_table(folder: Path, name: str, results, **kw) -> str:
+    """:func:`end_distance_table` (``kw``: its ``key``, ``what``) as ``<name>.md`` and
+    ``<name>.json`` in ``folder``."""
+    return _write_md_json(folder, name, *end_distance_table(results, **kw))

@@ -243,7 +243,8 @@ def method_variant(m: Method, **kw) -> Method:
 _PER_STEP = ("L_R", "si_sdr_step", "node", "heading")  # [T + 1, N] in run_episodes
 _PER_EPISODE = ("si_sdr", "stft_distance", "si_sdr_passive", "stft_distance_passive",
                 "si_sdr_mixture", "stft_distance_mixture", "min_source_distance",
-                "start_distance", "distance_to_target", "path_length", "success")  # fmt: skip
+                "start_distance", "distance_to_target", "start_distance_to_distractor",
+                "distance_to_distractor", "path_length", "success")  # fmt: skip
 
 
 class Runner:
@@ -345,7 +346,8 @@ def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int,
     path = folder / f"{tag}__{m.name.replace(' ', '_').replace('/', '-')}.npz"
     if path.is_file():
         with np.load(path) as z:
-            if str(z["meta"]) == meta:
+            # A file written before a per-episode field was added is stale, not a result.
+            if str(z["meta"]) == meta and set(_PER_EPISODE) <= set(z.files):
                 if progress is not None:
                     progress.update(-(-episodes // runner.n_envs) * seeds)
                 return {k: z[k] for k in z.files if k != "meta"}

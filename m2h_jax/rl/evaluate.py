@@ -77,7 +77,8 @@ def run_episodes(
     final-step `si_sdr`, `stft_distance` of M''_T, `*_passive` of M~_T (w/o f_R) and
     `*_mixture` of the unprocessed mixture at the final pose (:func:`mixture_metrics`), per-step
     `L_R` and `si_sdr_step` [T + 1, N], the trajectory `node`, `heading` [T + 1, N], and
-    episode facts for the breakdowns (classes, sources, distances, navigation). The same key
+    episode facts for the breakdowns (classes, sources, distances to the target and to the
+    nearest distractor, navigation). The same key
     gives the same episodes for every agent (the reset draws from its own split of the key).
     With `record`, also the mixture waveforms at the start and end pose [N, 2, 16000], the
     views [T + 1, N, H, W, 3] and the final M''_T with the GT magnitude and phase."""
@@ -121,6 +122,10 @@ def run_episodes(
     k = xy.shape[1]
     pair = jnp.where(jnp.eye(k, dtype=bool)[None], jnp.inf, pair)
     moved = (out["node"][1:] != out["node"][:-1]).astype(jnp.float32)  # 1 m per move
+    # Geodesic distance to the nearest distractor (sources 1..k-1), at the start and the end:
+    # an agent that follows the loudest sound rather than the target ends near a distractor.
+    to_distractor = lambda node: jnp.min(
+        sc.geodesic[es.scene[:, None], node[:, None], es.src_nodes[:, 1:]], axis=1)
     out.update(
         si_sdr=pred["si_sdr"],
         stft_distance=pred["stft_distance"],
@@ -135,6 +140,8 @@ def run_episodes(
         min_source_distance=jnp.min(pair, axis=(1, 2)),
         start_distance=start_state.start_distance,
         distance_to_target=sc.geodesic[es.scene, es.node, es.src_nodes[:, 0]],
+        start_distance_to_distractor=to_distractor(start_state.node),
+        distance_to_distractor=to_distractor(es.node),
         path_length=jnp.sum(moved, axis=0),
         # Success (supp. AV navigation): the episode ends on the target's node (an agent with
         # Stop holds its pose after stopping, so this is "stopped at the target" for it).
