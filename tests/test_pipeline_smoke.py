@@ -48,10 +48,13 @@ def test_smoke_pipeline_far(tmp_path):
                  "AV Navigator", "Move2Hear"):  # fmt: skip
         assert name in table, name
     assert "DoA" not in table  # near-target only
+    assert "Mixture at the start pose" in table  # the reference block, from Stand's episodes
+    assert not list(folder.glob("cache/mixture-*"))  # ... without a second run of them
     nav = (folder / "navigation.md").read_text()
     assert "Move Forward" in nav and "SPL" in nav
     for f in ("steps_heard.png", "steps_unheard.png", "noise.png", "k3.png", "switch_time.png",
-              "ablations_far.md", "pairs_far.md", "results_heard.npz"):
+              "ablations_far.md", "pairs_far.md", "results_heard.npz", "by_end_far.md",
+              "by_distractor_far.md"):
         assert (folder / f).stat().st_size > 0, f
     ablations = (folder / "ablations_far.md").read_text()
     assert "w/o pi_N" in ablations and "oracle pi_N (privileged)" in ablations

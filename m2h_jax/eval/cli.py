@@ -211,10 +211,10 @@ def evaluate(args) -> dict:
         tables: dict = {SOUNDS[c][0]: _rows(results[c]) for c in conds}
         # Reference block: the unprocessed mixture where the episodes start (Stand In-Place
         # never leaves that pose), scored like the separators' output.
-        stand = next((m for m in methods if m.name == "Stand In-Place"), None)
-        if stand is not None:
+        # Its episodes are the ones just run (same seeds and variant): no second run.
+        if "Stand In-Place" in results[conds[0]]:
             for c in conds:
-                r = run(f"mixture-{c}", stand, args.episodes, sound_split=SOUNDS[c][1])
+                r = results[c]["Stand In-Place"]
                 mix = {"si_sdr": r["si_sdr_mixture"], "stft_distance": r["stft_distance_mixture"]}
                 tables[(REFERENCE, SOUNDS[c][0])] = _rows({MIXTURE_ROW: mix})
                 summary.setdefault("mixture_at_start", {})[c] = {
