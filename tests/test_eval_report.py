@@ -597,3 +597,8 @@ def test_end_distance_table_by_the_nearest_distractor():
                                        key="distance_to_distractor", what="the nearest distractor")
     assert [r["si_sdr"] for r in js["conditions"]["Heard"]["Move2Hear"]] == [-9.0, 8.0]
     assert "by the final geodesic distance to the nearest distractor" in md
+    # A method whose cached result predates the field is left out.
+    res["Heard"]["Stand In-Place"] = {"distance_to_target": np.array([[9.0]]),
+                                      "si_sdr": np.array([[1.0]])}  # fmt: skip
+    md, js = report.end_distance_table(res, key="distance_to_distractor")
+    assert list(js["conditions"]["Heard"]) == ["Move2Hear"] and "Stand" not in md

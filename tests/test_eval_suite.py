@@ -123,20 +123,25 @@ def test_cached_run_reuses_matching_results(world, methods, tmp_path, monkeypatc
         S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=2)
 
 
-def test_cached_run_recomputes_a_file_without_a_newer_field(world, methods, tmp_path):  # noqa: F811
-    """A cache file written before a per-episode field existed is stale: it is run again and
-    rewritten with every field, not served without it."""
+def test_cached_run_serves_old_files_and_reruns_incomplete_ones(world, methods, tmp_path):  # noqa: F811
+    """A cache file written before the distractor distances existed still serves (without
+    them); one that lacks a field the tables need is run again and rewritten in full."""
     banks, seps = world
     runner = S.Runner(seps, banks, n_envs=4, seed=7)
     first = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
     (path,) = tmp_path.glob("heard__*.npz")
     with np.load(path) as z:
-        old = {k: z[k] for k in z.files if k != "distance_to_distractor"}
-    np.savez(path, **old)
+        full = {k: z[k] for k in z.files}
+    later = ("distance_to_distractor", "start_distance_to_distractor")
+    np.savez(path, **{k: v for k, v in full.items() if k not in later})
+    old = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
+    assert not set(later) & set(old)
+    np.testing.assert_array_equal(old["si_sdr"], first["si_sdr"])
+    np.savez(path, **{k: v for k, v in full.items() if k != "path_length"})
     again = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
-    np.testing.assert_array_equal(again["distance_to_distractor"], first["distance_to_distractor"])
+    np.testing.assert_array_equal(again["path_length"], first["path_length"])
     with np.load(path) as z:
-        assert "distance_to_distractor" in z.files
+        assert {"path_length", *later} <= set(z.files)
 
 
 def test_distance_to_the_nearest_distractor_by_hand(world):  # noqa: F811

@@ -497,9 +497,9 @@ def end_distance_table(results: Mapping[str, Mapping[str, Mapping[str, np.ndarra
     """Markdown and JSON: per condition and method, the share of episodes whose final geodesic
     distance to the target (``key``: ``distance_to_target``; or ``distance_to_distractor``,
     the nearest distractor, named ``what``) falls in each bin ``[edges[i], edges[i + 1])``, and
-    their mean final SI-SDR (episodes pooled across seeds). Each method is binned by its own
-    end poses, so this says how often an agent arrives and what arriving is worth, not a
-    same-episode comparison."""
+    their mean final SI-SDR (episodes pooled across seeds); a method without ``key`` is left
+    out. Each method is binned by its own end poses, so this says how often an agent arrives
+    and what arriving is worth, not a same-episode comparison."""
     names = [f"{a:g}-{b:g} m" if math.isfinite(b) else f"≥ {a:g} m"
              for a, b in zip(edges[:-1], edges[1:], strict=True)]  # fmt: skip
     out: dict = {"edges": [float(e) for e in edges], "bins": names, "conditions": {}}
@@ -511,6 +511,8 @@ def end_distance_table(results: Mapping[str, Mapping[str, Mapping[str, np.ndarra
                   "|:---|" + "---:|" * len(names)]  # fmt: skip
         rows = {}
         for method, vals in per_method.items():
+            if key not in vals:  # a result cached before the field existed
+                continue
             d = np.asarray(vals[key], np.float64).ravel()
             s = np.asarray(vals["si_sdr"], np.float64).ravel()
             rec, cells = [], []

@@ -245,6 +245,9 @@ _PER_EPISODE = ("si_sdr", "stft_distance", "si_sdr_passive", "stft_distance_pass
                 "si_sdr_mixture", "stft_distance_mixture", "min_source_distance",
                 "start_distance", "distance_to_target", "start_distance_to_distractor",
                 "distance_to_distractor", "path_length", "success")  # fmt: skip
+# Added after results were first cached: a cache file without them still serves (a table that
+# needs one leaves that method out), so a new diagnostic does not force every run again.
+_LATER_FIELDS = ("start_distance_to_distractor", "distance_to_distractor")
 
 
 class Runner:
@@ -346,8 +349,8 @@ def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int,
     path = folder / f"{tag}__{m.name.replace(' ', '_').replace('/', '-')}.npz"
     if path.is_file():
         with np.load(path) as z:
-            # A file written before a per-episode field was added is stale, not a result.
-            if str(z["meta"]) == meta and set(_PER_EPISODE) <= set(z.files):
+            # A file without a field the tables need is stale (rerun), not a result.
+            if str(z["meta"]) == meta and set(_PER_EPISODE) - set(_LATER_FIELDS) <= set(z.files):
                 if progress is not None:
                     progress.update(-(-episodes // runner.n_envs) * seeds)
                 return {k: z[k] for k in z.files if k != "meta"}
