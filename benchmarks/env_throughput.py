@@ -30,9 +30,9 @@ from benchmarks.machine import machine_info  # noqa: E402
 from benchmarks.reference_env import MemmapSpec, RefBanks, VectorReferenceEnv  # noqa: E402
 from m2h_jax.acoustics.dense import DenseRIRBank  # noqa: E402
 from m2h_jax.acoustics.synth import binaural_rir  # noqa: E402
-from m2h_jax.bake import load_env_banks  # noqa: E402
 from m2h_jax.banks import ACOUSTIC_SPECS, SCENE_SPECS, select_scenes  # noqa: E402
 from m2h_jax.config import add_config_args, load_config  # noqa: E402
+from m2h_jax.data import load_env_banks  # noqa: E402
 from m2h_jax.env import core  # noqa: E402
 from m2h_jax.env.types import EnvParams  # noqa: E402
 

@@ -36,19 +36,20 @@ def stft_log1p(w: np.ndarray) -> np.ndarray:
 
 
 def fidelity(root: Path, scene: str, tmp: Path, pairs: int = 150) -> dict:
+    from m2h_jax.acoustics.soundspaces import ImportOptions, import_scene
     from m2h_jax.world.importers import soundspaces as ss
 
     variants = {
-        "none_float32": ss.ImportOptions(energy_db=None, dtype="float32"),
-        "none_float16": ss.ImportOptions(energy_db=None, dtype="float16"),
-        "60dB_float32": ss.ImportOptions(energy_db=60.0, dtype="float32"),
-        "60dB_float16": ss.ImportOptions(energy_db=60.0, dtype="float16"),
-        "40dB_float16": ss.ImportOptions(energy_db=40.0, dtype="float16"),
-        "30dB_float16": ss.ImportOptions(energy_db=30.0, dtype="float16"),
+        "none_float32": ImportOptions(energy_db=None, dtype="float32"),
+        "none_float16": ImportOptions(energy_db=None, dtype="float16"),
+        "60dB_float32": ImportOptions(energy_db=60.0, dtype="float32"),
+        "60dB_float16": ImportOptions(energy_db=60.0, dtype="float16"),
+        "40dB_float16": ImportOptions(energy_db=40.0, dtype="float16"),
+        "30dB_float16": ImportOptions(energy_db=30.0, dtype="float16"),
     }
     rirs = {}
     for name, opts in variants.items():
-        ss.import_scene(root, scene, tmp / name, opts, log=lambda *_: None)
+        import_scene(root, scene, tmp / name, opts, log=lambda *_: None)
         rirs[name] = ss.load_soundspaces(tmp / name, [scene]).rir[0]
     ref = rirs["none_float32"].astype(np.float64)
     rng = np.random.default_rng(0)
@@ -91,6 +92,7 @@ def main() -> None:
     ap.add_argument("--image-size", type=int, default=128)
     ap.add_argument("--workers", type=int, default=1)
     args = ap.parse_args()
+    from m2h_jax.acoustics.soundspaces import import_scene
     from m2h_jax.world.importers import soundspaces as ss
     from m2h_jax.world.importers.soundspaces_fixture import write_fixture
 
@@ -112,7 +114,7 @@ def main() -> None:
         wav_bytes = sum(p.stat().st_size for p in (root / "binaural_rirs").rglob("*.wav"))
         t0 = time.perf_counter()
         reports = [
-            ss.import_scene(root, s, out, workers=args.workers, log=lambda *_: None) for s in names
+            import_scene(root, s, out, workers=args.workers, log=lambda *_: None) for s in names
         ]
         import_s = time.perf_counter() - t0
         rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

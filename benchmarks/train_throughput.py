@@ -18,6 +18,7 @@ the nets, env batch and PPO settings are the preset's.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -67,26 +68,28 @@ def _timed(fn, *args, reps: int = 2):
 
 def breakdown(spec, state, key, seps, banks, peak: float) -> dict:
     """Seconds and FLOPs of one update's phases: a rollout, the PPO policy update, and one
-    refiner update over a cycle's worth of stored steps (a cycle runs `spec.cycle` of each)."""
-    from m2h_jax.rl import move2hear as mh
+    refiner update over a cycle's worth of stored steps (a cycle runs `ppo.cycle` of each)."""
+    from m2h_jax.rl import cyclic, learners, rollout
+    from m2h_jax.rl import refiner as fr
 
     def roll(k, params, refiner, carry):
-        return mh.rollout(k, spec, params, refiner, seps, banks, carry)
+        return rollout.rollout(k, spec, params, refiner, seps, banks, carry)
 
-    t_roll, f_roll, (carry, trs, _) = _timed(roll, key, state.policy.params, state.refiner,
-                                             state.carry)  # fmt: skip
-    popt, ropt = mh.policy_optimizer(spec), mh.refiner_optimizer(spec)
+    t_roll, f_roll, (carry, trs, trace) = _timed(roll, key, state.policy.params, state.refiner,
+                                                 state.carry)  # fmt: skip
+    popt, ropt = learners.policy_optimizer(spec), fr.refiner_optimizer(spec)
     boot = jnp.zeros((spec.num_envs,))
 
     def ppo_update(k, policy, trs, h0):
-        return mh.ppo_policy_update(k, spec, policy, popt, trs, h0, boot, jnp.int32(0))
+        return cyclic.ppo_policy_update(k, spec, policy, popt, trs, h0, boot, jnp.int32(0))
 
     t_ppo, f_ppo, _ = _timed(ppo_update, key, state.policy, trs, state.carry.h)
-    one = mh.flatten_refiner_data(mh.refiner_batch_from(trs, carry))
-    data = jax.tree.map(lambda x: jnp.concatenate([x] * spec.cycle, 0), one)
+    one = fr.flatten(fr.examples(trace.mono, trace.prev_refined, carry.sep,
+                                 carry.env_state.target_mono_mag))  # fmt: skip
+    data = jax.tree.map(lambda x: jnp.concatenate([x] * spec.ppo.cycle, 0), one)
 
     def refiner_update(k, refiner, data):
-        return mh.refiner_update(k, spec, refiner, ropt, data)
+        return fr.refiner_update(k, spec, refiner, ropt, data)
 
     t_ref, f_ref, _ = _timed(refiner_update, key, state.refiner, data)
     total = t_roll + t_ppo + t_ref
@@ -100,21 +103,20 @@ def breakdown(spec, state, key, seps, banks, peak: float) -> dict:
 
 def bench(preset_name: str, n_chunks: int, peak: float, split: bool = False) -> dict:
     from m2h_jax.config import load_config
-    from m2h_jax.nets import from_config
-    from m2h_jax.rl import move2hear as mh
+    from m2h_jax.rl import cyclic, learners
     from m2h_jax.rl import pretrain as pt
-    from m2h_jax.train import PRESETS
+    from m2h_jax.runs import PRESETS
 
     cfg = load_config(None, (), base_overrides=PRESETS[preset_name])
-    net = from_config(cfg.nets)
-    spec = mh.spec_from_config(cfg, "near", net)
-    spec = spec.__class__(**{**spec.__dict__, "chunk_cycles": 1})
+    net = cfg.nets
+    spec = learners.spec_from_config(cfg, "near", net)
+    spec = dataclasses.replace(spec, ppo=dataclasses.replace(spec.ppo, chunk_cycles=1))
     banks = world(cfg.render.width)
     st = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
     seps = pt.SeparatorState(params=st.params, batch_stats=st.batch_stats, opt_state=None,
                              step=st.step)  # fmt: skip
-    state = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
-    chunk = mh.make_chunk(spec)
+    state = cyclic.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
+    chunk = cyclic.make_chunk(spec)
     key = jax.random.PRNGKey(2)
     t = time.perf_counter()
     compiled = chunk.lower(state, key, seps, banks).compile()
@@ -122,7 +124,7 @@ def bench(preset_name: str, n_chunks: int, peak: float, split: bool = False) -> 
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
     xla_flops = float(cost.get("flops", float("nan")))  # loop bodies counted once
-    flops = matmul_flops(mh.make_chunk(spec, jit=False), state, key, seps, banks)
+    flops = matmul_flops(cyclic.make_chunk(spec, jit=False), state, key, seps, banks)
     state, m = compiled(state, key, seps, banks)  # warm-up
     jax.block_until_ready(m)
     t = time.perf_counter()
@@ -130,7 +132,7 @@ def bench(preset_name: str, n_chunks: int, peak: float, split: bool = False) -> 
         state, m = compiled(state, key, seps, banks)
     jax.block_until_ready(m)
     dt = (time.perf_counter() - t) / n_chunks
-    steps = spec.cycle * spec.rollout * spec.num_envs
+    steps = spec.ppo.cycle * spec.rollout * spec.num_envs
     phases = breakdown(spec, state, key, seps, banks, peak) if split else None
     return {
         "preset": preset_name,

@@ -13,67 +13,21 @@ import sys
 import time
 from pathlib import Path
 
+from m2h_jax.acoustics.cli import add_acoustics_parser
+from m2h_jax.acoustics.soundspaces_cli import add_soundspaces_parser
 from m2h_jax.banks import SPLITS, BankError, load_scene_bank
-from m2h_jax.config import Config, ConfigError, add_config_args, load_config
+from m2h_jax.config import ConfigError, add_config_args, load_config
 from m2h_jax.paths import data_dir as data_root
-
-
-def config_from_args(args: argparse.Namespace) -> Config:
-    return load_config(args.config, args.overrides)
-
-
-def parse_scene(spec: str) -> tuple[str, int]:
-    """'train-003', 'train/3' or 'train:3' -> ('train', 3)."""
-    for sep in ("-", "/", ":"):
-        if sep in spec:
-            split, idx = spec.split(sep, 1)
-            if split in SPLITS and idx.isdigit():
-                return split, int(idx)
-    raise ConfigError(f"SCENE: expected SPLIT-INDEX such as train-003 or val/2, got {spec!r}")
-
-
-def load_env_banks(cfg: Config, split: str, progress: bool = True):
-    """The env's Banks for one scene split, baking world, acoustics and sounds if needed.
-
-    With `soundspaces.root` set, the split's imported SoundSpaces scenes are used instead.
-    """
-    from m2h_jax.acoustics.bake import ensure_acoustics
-    from m2h_jax.banks import load_acoustic_bank
-    from m2h_jax.env.types import make_banks
-    from m2h_jax.sounds.build import load_or_build
-    from m2h_jax.world.scene import ensure_world
-
-    sounds, _, _, _ = load_or_build(cfg.sounds, show_progress=progress)
-    if cfg.soundspaces.root:  # real SoundSpaces scenes: dense RIRs behind the same interface
-        from m2h_jax.acoustics.dense import DenseRIRBank
-        from m2h_jax.world.importers.soundspaces import load_soundspaces
-
-        ss = load_soundspaces(cfg.soundspaces.root, getattr(cfg.soundspaces, split))
-        return make_banks(ss.scenes, DenseRIRBank(rir=ss.rir), sounds)
-    root = data_root()
-    world = ensure_world(cfg, root, (split,), progress=progress)[split]
-    acoustics = ensure_acoustics(cfg, root, (split,), progress=progress)[split]
-    scenes, _ = load_scene_bank(world, with_depth=False)
-    acoustic_bank, _ = load_acoustic_bank(acoustics)
-    return make_banks(scenes, acoustic_bank, sounds)
-
-
-def scene_room_kinds(cfg: Config, split: str) -> list[list[str]] | None:
-    """Each scene's room labels (kitchen, bedroom, ...), kept in the world bank's metadata;
-    None for imported SoundSpaces scenes, which carry none."""
-    from m2h_jax.banks import read_bank_meta
-    from m2h_jax.world.scene import ensure_world
-
-    if cfg.soundspaces.root:
-        return None
-    path = ensure_world(cfg, data_root(), (split,), progress=False)[split]
-    return read_bank_meta(path)["meta"]["room_kinds"]
+from m2h_jax.sounds.cli import add_sounds_parser
+from m2h_jax.world.floorplan import floorplan_from_arrays
+from m2h_jax.world.mesh import build_mesh, export_mesh
+from m2h_jax.world.plot import save_scene_png
+from m2h_jax.world.scene import ensure_world, parse_scene, world_dir
 
 
 def cmd_world(args: argparse.Namespace) -> int:
-    from m2h_jax.world.scene import ensure_world, world_dir
 
-    cfg = config_from_args(args)
+    cfg = load_config(args.config, args.overrides)
     splits = SPLITS if args.split == "all" else (args.split,)
     t0 = time.perf_counter()
     paths = ensure_world(cfg, data_root(), splits, workers=args.workers)
@@ -87,12 +41,8 @@ def cmd_world(args: argparse.Namespace) -> int:
 def cmd_show(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from m2h_jax.world.floorplan import floorplan_from_arrays
-    from m2h_jax.world.mesh import build_mesh, export_mesh
-    from m2h_jax.world.plot import save_scene_png
-    from m2h_jax.world.scene import ensure_world
 
-    cfg = config_from_args(args)
+    cfg = load_config(args.config, args.overrides)
     split, idx = parse_scene(args.scene)
     count = getattr(cfg.world.num_scenes, split)
     if idx >= count:
@@ -158,13 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_config_args(ps)
     ps.set_defaults(func=cmd_show)
-    from m2h_jax.sounds.cli import add_sounds_parser
 
     add_sounds_parser(sub).set_defaults(func=lambda a: a.handler(a))
-    from m2h_jax.world.importers.soundspaces import add_soundspaces_parser
 
     add_soundspaces_parser(sub)
-    from m2h_jax.acoustics.cli import add_acoustics_parser
 
     add_acoustics_parser(sub)
     return p

@@ -28,13 +28,12 @@ import chex
 import jax.numpy as jnp
 import numpy as np
 
-SAMPLE_RATE = 16000
-N_SAMPLES = 16000  # 1-s clips (paper)
-N_FFT = 1023
-HOP = 512
-WIN_LENGTH = 1023
-N_BINS = N_FFT // 2 + 1  # 512
-N_FRAMES = 1 + N_SAMPLES // HOP  # 32 (center=True)
+# The audio format lives in m2h_jax.constants; re-exported here (much code says dsp.N_BINS).
+from m2h_jax.constants import CLIP_SAMPLES as N_SAMPLES  # 1-s clips (paper)
+from m2h_jax.constants import HOP, N_BINS, N_FFT, WIN_LENGTH
+from m2h_jax.constants import N_FRAMES as N_FRAMES
+from m2h_jax.constants import SAMPLE_RATE as SAMPLE_RATE
+
 SLICE = 32  # frequency bins per network channel slice
 N_SLICES = N_BINS // SLICE  # 16
 ORIG_ISTFT_N_FFT = 1022  # librosa.istft's inferred n_fft (2 * (512 - 1)), used by orig's eval

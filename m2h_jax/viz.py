@@ -5,19 +5,22 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import soundfile as sf
 
 from m2h_jax import dsp
+from m2h_jax.constants import TARGET_RMS
 
 SR = 16000
 
 
-def _wave(mag: np.ndarray, phase: np.ndarray) -> np.ndarray:
+def wave_from_magnitude(mag: np.ndarray, phase: np.ndarray) -> np.ndarray:
+    """The waveform of a magnitude spectrogram heard with a given phase:
+    iSTFT(polar(mag, phase)). With the GT mono phase this is how the paper's evaluation turns
+    f_M's / f_R's estimate (M~, M'') and the true target M^G into audio (SI-SDR, WAVs)."""
     return np.asarray(dsp.istft(dsp.polar(mag, phase)))
 
 
 def _write_wav(path: Path, x: np.ndarray) -> None:
-    import soundfile as sf
-
     peak = float(np.max(np.abs(x))) or 1.0
     tmp = path.with_name(f".{path.stem}.tmp.wav")
     sf.write(tmp, (0.9 * x / peak).astype(np.float32), SR, subtype="PCM_16")
@@ -30,6 +33,8 @@ def save_separation_samples(folder: Path, batch, mono_pred, n: int) -> dict:
     The mixture WAV is the binaural mixture's mean channel with the GT mono phase, as heard
     by a passive listener; predicted and true use the GT mono phase (paper's evaluation).
     """
+    # deferred: selecting matplotlib's Agg backend and loading pyplot are side effects of
+    # drawing, not of importing this module (the trainers import it)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -38,7 +43,7 @@ def save_separation_samples(folder: Path, batch, mono_pred, n: int) -> dict:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     mix = np.asarray(batch.mix_bin_mag).mean(-1)
-    mix = mix * 1.2 / np.sqrt(np.mean(mix**2, axis=(-2, -1), keepdims=True))  # GT convention
+    mix = mix * TARGET_RMS / np.sqrt(np.mean(mix**2, axis=(-2, -1), keepdims=True))  # GT convention
     gt = np.asarray(batch.target_mono_mag)
     phase = np.asarray(batch.target_mono_phase)
     pred = np.asarray(mono_pred)
@@ -80,7 +85,7 @@ def save_separation_samples(folder: Path, batch, mono_pred, n: int) -> dict:
             ax.set_ylabel("kHz", fontsize=7)
         for name, m in (("mixture", mix[i]), ("predicted", pred[i]), ("true", gt[i])):
             p = folder / f"sample{i}_{name}.wav"
-            _write_wav(p, _wave(m, phase[i]))
+            _write_wav(p, wave_from_magnitude(m, phase[i]))
             wavs.append(str(p))
     fig.tight_layout()
     png = folder / "spectrograms.png"

@@ -53,18 +53,18 @@ from m2h_jax.acoustics.bake import (  # noqa: E402
     assemble_acoustic_bank,
     bake_scene_acoustics,
 )
+from m2h_jax.agents import episodes as ev  # noqa: E402
 from m2h_jax.agents.policies import Agent  # noqa: E402
 from m2h_jax.banks import SoundBank  # noqa: E402
 from m2h_jax.config import config_hash, load_config  # noqa: E402
 from m2h_jax.env import core  # noqa: E402
 from m2h_jax.env.types import EnvParams, make_banks  # noqa: E402
 from m2h_jax.eval import reproduce  # noqa: E402
-from m2h_jax.nets import from_config  # noqa: E402
-from m2h_jax.rl import evaluate as ev  # noqa: E402
-from m2h_jax.rl import move2hear as mh  # noqa: E402
+from m2h_jax.rl import cyclic, learners  # noqa: E402
 from m2h_jax.rl import pretrain as pt  # noqa: E402
+from m2h_jax.runs import policy_run_dir, separator_run_dir  # noqa: E402
 from m2h_jax.sounds.build import bank_hash  # noqa: E402
-from m2h_jax.train import build_parser, default_run_dir, policy_run_dir, resolve  # noqa: E402
+from m2h_jax.train import build_parser, resolve  # noqa: E402
 from m2h_jax.world.scene import assemble_bank, bake_scene, world_hash  # noqa: E402
 
 # (name, task, learner, extra --set overrides): one policy chunk each.
@@ -125,7 +125,7 @@ def env_steps(cfg, banks) -> dict:
 
 def pretraining(cfg, banks):
     pc = cfg.pretrain
-    net = from_config(cfg.nets)
+    net = cfg.nets
     rules = dict(num_sources=pc.num_sources, min_source_separation=cfg.world.min_source_separation,
                  far_start_range=tuple(cfg.world.far_start_range))  # fmt: skip
     env = EnvParams(task="passive", sound_split=0, **rules)
@@ -145,12 +145,12 @@ def pretraining(cfg, banks):
 
 
 def policy_chunk(cfg, task, learner, seps, banks):
-    net = from_config(cfg.nets)
-    spec = mh.spec_from_config(cfg, task, net, learner)
+    net = cfg.nets
+    spec = learners.spec_from_config(cfg, task, net, learner)
     base = jax.random.PRNGKey(cfg.ppo.seed)
-    state = mh.init_train_state(jax.random.fold_in(base, 0), spec, seps, banks)
+    init_fn, chunk = cyclic.make_train(spec)
+    state = init_fn(jax.random.fold_in(base, 0), seps, banks)
     init = {"policy": state.policy.params, "refiner": state.refiner.params}
-    chunk = mh.make_chunk(spec)
     state, m = chunk(state, jax.random.fold_in(base, 1), seps, banks)
     return {"init": init, "state": state, "metrics": m}, (spec, state)
 
@@ -167,8 +167,7 @@ def evaluation(cfg, far_spec, far_state, near_state, seps, banks):
     agent = Agent("composite", far_spec.net, switch_step=pe.switch_step,
                   deterministic=pe.deterministic)  # fmt: skip
     params = {"pi_N": far_state.policy.params, "pi_Q": near_state.policy.params}
-    val_spec = far_spec.__class__(**{**far_spec.__dict__,
-                                     "env": far_spec.env.replace(sound_split=1)})
+    val_spec = far_spec.with_env(sound_split=1)
     out, data = jax.jit(
         lambda k: ev.run_episodes(k, val_spec, agent, params, far_state.refiner, seps, banks,
                                   far_spec.num_envs)
@@ -194,7 +193,7 @@ def names_and_hashes() -> dict:
         stage, cfg = resolve(args)
         rec = {
             "stage": stage,
-            "separators": str(default_run_dir(cfg, args.preset)),
+            "separators": str(separator_run_dir(cfg, args.preset)),
             "world": world_hash(cfg),
             "acoustics": acoustics_hash(cfg),
             "sounds": bank_hash(cfg.sounds),

@@ -11,7 +11,6 @@ import scipy.signal as sps
 
 from m2h_jax.acoustics import hrtf, synth
 from m2h_jax.acoustics.bake import assemble_acoustic_bank, bake_scene_acoustics, default_tables
-from m2h_jax.acoustics.config import AcousticsConfig
 from m2h_jax.acoustics.diffraction import kurze_anderson_il
 from m2h_jax.acoustics.geometry import build_geometry
 from m2h_jax.acoustics.image_sources import (
@@ -25,6 +24,7 @@ from m2h_jax.acoustics.image_sources import (
 from m2h_jax.acoustics.late import eyring_rt60, schroeder_t30
 from m2h_jax.acoustics.materials import BAND_CENTERS
 from m2h_jax.banks import BankError, load_acoustic_bank, save_acoustic_bank
+from m2h_jax.config.acoustics import AcousticsConfig
 from m2h_jax.world.floorplan import Door, Floorplan, Room, WallPiece
 from m2h_jax.world.materials import MATERIAL_ID as MID
 

@@ -18,7 +18,7 @@ from m2h_jax.agents.policies import Agent, act, describe, init_memory
 from m2h_jax.env import core
 from m2h_jax.env.types import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, far_params, near_params
 from m2h_jax.nets import preset
-from m2h_jax.rl.move2hear import EnvCarry
+from m2h_jax.rl.rollout import EnvCarry
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -244,24 +244,24 @@ def _random_like(tree, seed: int):
 @pytest.fixture(scope="module")
 def smoke_world(banks):
     from m2h_jax.config import load_config
-    from m2h_jax.rl import move2hear as mh
+    from m2h_jax.rl import learners, refiner
     from m2h_jax.rl import pretrain as pt
 
     rgb = np.asarray(banks.scenes.rgb).repeat(3, -3).repeat(3, -2)  # E_V needs >= 36 px
     b = banks.replace(scenes=banks.scenes.replace(rgb=jnp.asarray(rgb)))
-    spec = mh.spec_from_config(load_config(None, ["nets.preset=smoke"]), "near", NET)
+    spec = learners.spec_from_config(load_config(None, ["nets.preset=smoke"]), "near", NET)
     opt = pt.make_optimizer(1e-3, 1e-5)
     key = jax.random.PRNGKey(0)
     st = _random_like(jax.eval_shape(lambda k: pt.init_separators(k, NET, opt), key), 0)
     seps = st.replace(opt_state=None)
-    ropt = mh.refiner_optimizer(spec)
-    refiner = _random_like(jax.eval_shape(lambda k: mh.init_refiner(k, NET, ropt), key), 1)
+    ropt = refiner.refiner_optimizer(spec)
+    refiner = _random_like(jax.eval_shape(lambda k: refiner.init_refiner(k, NET, ropt), key), 1)
     return spec, seps, refiner, b
 
 
 @pytest.mark.parametrize("kind", ["rotate", "doa"])
 def test_agent_episode_runs_heuristics(smoke_world, kind):
-    from m2h_jax.rl import evaluate as ev
+    from m2h_jax.agents import episodes as ev
 
     spec, seps, refiner, b = smoke_world
     evaluate = ev.make_evaluator(spec, Agent(kind, NET), 2)

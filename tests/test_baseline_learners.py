@@ -15,23 +15,24 @@ from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.config import load_config
 from m2h_jax.env.types import MOVE_FORWARD, NUM_ACTIONS
-from m2h_jax.rl import move2hear as mh
+from m2h_jax.rl import cyclic, learners, rollout
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def _spec(learner: str, task: str = "near", **env):
-    spec = mh.spec_from_config(load_config(None, SMOKE), "near", NET, learner)
+    spec = learners.spec_from_config(load_config(None, SMOKE), "near", NET, learner)
     return dataclasses.replace(spec, env=spec.env.replace(task=task, **env))
 
 
 def _drive(spec, banks, seps, actions: np.ndarray, seed: int = 0):
     """Reset + env_step over `actions [T, N]`; returns (carries, rewards [T, N])."""
-    init = mh.init_train_state(jax.random.PRNGKey(seed), spec, seps, banks)
-    step = jax.jit(partial(mh.env_step, spec=spec, seps=seps, refiner=init.refiner, banks=banks))
-    carry = mh.reset_carry(jax.random.PRNGKey(seed + 1), spec, seps, init.refiner, banks,
-                           actions.shape[1])  # fmt: skip
+    init = cyclic.init_train_state(jax.random.PRNGKey(seed), spec, seps, banks)
+    step = jax.jit(partial(rollout.env_step, spec=spec, seps=seps, refiner=init.refiner,
+                           banks=banks))  # fmt: skip
+    carry = rollout.reset_carry(jax.random.PRNGKey(seed + 1), spec, seps, init.refiner, banks,
+                                actions.shape[1])  # fmt: skip
     carries, rewards = [carry], []
     for t, a in enumerate(actions):
         carry, r, _ = step(jax.random.PRNGKey(100 + t), carry=carry, action=jnp.asarray(a))
@@ -63,19 +64,19 @@ def test_avnav_stop_success_progress_and_hold(world):  # noqa: F811
     # Near-target episodes start on the target: Stop at once succeeds (+10), later actions are
     # ignored (the pose holds) and earn nothing.
     spec = _spec("avnav")
-    acts = np.array([[mh.STOP] * 4, [MOVE_FORWARD] * 4, [1] * 4], np.int32)
+    acts = np.array([[learners.STOP] * 4, [MOVE_FORWARD] * 4, [1] * 4], np.int32)
     carries, rewards = _drive(spec, banks, seps, acts)
     np.testing.assert_allclose(rewards[0], 10.0 - 0.01, rtol=1e-6)
     np.testing.assert_array_equal(rewards[1:], 0.0)
     for c in carries[1:]:
         np.testing.assert_array_equal(c.env_state.node, carries[0].env_state.node)
         np.testing.assert_array_equal(c.env_state.heading, carries[0].env_state.heading)
-    assert float(mh.final_metrics(carries[-1])["success"]) == 1.0
+    assert float(rollout.final_metrics(spec, carries[-1])["success"]) == 1.0
 
     # Passive starts (anywhere): +-0.25 per metre of geodesic progress, -0.01 per action, and a
     # Stop away from the target earns no bonus and fails.
     spec = _spec("avnav", task="passive")
-    acts = np.array([[MOVE_FORWARD] * 8, [MOVE_FORWARD] * 8, [mh.STOP] * 8], np.int32)
+    acts = np.array([[MOVE_FORWARD] * 8, [MOVE_FORWARD] * 8, [learners.STOP] * 8], np.int32)
     carries, rewards = _drive(spec, banks, seps, acts, seed=3)
     for t in range(2):
         a, b = carries[t].env_state, carries[t + 1].env_state
@@ -87,17 +88,18 @@ def test_avnav_stop_success_progress_and_hold(world):  # noqa: F811
     away = np.asarray(es.node) != np.asarray(es.src_nodes)[:, 0]
     assert away.any()
     np.testing.assert_allclose(rewards[2][away], -0.01, rtol=1e-6)
-    assert float(mh.final_metrics(carries[-1])["success"]) == pytest.approx(1.0 - away.mean())
+    success = float(rollout.final_metrics(spec, carries[-1])["success"])
+    assert success == pytest.approx(1.0 - away.mean())
 
 
 @pytest.mark.parametrize("learner", ["novelty", "avnav", "novision"])
 def test_baseline_chunk_trains(world, learner):  # noqa: F811
     banks, seps = world
     spec = _spec(learner)
-    state = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
-    chunk = mh.make_chunk(spec)
+    state = cyclic.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
+    chunk = cyclic.make_chunk(spec)
     new, m = chunk(state, jax.random.PRNGKey(2), seps, banks)
-    assert int(new.update) == spec.cycle
+    assert int(new.update) == spec.ppo.cycle
     assert float(m["all_finite"]) == 1.0 and all(np.isfinite(float(v)) for v in m.values())
     moved = [float(jnp.max(jnp.abs(a - b))) for a, b in
              zip(jax.tree.leaves(new.policy.params), jax.tree.leaves(state.policy.params),
@@ -107,7 +109,7 @@ def test_baseline_chunk_trains(world, learner):  # noqa: F811
         jax.tree.leaves(new.refiner.params), jax.tree.leaves(state.refiner.params), strict=True
     )) > 0  # fmt: skip
     if learner == "novision":  # w/o vision: the policy only ever sees blank views
-        assert not spec.vision and not np.asarray(new.carry.rgb).any()
+        assert not spec.learner.vision and not np.asarray(new.carry.rgb).any()
     if learner == "avnav":
         logits_dim = jax.tree.leaves(new.policy.params["actor_critic"]["actor"])[-1].shape[-1]
         assert logits_dim == NUM_ACTIONS + 1

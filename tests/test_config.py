@@ -2,7 +2,7 @@
 
 import pytest
 
-from m2h_jax.config import ConfigError, config_hash, load_config
+from m2h_jax.config import ConfigError, config_from_dict, config_hash, load_config
 
 
 def test_defaults_and_overrides(tmp_path):
@@ -86,26 +86,28 @@ def test_nav_entropy_coef_hash_and_run_folders():
     import hashlib
     import json
 
-    from m2h_jax.config import to_dict
+    from m2h_jax.config import hash_view, to_dict
     from m2h_jax.nets import preset
-    from m2h_jax.rl import move2hear as mh
-    from m2h_jax.train import policy_run_dir
-
-    ppo = load_config().ppo
-    plain = to_dict(ppo)
-    for name in ("nav_entropy_coef", "nav_start_range", "nav_aux_coef", "nav_lr",
-                 "nav_init_from"):
-        plain.pop(name)  # the hash as it was before the fields existed
-    before = hashlib.sha256(json.dumps([plain], sort_keys=True).encode()).hexdigest()[:16]
-    assert config_hash(ppo) == before
-    assert config_hash(dataclasses.replace(ppo, nav_entropy_coef=0.01)) != before
-    # every other section hashes exactly as its plain to_dict did
-    from m2h_jax.config import _hash_view
+    from m2h_jax.rl import learners
+    from m2h_jax.runs import policy_run_dir
 
     cfg = load_config()
+    # the ppo section hashes as it did before the research options existed (nav at defaults)
+    before = hashlib.sha256(json.dumps([to_dict(cfg.ppo)], sort_keys=True).encode()).hexdigest()
+    assert config_hash(hash_view(cfg)["ppo"]) == before[:16]
+    # a non-default one joins ppo's view as ppo.nav_<name>, where it was first kept
+    nav_cfg = dataclasses.replace(cfg, nav=dataclasses.replace(cfg.nav, entropy_coef=0.01))
+    assert hash_view(nav_cfg)["ppo"] == {**to_dict(cfg.ppo), "nav_entropy_coef": 0.01}
+    assert "nav" not in hash_view(nav_cfg)
+    # every other section hashes exactly as its plain to_dict did
     for f in dataclasses.fields(cfg):
-        if f.name != "ppo":
-            assert _hash_view(getattr(cfg, f.name)) == to_dict(getattr(cfg, f.name)), f.name
+        if f.name not in ("ppo", "nav", "nets"):
+            assert hash_view(getattr(cfg, f.name)) == to_dict(getattr(cfg, f.name)), f.name
+    # nets hashes as the three keys it had before the widths joined it, unless one is changed
+    assert hash_view(cfg.nets) == {"preset": "cpu", "impl": "fast", "refiner_residual": False}
+    wide = load_config(None, ["nets.embed=64"]).nets
+    assert (wide.preset, wide.embed, wide.gru_hidden) == ("cpu", 64, 256)
+    assert hash_view(wide) == {**hash_view(cfg.nets), "embed": 64}
 
     base = load_config()
     nav = load_config(None, ["ppo.nav_entropy_coef=0.01"])
@@ -117,13 +119,13 @@ def test_nav_entropy_coef_hash_and_run_folders():
     )
 
     net = preset("smoke")
-    assert mh.spec_from_config(base, "near", net).entropy_coef == 0.01  # paper: pi_Q
-    assert mh.spec_from_config(base, "far", net).entropy_coef == 0.2  # paper: pi_N
-    assert mh.spec_from_config(nav, "far", net).entropy_coef == 0.01
-    assert mh.spec_from_config(nav, "near", net).entropy_coef == 0.01
+    assert learners.spec_from_config(base, "near", net).entropy_coef == 0.01  # paper: pi_Q
+    assert learners.spec_from_config(base, "far", net).entropy_coef == 0.2  # paper: pi_N
+    assert learners.spec_from_config(nav, "far", net).entropy_coef == 0.01
+    assert learners.spec_from_config(nav, "near", net).entropy_coef == 0.01
     both = load_config(None, ["ppo.entropy_coef=0.05", "ppo.nav_entropy_coef=0.3"])
-    assert mh.spec_from_config(both, "near", net).entropy_coef == 0.05
-    assert mh.spec_from_config(both, "far", net).entropy_coef == 0.3
+    assert learners.spec_from_config(both, "near", net).entropy_coef == 0.05
+    assert learners.spec_from_config(both, "far", net).entropy_coef == 0.3
     with pytest.raises(ConfigError, match="ppo.nav_entropy_coef"):
         load_config(None, ["ppo.nav_entropy_coef=-1"])
 
@@ -132,15 +134,15 @@ def test_nav_lr_is_the_nav_learners_own():
     """ppo.nav_lr: pi_N's (and the other navigation-reward learners') policy learning rate;
     pi_Q keeps ppo.lr, and the near Move2Hear run's folder ignores it."""
     from m2h_jax.nets import preset
-    from m2h_jax.rl import move2hear as mh
-    from m2h_jax.train import policy_run_dir
+    from m2h_jax.rl import learners
+    from m2h_jax.runs import policy_run_dir
 
     base, fast = load_config(), load_config(None, ["ppo.nav_lr=5e-4"])
     net = preset("smoke")
-    assert mh.spec_from_config(base, "far", net).lr == 1e-4
-    assert mh.spec_from_config(fast, "far", net).lr == 5e-4
-    assert mh.spec_from_config(fast, "near", net).lr == 1e-4
-    assert mh.spec_from_config(fast, "near", net, "novelty").lr == 5e-4
+    assert learners.spec_from_config(base, "far", net).lr == 1e-4
+    assert learners.spec_from_config(fast, "far", net).lr == 5e-4
+    assert learners.spec_from_config(fast, "near", net).lr == 1e-4
+    assert learners.spec_from_config(fast, "near", net, "novelty").lr == 5e-4
     assert policy_run_dir(fast, "cpu", "near") == policy_run_dir(base, "cpu", "near")
     assert policy_run_dir(fast, "cpu", "far") != policy_run_dir(base, "cpu", "far")
     with pytest.raises(ConfigError, match="ppo.nav_lr"):
@@ -158,11 +160,11 @@ def test_nav_lr_is_the_nav_learners_own():
 def test_far_only_fields_name_far_run_folders_only(override):
     """The far curriculum's start range, pi_N's auxiliary weight and its warm-start source
     name the far run's folder, never the near run's."""
-    from m2h_jax.train import policy_run_dir
+    from m2h_jax.runs import policy_run_dir
 
     base = load_config()
     cur = load_config(None, [override])
-    assert config_hash(cur.ppo) != config_hash(base.ppo)
+    assert config_hash(cur) != config_hash(base)
     assert policy_run_dir(cur, "cpu", "near") == policy_run_dir(base, "cpu", "near")
     assert policy_run_dir(cur, "cpu", "far") != policy_run_dir(base, "cpu", "far")
     for learner in ("novelty", "avnav", "novision"):  # no near run of any learner reads it
@@ -176,10 +178,24 @@ def test_far_only_fields_name_far_run_folders_only(override):
 
 
 def test_far_only_fields_refusals():
-    assert load_config(None, ["ppo.nav_start_range=[4, 6]"]).ppo.nav_start_range == (4.0, 6.0)
+    assert load_config(None, ["ppo.nav_start_range=[4, 6]"]).nav.start_range == (4.0, 6.0)
+    assert load_config(None, ["nav.start_range=[4, 6]"]).nav.start_range == (4.0, 6.0)
+    with pytest.raises(ConfigError, match="ppo.nav_lr: given twice"):
+        config_from_dict({"ppo": {"nav_lr": 1e-3}, "nav": {"lr": 1e-3}})
     with pytest.raises(ConfigError, match="ppo.nav_start_range"):
         load_config(None, ["ppo.nav_start_range=[6, 4]"])
     with pytest.raises(ConfigError, match="ppo.nav_start_range"):
         load_config(None, ["ppo.nav_start_range=[4]"])
     with pytest.raises(ConfigError, match="ppo.nav_aux_coef"):
         load_config(None, ["ppo.nav_aux_coef=-0.5"])
+
+
+def test_paper_yaml_and_the_paper_preset_agree():
+    """configs/paper.yaml (for commands without --preset, e.g. bake) and `--preset paper` set the
+    same scale: the scene counts are written in both places, so a test keeps them one."""
+    from pathlib import Path
+
+    from m2h_jax.runs import PRESETS
+
+    root = Path(__file__).resolve().parent.parent / "configs"
+    assert load_config(root / "paper.yaml").world == load_config(None, PRESETS["paper"]).world

@@ -1,4 +1,4 @@
-"""The far-target direction-cue probe (m2h_jax.eval.cue_probe): labels against a hand
+"""The far-target direction-cue probe (m2h_jax.eval.diagnostics.cue_probe): labels against a hand
 computation on the fixture world, band powers against numpy, the probe's logistic regression
 against scikit-learn's, and the summary on synthetic data with a planted cue."""
 
@@ -11,8 +11,9 @@ from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.config import load_config
 from m2h_jax.env import core
-from m2h_jax.eval import cue_probe as cp
-from m2h_jax.rl import move2hear as mh
+from m2h_jax.eval.diagnostics import cue_probe as cp
+from m2h_jax.eval.diagnostics import oracle
+from m2h_jax.rl import learners
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -20,7 +21,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 def test_labels_by_hand_and_collector(world):  # noqa: F811
     banks, seps = world
-    env = mh.spec_from_config(load_config(None, SMOKE), "far", NET).env
+    env = learners.spec_from_config(load_config(None, SMOKE), "far", NET).env
     keys = jax.random.split(jax.random.PRNGKey(3), 6)
     _, st = jax.vmap(core.reset, in_axes=(0, None, None))(keys, env, banks)
     lab = jax.device_get(cp.direction_labels(st, banks))
@@ -114,8 +115,6 @@ def test_onset_share_by_hand():
 
 
 def test_command_lines_refuse_bad_counts(capsys):
-    from m2h_jax.eval import oracle
-
     assert cp.main(["--steps", "0"]) == 2
     assert "--steps: must be >= 1, got 0" in capsys.readouterr().err
     assert oracle.main(["--batch", "-1"]) == 2

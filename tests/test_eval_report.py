@@ -12,7 +12,7 @@ import scipy.stats
 import soundfile as sf
 from PIL import Image
 
-from m2h_jax.eval import media, plots, report, stats
+from m2h_jax.eval import breakdowns, media, plots, report, stats
 
 # --------------------------------------------------------------------------------------------
 # stats
@@ -472,7 +472,7 @@ def test_one_row_block_is_not_bolded():
 def test_start_distance_tables_hand_case():
     """Far-target rows by start distance: bins at 6 / 8 / 10 m inside [4, 12] (the last closed),
     means and approach by hand, the KS p against scipy, a bin some seed lacks left out."""
-    from m2h_jax.eval.cli import start_distance_tables
+    from m2h_jax.eval.parts import start_distance_tables
 
     d0 = np.array([[4.0, 5.5, 7.0, 12.0], [5.0, 9.0, 11.0, 8.0]])  # no 6-8 / 8-10 m in both
     m2h = {"si_sdr": np.array([[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]]),
@@ -519,8 +519,8 @@ def test_paired_test_by_hand_and_tables(tmp_path):
     around the mean; shapes must match. paired_tables signs a lower-is-better metric so that
     a positive gain means the reference is better, and a spread-only difference (same mean)
     gives no paired significance."""
-    from m2h_jax.eval import report as report_mod
-    from m2h_jax.eval.report import paired_tables
+    from m2h_jax.eval import breakdowns as report_mod
+    from m2h_jax.eval.breakdowns import paired_tables
     from m2h_jax.eval.stats import paired_test
 
     a = np.array([[1.0, 2.0, 3.0, np.nan], [4.0, 5.0, 6.0, 7.0]])
@@ -562,7 +562,7 @@ def test_end_distance_table_hand_case():
     d = np.array([[0.0, 0.5, 2.0, 12.0], [4.0, 11.0, 30.0, 0.0]])
     s = np.array([[8.0, 6.0, 3.0, -9.0], [1.0, -5.0, -7.0, 10.0]])
     stand = {"distance_to_target": np.full((2, 4), 9.0), "si_sdr": s - 1.0}
-    md, js = report.end_distance_table(
+    md, js = breakdowns.end_distance_table(
         {"Heard": {"Stand In-Place": stand, "Move2Hear": {"distance_to_target": d, "si_sdr": s}}},
         edges=(0.0, 1.0, 3.0, 8.0, 11.0, math.inf),
     )
@@ -582,8 +582,8 @@ def test_write_end_distance_table_round_trips(tmp_path):
     """The written Markdown and JSON equal what end_distance_table returns."""
     res = {"Heard": {"Move2Hear": {"distance_to_target": np.array([[0.0, 12.0]]),
                                    "si_sdr": np.array([[8.0, -9.0]])}}}  # fmt: skip
-    md, js = report.end_distance_table(res)
-    assert report.write_end_distance_table(tmp_path, "by_end_far", res) == md
+    md, js = breakdowns.end_distance_table(res)
+    assert breakdowns.write_end_distance_table(tmp_path, "by_end_far", res) == md
     assert (tmp_path / "by_end_far.md").read_text() == md
     assert json.loads((tmp_path / "by_end_far.json").read_text()) == js
 
@@ -593,12 +593,12 @@ def test_end_distance_table_by_the_nearest_distractor():
     res = {"Heard": {"Move2Hear": {"distance_to_target": np.array([[0.0, 12.0]]),
                                    "distance_to_distractor": np.array([[12.0, 0.5]]),
                                    "si_sdr": np.array([[8.0, -9.0]])}}}  # fmt: skip
-    md, js = report.end_distance_table(res, edges=(0.0, 1.0, math.inf),
+    md, js = breakdowns.end_distance_table(res, edges=(0.0, 1.0, math.inf),
                                        key="distance_to_distractor", what="the nearest distractor")
     assert [r["si_sdr"] for r in js["conditions"]["Heard"]["Move2Hear"]] == [-9.0, 8.0]
     assert "by the final geodesic distance to the nearest distractor" in md
     # A method whose cached result predates the field is left out.
     res["Heard"]["Stand In-Place"] = {"distance_to_target": np.array([[9.0]]),
                                       "si_sdr": np.array([[1.0]])}  # fmt: skip
-    md, js = report.end_distance_table(res, key="distance_to_distractor")
+    md, js = breakdowns.end_distance_table(res, key="distance_to_distractor")
     assert list(js["conditions"]["Heard"]) == ["Move2Hear"] and "Stand" not in md

@@ -14,7 +14,7 @@ from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 from m2h_jax.agents.policies import Agent
 from m2h_jax.config import load_config
 from m2h_jax.eval import suite as S
-from m2h_jax.rl import move2hear as mh
+from m2h_jax.rl import cyclic, learners
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -23,8 +23,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 @pytest.fixture(scope="module")
 def methods(world):  # noqa: F811
     banks, seps = world
-    spec = mh.spec_from_config(load_config(None, SMOKE), "near", NET)
-    st = mh.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
+    spec = learners.spec_from_config(load_config(None, SMOKE), "near", NET)
+    st = cyclic.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
     net = spec.net
     return [
         S.Method("Move2Hear", Agent("move2hear", net), {"pi": st.policy.params}, st.refiner, spec),
@@ -148,12 +148,12 @@ def test_distance_to_the_nearest_distractor_by_hand(world):  # noqa: F811
     """distance_to_distractor (start and end) is the geodesic table read at the episode's
     scene, pose and distractor nodes, the minimum over distractors (k = 3 here); an agent
     that does not move ends where it started."""
-    from m2h_jax.rl import evaluate as ev
+    from m2h_jax.agents import episodes as ev
 
     banks, seps = world
-    spec = mh.spec_from_config(load_config(None, SMOKE), "near", NET)
+    spec = learners.spec_from_config(load_config(None, SMOKE), "near", NET)
     spec = dataclasses.replace(spec, env=spec.env.replace(num_sources=3))
-    st = mh.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
+    st = cyclic.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
     geo = np.asarray(banks.scenes.geodesic)
     for kind in ("random", "stand"):
         out, _ = ev.run_episodes(jax.random.PRNGKey(11), spec, Agent(kind, NET), {}, st.refiner,
@@ -178,12 +178,12 @@ def test_mixture_reference_is_the_observed_mixture_scored_like_a_prediction(worl
     import jax.numpy as jnp
 
     from m2h_jax import dsp
+    from m2h_jax.agents import episodes as ev
     from m2h_jax.env import core
-    from m2h_jax.rl import evaluate as ev
     from m2h_jax.rl import pretrain as pt
 
     banks, _ = world
-    env = mh.spec_from_config(load_config(None, SMOKE), "near", NET).env
+    env = learners.spec_from_config(load_config(None, SMOKE), "near", NET).env
     keys = jax.random.split(jax.random.PRNGKey(5), 4)
     _, states, info = jax.vmap(core.reset_with_info, in_axes=(0, None, None))(keys, env, banks)
     got = jax.jit(ev.mixture_metrics)(states, banks)
@@ -200,8 +200,8 @@ def test_missing_run_hint_repeats_the_flags(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     cfg = load_config(None, SMOKE + ["ppo.nav_entropy_coef=0.01"])
     with pytest.raises(S.MissingRun) as e:
-        S._restore_policy(cfg, "smoke", "far", "novelty", None, None,
-                          train_flags=" --set ppo.nav_entropy_coef=0.01")  # fmt: skip
+        S.restore_policy(cfg, "smoke", "far", "novelty", None, None,
+                         train_flags=" --set ppo.nav_entropy_coef=0.01")  # fmt: skip
     msg = str(e.value)
     assert msg.endswith(
         "train it with: python -m m2h_jax.train --env far --learner novelty --preset smoke"
@@ -228,8 +228,8 @@ def test_oracle_nav_walks_the_shortest_path_then_hands_over(world):  # noqa: F81
     banks, seps = world
     cfg = load_config(None, SMOKE + ["world.min_source_separation=3.0",
                                      "world.far_start_range=[1, 4]"])  # fmt: skip
-    spec = mh.spec_from_config(cfg, "far", NET)
-    st = mh.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
+    spec = learners.spec_from_config(cfg, "far", NET)
+    st = cyclic.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
     T = spec.env.max_steps
     params = {"pi_N": st.policy.params, "pi_Q": st.policy.params}
     main = S.Method(S.MAIN, Agent("composite", NET, switch_step=T), params, st.refiner, spec)
@@ -254,12 +254,12 @@ def test_learned_baselines_restore_under_their_own_config(monkeypatch):
     calls = []
 
     def fake_restore(cfg, preset, task, learner, seps, banks, run_dir=None, train_flags=""):
-        calls.append((task, learner, cfg.ppo.nav_init_from, train_flags))
+        calls.append((task, learner, cfg.nav.init_from, train_flags))
         st = SimpleNamespace(policy=SimpleNamespace(params={"w": np.ones(2)}),
                              refiner=SimpleNamespace(params={"r": np.ones(1)}))  # fmt: skip
         return st, SimpleNamespace(net=NET), None
 
-    monkeypatch.setattr(S, "_restore_policy", fake_restore)
+    monkeypatch.setattr(S, "restore_policy", fake_restore)
     cfg = load_config(None, SMOKE + ["ppo.nav_init_from=runs/far-x"])
     base = load_config(None, SMOKE + ["ppo.nav_entropy_coef=0.01"])
     flags = " --set ppo.nav_entropy_coef=0.01"

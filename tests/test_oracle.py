@@ -1,5 +1,6 @@
-"""The near-target listening-pose oracle (m2h_jax.eval.oracle): its start-pose scores equal the
-env's own observation scored by the evaluation code, and its summary is checked by hand."""
+"""The near-target listening-pose oracle (m2h_jax.eval.diagnostics.oracle): its start-pose scores
+equal the env's own observation scored by the evaluation code, and its summary is checked by
+hand."""
 
 from __future__ import annotations
 
@@ -8,11 +9,11 @@ import numpy as np
 from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax import dsp
+from m2h_jax.agents import episodes as ev
 from m2h_jax.config import load_config
 from m2h_jax.env import core
-from m2h_jax.eval import oracle
-from m2h_jax.rl import evaluate as ev
-from m2h_jax.rl import move2hear as mh
+from m2h_jax.eval.diagnostics import oracle
+from m2h_jax.rl import learners
 from m2h_jax.rl import pretrain as pt
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
@@ -21,7 +22,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 def test_start_pose_scores_match_the_observation(world):  # noqa: F811
     banks, seps = world
-    env = mh.spec_from_config(load_config(None, SMOKE), "near", NET).env
+    env = learners.spec_from_config(load_config(None, SMOKE), "near", NET).env
     keys = jax.random.split(jax.random.PRNGKey(11), 3)
     k = 6
     res = jax.device_get(oracle.make_scorer(NET, env, k)(keys, seps, banks))

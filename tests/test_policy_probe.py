@@ -1,5 +1,5 @@
-"""The far-target policy probe (m2h_jax.eval.policy_probe): the target's side by hand, the
-summary statistics on a hand-built record, and the collector on the fixture world (its
+"""The far-target policy probe (m2h_jax.eval.diagnostics.policy_probe): the target's side by hand,
+the summary statistics on a hand-built record, and the collector on the fixture world (its
 geodesic gains are the env's navigation rewards, its action probabilities the policy's)."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import numpy as np
 from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.config import load_config
-from m2h_jax.eval import policy_probe as pp
-from m2h_jax.rl import move2hear as mh
+from m2h_jax.eval.diagnostics import policy_probe as pp
+from m2h_jax.rl import cyclic, learners
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -55,8 +55,8 @@ def test_collector_on_fixture_world(world):  # noqa: F811
     banks, seps = world
     cfg = load_config(None, SMOKE + ["ppo.nav_aux_coef=1.0", "ppo.rollout=4",
                                      "ppo.far_steps=8", "ppo.near_steps=4"])  # fmt: skip
-    spec = mh.spec_from_config(cfg, "far", NET)
-    state = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
+    spec = learners.spec_from_config(cfg, "far", NET)
+    state = cyclic.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
     rec = jax.device_get(pp.make_collector(spec, 3, 5)(
         jax.random.PRNGKey(0), state.policy.params, state.refiner, seps, banks))  # fmt: skip
     assert rec["probs"].shape == (5, 3, 3) and rec["aux"].shape == (5, 3, 2)
@@ -73,15 +73,12 @@ def test_missing_run_is_one_line_naming_the_training_command(world, tmp_path, mo
                                                               capsys):  # fmt: skip
     """No finished far run under the config: exit status 2 and a hint that repeats the --set
     flags (a run trained without them lives in another folder), not a traceback."""
-    import m2h_jax.bake
-    import m2h_jax.eval.tools
-
     banks, seps = world
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(m2h_jax.eval.tools, "load_task",
+    monkeypatch.setattr(pp, "load_task",
                         lambda args, task: (load_config(None, SMOKE + args.overrides), seps,
                                             NET, None))  # fmt: skip
-    monkeypatch.setattr(m2h_jax.bake, "load_env_banks", lambda cfg, split, progress: banks)
+    monkeypatch.setattr(pp, "load_env_banks", lambda cfg, split, progress: banks)
     rc = pp.main(["--preset", "smoke", "--learner", "avnav", "--set", "ppo.nav_aux_coef=1.0"])
     err = capsys.readouterr().err
     assert rc == 2, err

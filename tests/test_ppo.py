@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from m2h_jax.config import PPOConfig
 from m2h_jax.nets import ActorCritic, preset
 from m2h_jax.rl import ppo
 
@@ -117,7 +118,7 @@ def _toy_train(key, n_updates=60, n_envs=16):
     x0 = jnp.zeros((1, n_envs, N_POS))
     params = model.init(key, jnp.zeros((n_envs, 16)), x0, jnp.ones((1, n_envs), bool))
     opt_state = opt.init(params)
-    hp = ppo.PPOHyper(clip=jnp.float32(0.2), entropy_coef=0.01, epochs=4, minibatches=2)
+    hp = PPOConfig(num_envs=n_envs, epochs=4, minibatches=2)
 
     def apply_fn(p, h0, inputs, start):
         return model.apply(p, h0, inputs, start)
@@ -144,11 +145,11 @@ def _toy_train(key, n_updates=60, n_envs=16):
         done = jnp.zeros_like(rews).at[-1].set(1.0)
         adv, ret = ppo.compute_gae(rews, vals, jnp.zeros(n_envs), done, jnp.zeros_like(done),
                                    0.99, 0.95)  # fmt: skip
-        batch = ppo.SequenceBatch(
-            inputs=xs, h0=jnp.zeros((n_envs, 16)), episode_start=starts, actions=acts,
-            log_probs=logps, values=vals, advantages=adv, returns=ret,
-        )  # fmt: skip
-        params, opt_state, _ = ppo.ppo_update(k_upd, params, opt_state, opt, apply_fn, batch, hp)
+        batch = ppo.Transition(inputs=xs, episode_start=starts, action=acts, log_prob=logps,
+                               value=vals, reward=rews, done=done)  # fmt: skip
+        params, opt_state, _ = ppo.ppo_update(k_upd, params, opt_state, opt, apply_fn, batch,
+                                              jnp.zeros((n_envs, 16)), adv, ret, hp,
+                                              jnp.float32(0.2), 0.01)  # fmt: skip
         return (params, opt_state), jnp.mean(jnp.sum(rews, 0))
 
     _, returns = jax.lax.scan(update, (params, opt_state), jax.random.split(key, n_updates))
@@ -172,15 +173,16 @@ def test_ppo_update_minibatches_keep_sequences(mb):
     start = jnp.zeros((3, n), bool).at[0].set(True)
     params = model.init(jax.random.PRNGKey(0), jnp.zeros((n, 16)), x, start)
     opt = ppo.make_optimizer(1e-2, 1e-5, 100.0)
-    batch = ppo.SequenceBatch(
-        inputs=x, h0=jnp.zeros((n, 16)), episode_start=start,
-        actions=jnp.ones((3, n), jnp.int32), log_probs=jnp.full((3, n), -0.7),
-        values=jnp.zeros((3, n)), advantages=jnp.arange(12.0).reshape(3, n),
-        returns=jnp.ones((3, n)),
+    batch = ppo.Transition(
+        inputs=x, episode_start=start, action=jnp.ones((3, n), jnp.int32),
+        log_prob=jnp.full((3, n), -0.7), value=jnp.zeros((3, n)), reward=jnp.zeros((3, n)),
+        done=jnp.zeros((3, n), bool),
     )  # fmt: skip
-    hp = ppo.PPOHyper(clip=jnp.float32(0.2), epochs=1, minibatches=mb)
+    hp = PPOConfig(num_envs=n, epochs=1, minibatches=mb)
     p1, _, m = ppo.ppo_update(jax.random.PRNGKey(1), params, opt.init(params), opt,
-                              lambda p, h, i, s: model.apply(p, h, i, s), batch, hp)  # fmt: skip
+                              lambda p, h, i, s: model.apply(p, h, i, s), batch,
+                              jnp.zeros((n, 16)), jnp.arange(12.0).reshape(3, n),
+                              jnp.ones((3, n)), hp, jnp.float32(0.2), 0.01)  # fmt: skip
     assert np.isfinite(float(m["loss"]))
     assert not np.allclose(jax.tree.leaves(p1)[0], jax.tree.leaves(params)[0])
 
@@ -219,28 +221,33 @@ def test_aux_head_regression_loss_and_learning():
         return model.apply(p, h, i, s)
 
     base = dict(
-        inputs=x, h0=jnp.zeros((n, 16)), episode_start=start,
-        actions=jnp.ones((t, n), jnp.int32), log_probs=jnp.full((t, n), -0.7),
-        values=jnp.zeros((t, n)), advantages=jax.random.normal(jax.random.PRNGKey(2), (t, n)),
-        returns=jnp.ones((t, n)),
+        inputs=x, episode_start=start, action=jnp.ones((t, n), jnp.int32),
+        log_prob=jnp.full((t, n), -0.7), value=jnp.zeros((t, n)), reward=jnp.zeros((t, n)),
+        done=jnp.zeros((t, n), bool),
     )  # fmt: skip
+    h0, adv = jnp.zeros((n, 16)), jax.random.normal(jax.random.PRNGKey(2), (t, n))
+    ret = jnp.ones((t, n))
     opt = ppo.make_optimizer(3e-3, 1e-5, 100.0)
     key = jax.random.PRNGKey(1)
-    pred0 = apply_aux(params, base["h0"], x, start)[2]
+    pred0 = apply_aux(params, h0, x, start)[2]
     want = float(jnp.mean(jnp.sum((pred0 - target) ** 2, -1)))
 
-    hp1 = ppo.PPOHyper(clip=jnp.float32(0.2), epochs=1, aux_coef=0.0)
-    with_t = ppo.SequenceBatch(**base, aux_targets=target)
-    p_zero, _, m0 = ppo.ppo_update(key, params, opt.init(params), opt, apply_aux, with_t, hp1)
+    hp1 = PPOConfig(num_envs=n, epochs=1)
+    clip = jnp.float32(0.2)
+    with_t = ppo.Transition(**base, aux_target=target)
+    p_zero, _, m0 = ppo.ppo_update(key, params, opt.init(params), opt, apply_aux, with_t, h0, adv,
+                                   ret, hp1, clip, 0.01, aux_coef=0.0)  # fmt: skip
     p_none, _, mn = ppo.ppo_update(key, params, opt.init(params), opt, apply_plain,
-                                   ppo.SequenceBatch(**base), hp1)  # fmt: skip
+                                   ppo.Transition(**base), h0, adv, ret, hp1, clip,
+                                   0.01)  # fmt: skip
     np.testing.assert_allclose(float(m0["aux_loss"]), want, rtol=1e-5)
     assert "aux_loss" not in mn
     for a, b in zip(jax.tree.leaves(p_zero), jax.tree.leaves(p_none), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
 
-    hp = ppo.PPOHyper(clip=jnp.float32(0.2), epochs=300, aux_coef=1.0)
-    p_aux, _, _ = ppo.ppo_update(key, params, opt.init(params), opt, apply_aux, with_t, hp)
-    pred = apply_aux(p_aux, base["h0"], x, start)[2]
+    hp = PPOConfig(num_envs=n, epochs=300)
+    p_aux, _, _ = ppo.ppo_update(key, params, opt.init(params), opt, apply_aux, with_t, h0, adv,
+                                 ret, hp, clip, 0.01, aux_coef=1.0)  # fmt: skip
+    pred = apply_aux(p_aux, h0, x, start)[2]
     err = float(jnp.mean(jnp.sum((pred - target) ** 2, -1)))
     assert err < 0.1 * want, (err, want)

@@ -15,7 +15,9 @@ from m2h_jax.config import load_config
 from m2h_jax.eval import cli as eval_cli
 from m2h_jax.eval import report
 from m2h_jax.eval import reproduce as R
-from m2h_jax.train import PRESETS, build_parser, default_run_dir, policy_run_dir, task_config_path
+from m2h_jax.runs import PRESETS, policy_run_dir, task_config_path
+from m2h_jax.runs import separator_run_dir as default_run_dir
+from m2h_jax.train import build_parser
 
 
 def _parse(step: R.Step):
@@ -65,8 +67,8 @@ def _reads(step: R.Step) -> set[str]:
     reads = {str(default_run_dir(cfg, args.preset))}
     near = str(policy_run_dir(cfg, args.preset, "near"))
     if step.module == "m2h_jax.train":
-        if cfg.ppo.nav_init_from is not None:
-            reads.add(cfg.ppo.nav_init_from)
+        if cfg.nav.init_from is not None:
+            reads.add(cfg.nav.init_from)
         if args.env == "far" and args.learner == "move2hear" and not args.no_final_table:
             reads.add(near)  # the composite's final table
         return reads

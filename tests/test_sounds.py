@@ -10,10 +10,10 @@ import soundfile
 
 from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank, validate_sound_arrays
 from m2h_jax.config import load_config
+from m2h_jax.config.sounds import SoundsConfig
 from m2h_jax.errors import ConfigError
 from m2h_jax.sounds.build import build_sound_bank
 from m2h_jax.sounds.clips import assign_splits, cut_recording, power
-from m2h_jax.sounds.config import SoundsConfig
 from m2h_jax.sounds.espeak import session
 from m2h_jax.sounds.importer import import_folder
 from m2h_jax.sounds.measure import pitch_stats, spectral_stats

@@ -23,6 +23,7 @@ from scipy.io import wavfile
 
 from m2h_jax import bake
 from m2h_jax.acoustics.dense import DenseRIRBank
+from m2h_jax.acoustics.soundspaces import ImportOptions, import_scene
 from m2h_jax.banks import BankError, SoundBank, load_dense_rir_bank, save_dense_rir_bank
 from m2h_jax.env import core
 from m2h_jax.env.types import EnvParams, make_banks
@@ -78,10 +79,10 @@ def data(tmp_path_factory):
     )
     exact = tmp_path_factory.mktemp("ss_exact")
     small = tmp_path_factory.mktemp("ss_small")
-    opts = ss.ImportOptions(energy_db=None, dtype="float32")
-    reports = {s: ss.import_scene(root, s, exact, opts, log=lambda *_: None) for s in SCENES}
+    opts = ImportOptions(energy_db=None, dtype="float32")
+    reports = {s: import_scene(root, s, exact, opts, log=lambda *_: None) for s in SCENES}
     for s in SCENES:
-        ss.import_scene(root, s, small, ss.ImportOptions(), log=lambda *_: None)
+        import_scene(root, s, small, ImportOptions(), log=lambda *_: None)
     return {
         "root": root,
         "fx": {"fixture_a": fa, "fixture_b": fb},
@@ -330,7 +331,7 @@ def _drop_rirs(root):
 def test_bad_data_gives_clear_messages(tiny, tmp_path, corrupt, needle):
     corrupt(tiny)
     with pytest.raises(ss.SoundSpacesError, match=needle.replace("(", r"\(")):
-        ss.import_scene(tiny, "tiny", tmp_path / "out", log=lambda *_: None)
+        import_scene(tiny, "tiny", tmp_path / "out", log=lambda *_: None)
 
 
 def test_cli_imports_caches_and_reports_errors(tiny, tmp_path, capsys):
@@ -361,8 +362,8 @@ def test_dense_rir_bank_file_round_trip_and_validation(tmp_path):
 def test_training_banks_come_from_the_imported_scenes(data, tmp_path, monkeypatch):
     """`soundspaces.root` makes train/eval load the imported scenes (same env, dense RIRs)."""
     from m2h_jax.acoustics.dense import DenseRIRBank
-    from m2h_jax.bake import load_env_banks
     from m2h_jax.config import ConfigError, load_config
+    from m2h_jax.data import load_env_banks
 
     monkeypatch.setenv("M2H_DATA", str(tmp_path))
     tiny_sounds = [

@@ -17,7 +17,7 @@ import pytest
 
 from m2h_jax.config import load_config
 from m2h_jax.nets import preset
-from m2h_jax.rl import move2hear as mh
+from m2h_jax.rl import cyclic, learners, rollout
 from m2h_jax.rl import pretrain as pt
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
@@ -62,22 +62,23 @@ def test_quality_reward_telescopes(world):
     """Return of an episode = L^R_0 - (1 + 10) L^R_T (paper reward, our index convention)."""
     banks, seps = world
     cfg = load_config(None, SMOKE)
-    spec = mh.spec_from_config(cfg, "near", NET)
-    state = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
+    spec = learners.spec_from_config(cfg, "near", NET)
+    state = cyclic.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
     l0 = state.carry.sep.loss_r
-    carry, trs, done = jax.jit(
-        lambda s: mh.rollout(
+    carry, trs, _ = jax.jit(
+        lambda s: rollout.rollout(
             jax.random.PRNGKey(2), spec, s.policy.params, s.refiner, seps, banks, s.carry
         )  # fmt: skip
     )(state)
     lt = carry.sep.loss_r
     np.testing.assert_allclose(trs.reward.sum(0), l0 - 11.0 * lt, rtol=1e-4, atol=1e-5)
+    done = trs.done[:, 0]
     assert bool(done[-1]) and not bool(done[:-1].any())
     assert bool(trs.episode_start[0].all()) and not bool(trs.episode_start[1:].any())
 
 
 def test_chunk_compiles_once_and_smoke_trains(world, tmp_path):
-    from m2h_jax.train_policy import train_policy
+    from m2h_jax.training.policy import train_policy
 
     banks, seps = world
     cfg = load_config(None, SMOKE)
@@ -90,7 +91,7 @@ def test_chunk_compiles_once_and_smoke_trains(world, tmp_path):
     assert [h["update"] for h in history] == [0, 2, 4]
     assert all(np.isfinite(h["si_sdr"]) for h in history)
     assert wall < 600, wall  # a hang guard only: timings belong to benchmarks (DESIGN §9)
-    chunk = mh.make_chunk(spec)
+    chunk = cyclic.make_chunk(spec)
     s1, _ = chunk(state, jax.random.PRNGKey(0), seps, banks)
     chunk(s1, jax.random.PRNGKey(0), seps, banks)
     assert chunk._cache_size() == 1
@@ -98,8 +99,8 @@ def test_chunk_compiles_once_and_smoke_trains(world, tmp_path):
 
 @pytest.mark.slow
 def test_resume_equals_uninterrupted_and_nan_keeps_checkpoint(world, tmp_path, monkeypatch):
-    from m2h_jax import train_policy as tp
     from m2h_jax.runlog import Checkpoints
+    from m2h_jax.training import policy as tp
 
     banks, seps = world
     cfg = load_config(None, SMOKE)
@@ -116,7 +117,7 @@ def test_resume_equals_uninterrupted_and_nan_keeps_checkpoint(world, tmp_path, m
         np.testing.assert_array_equal(a, b)
 
     # A non-finite update stops training and leaves the last good checkpoint in place.
-    real = mh.make_chunk
+    real = cyclic.make_chunk
 
     def poisoned(spec, constrain=None, jit=True):
         inner = real(spec, constrain or (lambda t, a: t), jit=False)
@@ -128,7 +129,7 @@ def test_resume_equals_uninterrupted_and_nan_keeps_checkpoint(world, tmp_path, m
 
         return jax.jit(chunk)
 
-    monkeypatch.setattr(mh, "make_chunk", poisoned)
+    monkeypatch.setattr(cyclic, "make_chunk", poisoned)
     cfg6 = load_config(None, [*SMOKE, "ppo.updates=6"])
     with pytest.raises(FloatingPointError, match="last good checkpoint"):
         tp.train_policy(cfg6, "near", tmp_path / "b", True, seps, banks, banks, False)
@@ -146,19 +147,19 @@ import conftest
 from test_train_policy import upscale_rgb, SMOKE
 from m2h_jax.config import load_config
 from m2h_jax.nets import preset
-from m2h_jax.rl import move2hear as mh, pretrain as pt, sharding
+from m2h_jax.rl import cyclic, learners, pretrain as pt, sharding
 banks = upscale_rgb(conftest.banks.__wrapped__())
 net = preset("smoke", impl="plain")
 st = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
 seps = pt.SeparatorState(params=st.params, batch_stats=st.batch_stats, opt_state=None, step=st.step)
 cfg = load_config(None, SMOKE + ["ppo.minibatches=2"])
-spec = mh.spec_from_config(cfg, "near", net)
-state0 = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
+spec = learners.spec_from_config(cfg, "near", net)
+state0 = cyclic.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
 out = []
 for n in (1, 2):
     mesh = sharding.make_mesh(n)
     s = sharding.place_train_state(state0, mesh)
-    chunk = mh.make_chunk(spec, sharding.make_constrain(mesh))
+    chunk = cyclic.make_chunk(spec, sharding.make_constrain(mesh))
     s, m = chunk(s, jax.random.PRNGKey(2), sharding.replicate(seps, mesh),
                  sharding.replicate(banks, mesh))
     if n == 2:
@@ -185,7 +186,7 @@ def test_episode_rules_follow_the_world_config():
     """The env samples episodes under the same rules the world accepted its scenes with."""
     cfg = load_config(None, ["world.min_source_separation=5.0", "world.far_start_range=[3, 9]"])
     for task in ("near", "far"):
-        spec = mh.spec_from_config(cfg, task, preset("smoke"))
+        spec = learners.spec_from_config(cfg, task, preset("smoke"))
         assert spec.env.min_source_separation == 5.0
         assert spec.env.far_start_range == (3.0, 9.0)
 
@@ -198,15 +199,15 @@ def test_nav_start_range_narrows_training_starts_only(world):
     banks, _ = world
     rules = ["world.min_source_separation=3.0", "world.far_start_range=[1, 6]"]
     cfg = load_config(None, rules + ["ppo.nav_start_range=[1, 2]"])
-    spec = mh.spec_from_config(cfg, "far", NET)
-    train = mh.training_spec(cfg, spec)
+    spec = learners.spec_from_config(cfg, "far", NET)
+    train = learners.training_spec(cfg, spec)
     assert spec.env.far_start_range == (1.0, 6.0)
     assert train.env.far_start_range == (1.0, 2.0)
-    near = mh.spec_from_config(cfg, "near", NET)
-    assert mh.training_spec(cfg, near) is near
+    near = learners.spec_from_config(cfg, "near", NET)
+    assert learners.training_spec(cfg, near) is near
     plain = load_config(None, rules)
-    far_plain = mh.spec_from_config(plain, "far", NET)
-    assert mh.training_spec(plain, far_plain) is far_plain
+    far_plain = learners.spec_from_config(plain, "far", NET)
+    assert learners.training_spec(plain, far_plain) is far_plain
 
     keys = jax.random.split(jax.random.PRNGKey(3), 64)
 
@@ -226,12 +227,13 @@ def test_nav_start_range_narrows_training_starts_only(world):
     assert d_world.max() > 2.0  # the world's range does reach beyond the curriculum's
 
     from m2h_jax.config import ConfigError
-    from m2h_jax.train_policy import check_start_range
+    from m2h_jax.training.policy import check_start_range
 
     check_start_range(train, banks)  # every fixture scene hosts 1-2 m starts
-    empty = mh.training_spec(load_config(None, rules + ["ppo.nav_start_range=[40, 50]"]), spec)
-    with pytest.raises(ConfigError, match=r"ppo.nav_start_range: \[40, 50\] m leaves train "
-                                          r"scenes \[0, 1\]"):  # fmt: skip
+    far_cfg = load_config(None, rules + ["ppo.nav_start_range=[40, 50]"])
+    empty = learners.training_spec(far_cfg, spec)
+    with pytest.raises(ConfigError, match=r"nav.start_range \(formerly ppo.nav_start_range\): "
+                                          r"\[40, 50\] m leaves train scenes \[0, 1\]"):
         check_start_range(empty, banks)
 
 
@@ -245,17 +247,17 @@ def test_nav_aux_head_far_only_and_trains(world):
     banks, seps = world
     cfg = load_config(None, SMOKE + ["ppo.nav_aux_coef=0.5", "ppo.rollout=4", "ppo.far_steps=8",
                                   "ppo.near_steps=4"])
-    spec = mh.spec_from_config(cfg, "far", NET)
+    spec = learners.spec_from_config(cfg, "far", NET)
     assert (spec.aux_coef, spec.aux_dim) == (0.5, 2)
-    assert mh.spec_from_config(cfg, "near", NET).aux_dim == 0
-    assert mh.spec_from_config(cfg, "far", NET, "novelty").aux_dim == 0
-    assert mh.spec_from_config(cfg, "far", NET, "avnav").aux_dim == 2
-    assert mh.spec_from_config(load_config(None, SMOKE), "far", NET).aux_dim == 0
+    assert learners.spec_from_config(cfg, "near", NET).aux_dim == 0
+    assert learners.spec_from_config(cfg, "far", NET, "novelty").aux_dim == 0
+    assert learners.spec_from_config(cfg, "far", NET, "avnav").aux_dim == 2
+    assert learners.spec_from_config(load_config(None, SMOKE), "far", NET).aux_dim == 0
 
-    state = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
+    state = cyclic.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
     assert "aux_head" in state.policy.params["actor_critic"]
     _, trs, _ = jax.jit(
-        lambda s: mh.rollout(
+        lambda s: rollout.rollout(
             jax.random.PRNGKey(2), spec, s.policy.params, s.refiner, seps, banks, s.carry
         )  # fmt: skip
     )(state)
@@ -275,15 +277,15 @@ def test_nav_aux_head_far_only_and_trains(world):
     inputs = jax.tree.map(lambda a: a[:1], trs.inputs)
     h0 = jnp.zeros((spec.num_envs, NET.gru_hidden))
     start = trs.episode_start[:1]
-    _, logits, values = mh.policy_apply(spec.policy_net, state.policy.params, h0, inputs, start,
-                                        spec.kind)  # fmt: skip
-    _, l2, v2, aux = mh.policy_apply_aux(spec.policy_net, state.policy.params, h0, inputs,
-                                         start, spec.kind, spec.aux_dim)  # fmt: skip
+    _, logits, values = rollout.policy_apply(spec.learner, spec.policy_net, state.policy.params,
+                                             h0, inputs, start)  # fmt: skip
+    _, l2, v2, aux = rollout.policy_apply_aux(spec.learner, spec.policy_net, state.policy.params,
+                                              h0, inputs, start)  # fmt: skip
     np.testing.assert_allclose(logits, l2, rtol=1e-6)
     np.testing.assert_allclose(values, v2, rtol=1e-6)
     assert aux.shape == (1, spec.num_envs, 2)
 
-    chunk = mh.make_chunk(spec)
+    chunk = cyclic.make_chunk(spec)
     new, m = chunk(state, jax.random.PRNGKey(0), seps, banks)
     assert np.isfinite(float(m["aux_loss"])) and float(m["aux_loss"]) > 0
     before = np.asarray(state.policy.params["actor_critic"]["aux_head"]["kernel"])
@@ -297,19 +299,19 @@ def test_warm_start_copies_weights_not_optimizer(world, tmp_path):
     source without a checkpoint or with other networks is a ConfigError naming the key."""
     from m2h_jax.config import ConfigError
     from m2h_jax.runlog import Checkpoints
-    from m2h_jax.train_policy import warm_start
+    from m2h_jax.training.policy import warm_start
 
     banks, seps = world
     cfg = load_config(None, SMOKE + ["ppo.rollout=4", "ppo.far_steps=8", "ppo.near_steps=4"])
-    spec = mh.spec_from_config(cfg, "far", NET)
-    src = mh.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
+    spec = learners.spec_from_config(cfg, "far", NET)
+    src = cyclic.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
     src = src.replace(update=jnp.asarray(7, jnp.int32),
                       refiner=src.refiner.replace(batch_stats=jax.tree.map(
                           lambda x: x + 1.0, src.refiner.batch_stats)))  # fmt: skip
     ck = Checkpoints(tmp_path / "src" / "ckpt")
     ck.save(7, src)
     ck.close()
-    fresh = mh.init_train_state(jax.random.PRNGKey(2), spec, seps, banks)
+    fresh = cyclic.init_train_state(jax.random.PRNGKey(2), spec, seps, banks)
     warm = warm_start(fresh, tmp_path / "src")
     for a, b in zip(jax.tree.leaves((src.policy.params, src.refiner.params,
                                      src.refiner.batch_stats)),
@@ -324,20 +326,20 @@ def test_warm_start_copies_weights_not_optimizer(world, tmp_path):
                                      warm.carry, warm.update)), strict=True):  # fmt: skip
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
-    with pytest.raises(ConfigError, match="ppo.nav_init_from: .*holds no checkpoint"):
+    with pytest.raises(ConfigError, match=r"\(formerly ppo.nav_init_from\): .*holds no checkpoint"):
         warm_start(fresh, tmp_path / "nowhere")
-    aux_spec = mh.spec_from_config(load_config(None, [*SMOKE, "ppo.rollout=4", "ppo.far_steps=8",
-                                                      "ppo.near_steps=4",
-                                                      "ppo.nav_aux_coef=1.0"]), "far", NET)
-    aux_state = mh.init_train_state(jax.random.PRNGKey(2), aux_spec, seps, banks)
-    with pytest.raises(ConfigError, match="ppo.nav_init_from: .*aux_head"):
+    aux_cfg = load_config(None, [*SMOKE, "ppo.rollout=4", "ppo.far_steps=8", "ppo.near_steps=4",
+                                 "ppo.nav_aux_coef=1.0"])
+    aux_spec = learners.spec_from_config(aux_cfg, "far", NET)
+    aux_state = cyclic.init_train_state(jax.random.PRNGKey(2), aux_spec, seps, banks)
+    with pytest.raises(ConfigError, match=r"ppo.nav_init_from\): .*aux_head"):
         warm_start(aux_state, tmp_path / "src")
 
 
 def test_warm_started_run_begins_where_its_source_ended(world, tmp_path):
     """train_policy with ppo.nav_init_from: its update-0 validation equals the source run's
     last one (same weights, same val episodes), and it then trains its own full schedule."""
-    from m2h_jax.train_policy import train_policy
+    from m2h_jax.training.policy import train_policy
 
     banks, seps = world
     far = SMOKE + ["ppo.rollout=4", "ppo.far_steps=8", "ppo.near_steps=4", "ppo.updates=2"]
@@ -354,15 +356,14 @@ def test_warm_started_run_begins_where_its_source_ended(world, tmp_path):
         np.testing.assert_allclose(h[0][k], h_src[-1][k], rtol=1e-5, err_msg=k)
 
 
-def test_warm_start_source_only_for_far_non_quality_runs():
-    """ppo.nav_init_from is nav_only and far_only: pi_Q and every near-target run (whose
-    folders ignore the key) start from random weights; far pi_N and far learners use it."""
-    from m2h_jax.train_policy import warm_start_source
+def test_warm_start_source_only_for_far_runs():
+    """nav.init_from (alias ppo.nav_init_from) is a "far" option: every near-target run (whose
+    folders ignore the key) starts from random weights; far pi_N and far learners use it."""
+    from m2h_jax.training.policy import warm_start_source
 
-    pc = load_config(None, ["ppo.nav_init_from=runs/far-cpu-x"]).ppo
-    assert warm_start_source(pc, "far", "nav") == Path("runs/far-cpu-x")
-    assert warm_start_source(pc, "far", "avnav") == Path("runs/far-cpu-x")
-    assert warm_start_source(pc, "far", "quality") is None
-    for kind in ("quality", "novelty", "avnav"):
-        assert warm_start_source(pc, "near", kind) is None
-    assert warm_start_source(load_config().ppo, "far", "nav") is None
+    nav = load_config(None, ["ppo.nav_init_from=runs/far-cpu-x"]).nav
+    for learner in ("move2hear", "avnav", "novelty"):
+        assert warm_start_source(nav, "far", learner) == Path("runs/far-cpu-x")
+    for learner in ("move2hear", "novision", "novelty", "avnav"):
+        assert warm_start_source(nav, "near", learner) is None
+    assert warm_start_source(load_config().nav, "far", "move2hear") is None

@@ -327,7 +327,7 @@ def test_interrupted_save_leaves_no_file(tiny_scenes, tmp_path, monkeypatch):
 
 def test_scene_room_kinds_come_from_the_baked_banks_metadata(tiny_cfg, tmp_path, monkeypatch):
     """eval's trajectory plans label rooms from the bank metadata (the arrays hold no kinds)."""
-    from m2h_jax.bake import scene_room_kinds
+    from m2h_jax.data import scene_room_kinds
 
     monkeypatch.setenv("M2H_DATA", str(tmp_path))
     kinds = scene_room_kinds(tiny_cfg, "val")
@@ -343,8 +343,8 @@ def test_a_verified_stamp_skips_the_checks_of_an_untouched_bank(tiny_scenes, tmp
     good = save_scene_bank(tmp_path / "good.npz", bank, "h1", {"scene_names": ["x"]})
     stamp = tmp_path / "good.npz.verified"
     digests = []
-    real_digest = B._array_digest
-    monkeypatch.setattr(B, "_array_digest", lambda n, a: digests.append(n) or real_digest(n, a))
+    real_digest = B.io._array_digest
+    monkeypatch.setattr(B.io, "_array_digest", lambda n, a: digests.append(n) or real_digest(n, a))
     # A partial load checks (and stamps) only what it reads.
     load_scene_bank(good, with_depth=False)
     assert stamp.is_file() and "depth" not in digests and "rgb" in digests

@@ -27,7 +27,6 @@ import numpy as np
 from tqdm import tqdm
 
 from m2h_jax.acoustics import hrtf as hrtf_mod
-from m2h_jax.acoustics.config import AcousticsConfig
 from m2h_jax.acoustics.diffraction import (
     box_corners,
     diffraction_paths,
@@ -61,7 +60,9 @@ from m2h_jax.banks import (
     stack_padded,
 )
 from m2h_jax.config import Config, config_hash, to_dict
+from m2h_jax.config.acoustics import AcousticsConfig
 from m2h_jax.world.floorplan import Floorplan, floorplan_from_arrays
+from m2h_jax.world.scene import ensure_world, world_hash
 
 ACOUSTICS_VERSION = 1
 
@@ -312,7 +313,6 @@ def assemble_acoustic_bank(
 
 
 def acoustics_hash(cfg: Config) -> str:
-    from m2h_jax.world.scene import world_hash
 
     extra = f"{world_hash(cfg)}-acoustics-v{ACOUSTICS_VERSION}"
     if cfg.acoustics.hrtf == "sofa":
@@ -393,7 +393,6 @@ def ensure_acoustics(
     workers: int | None = None,
 ) -> dict[str, Path]:
     """Bake (if not cached) the acoustic bank of each split; return their paths."""
-    from m2h_jax.world.scene import ensure_world
 
     world = ensure_world(cfg, data_root, splits, progress=progress, workers=workers)
     folder, h = acoustics_dir(data_root, cfg), acoustics_hash(cfg)

@@ -16,11 +16,18 @@ from pathlib import Path
 
 import numpy as np
 
-from m2h_jax.banks import SPLITS
+from m2h_jax.acoustics import synth
+from m2h_jax.acoustics.bake import acoustics_dir, ensure_acoustics
+from m2h_jax.acoustics.late import schroeder_t30
+from m2h_jax.banks import SPLITS, load_acoustic_bank, load_scene_bank
+from m2h_jax.config import add_config_args, load_config
+from m2h_jax.constants import CLIP_POWER, CLIP_SAMPLES, SAMPLE_RATE
+from m2h_jax.paths import data_dir
+from m2h_jax.world.floorplan import floorplan_from_arrays
+from m2h_jax.world.scene import ensure_world, parse_scene
 
 
 def add_acoustics_parser(sub) -> argparse.ArgumentParser:
-    from m2h_jax.config import add_config_args
 
     pa = sub.add_parser("acoustics", help="bake / show / export the acoustic path tables")
     pa.add_argument("--split", choices=[*SPLITS, "all"], default="all")
@@ -38,7 +45,7 @@ def add_acoustics_parser(sub) -> argparse.ArgumentParser:
     pe.add_argument("scene")
     pe.add_argument("--out", type=Path, required=True)
     pe.add_argument("--nodes", type=int, nargs="*", default=None, help="node subset")
-    pe.add_argument("--length", type=int, default=16000, help="samples kept per RIR")
+    pe.add_argument("--length", type=int, default=CLIP_SAMPLES, help="samples kept per RIR")
     add_config_args(pe)
     pa.set_defaults(func=cmd_acoustics)
     return pa
@@ -48,13 +55,8 @@ def _load(args, split: str):
     import jax
     import jax.numpy as jnp
 
-    from m2h_jax.acoustics.bake import ensure_acoustics
-    from m2h_jax.bake import config_from_args
-    from m2h_jax.banks import load_acoustic_bank, load_scene_bank
-    from m2h_jax.paths import data_dir
-    from m2h_jax.world.scene import ensure_world
 
-    cfg = config_from_args(args)
+    cfg = load_config(args.config, args.overrides)
     world = ensure_world(cfg, data_dir(), (split,))[split]
     acoustics = ensure_acoustics(cfg, data_dir(), (split,))[split]
     scenes, record = load_scene_bank(world, with_depth=False)
@@ -67,11 +69,8 @@ def cmd_acoustics(args) -> int:
         return cmd_show(args)
     if args.acoustics_command == "export":
         return cmd_export(args)
-    from m2h_jax.acoustics.bake import acoustics_dir, ensure_acoustics
-    from m2h_jax.bake import config_from_args
-    from m2h_jax.paths import data_dir
 
-    cfg = config_from_args(args)
+    cfg = load_config(args.config, args.overrides)
     splits = SPLITS if args.split == "all" else (args.split,)
     t0 = time.perf_counter()
     paths = ensure_acoustics(cfg, data_dir(), splits, workers=args.workers)
@@ -82,7 +81,7 @@ def cmd_acoustics(args) -> int:
     return 0
 
 
-def demo_clip(n: int = 16000, fs: int = 16000) -> np.ndarray:
+def demo_clip(n: int = CLIP_SAMPLES, fs: int = SAMPLE_RATE) -> np.ndarray:
     """A periodic 1-s test sound: three voiced 'syllables' (120 Hz harmonics) and a click."""
     t = np.arange(n) / fs
     x = np.zeros(n)
@@ -90,14 +89,13 @@ def demo_clip(n: int = 16000, fs: int = 16000) -> np.ndarray:
         env = np.exp(-0.5 * ((t - t0 - 0.06) / 0.03) ** 2)
         x += env * sum(np.sin(2 * np.pi * f0 * h * t + k) / h for h in range(1, 30))
     x[int(0.75 * fs)] += 8.0
-    return (x / np.sqrt(np.mean(x**2)) * np.sqrt(1.2)).astype(np.float32)
+    return (x / np.sqrt(np.mean(x**2)) * np.sqrt(CLIP_POWER)).astype(np.float32)
 
 
-def measure(h: np.ndarray, fs: int = 16000) -> dict:
+def measure(h: np.ndarray, fs: int = SAMPLE_RATE) -> dict:
     """Level, direct-to-reverberant ratio, T30 (Schroeder), 4k/500 tilt, ITD of a binaural RIR."""
     import scipy.signal as sps
 
-    from m2h_jax.acoustics.late import schroeder_t30
 
     e = np.sum(h**2, axis=-1)
     mono = h.mean(0)
@@ -133,9 +131,6 @@ def cmd_show(args) -> int:
     import matplotlib.pyplot as plt
     import soundfile as sf
 
-    from m2h_jax.acoustics import synth
-    from m2h_jax.bake import parse_scene
-    from m2h_jax.world.floorplan import floorplan_from_arrays
 
     split, idx = parse_scene(args.scene)
     cfg, scenes, record, bank, _ = _load(args, split)
@@ -170,15 +165,16 @@ def cmd_show(args) -> int:
     fig.savefig(png, dpi=110, bbox_inches="tight")
     plt.close(fig)
     clip = demo_clip()
-    sf.write(args.out / "dry.wav", np.tile(clip, 3) / 8, 16000)
+    sf.write(args.out / "dry.wav", np.tile(clip, 3) / 8, SAMPLE_RATE)
     report = {"png": str(png), "source": src, "nodes": {}}
     for k in nodes:
         for hd in args.headings:
             spec = synth.binaural_rir_spectrum(bank, idx, int(k), int(hd), src)
-            h = np.fft.irfft(np.asarray(spec), 16000)
-            y = np.fft.irfft(np.fft.rfft(clip)[None] * np.asarray(spec), 16000)
-            sf.write(args.out / f"node{k}_h{hd}.wav", np.tile(y, 3).T / 8, 16000)
-            sf.write(args.out / f"rir_node{k}_h{hd}.wav", h.T / max(np.abs(h).max(), 1e-9), 16000)
+            h = np.fft.irfft(np.asarray(spec), CLIP_SAMPLES)
+            y = np.fft.irfft(np.fft.rfft(clip)[None] * np.asarray(spec), CLIP_SAMPLES)
+            sf.write(args.out / f"node{k}_h{hd}.wav", np.tile(y, 3).T / 8, SAMPLE_RATE)
+            rir_wav = h.T / max(np.abs(h).max(), 1e-9)
+            sf.write(args.out / f"rir_node{k}_h{hd}.wav", rir_wav, SAMPLE_RATE)
             m = measure(h)
             m["room"] = int(a["node_room"][k])
             m["distance_m"] = float(np.linalg.norm(xy[k] - xy[src]))
@@ -203,8 +199,6 @@ def cmd_export(args) -> int:
     import jax
     import jax.numpy as jnp
 
-    from m2h_jax.acoustics import synth
-    from m2h_jax.bake import parse_scene
 
     split, idx = parse_scene(args.scene)
     _, scenes, _, bank, _ = _load(args, split)

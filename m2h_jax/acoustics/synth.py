@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from m2h_jax.banks import AcousticBank
+from m2h_jax.constants import CLIP_SAMPLES, SAMPLE_RATE
 
 # --------------------------------------------------------------------------------------------
 # Static tables (NumPy; built once at bake time and stored in the bank)
@@ -51,7 +52,7 @@ def band_weights(freqs: np.ndarray, centers: np.ndarray) -> np.ndarray:
 
 
 def band_kernel_table(
-    centers: np.ndarray, length: int, phases: int, n: int = 16000, fs: int = 16000
+    centers: np.ndarray, length: int, phases: int, n: int = CLIP_SAMPLES, fs: int = SAMPLE_RATE
 ) -> np.ndarray:
     """[phases + 1, B, length] float32: band b's crossover filter delayed by length/2 + q/phases
     samples and Hann-windowed (centred on its true delay). Summed over bands it is a windowed

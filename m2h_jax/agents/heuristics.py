@@ -20,10 +20,9 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from m2h_jax.constants import MOVE_FORWARD, NOOP, NUM_ACTIONS, TURN_LEFT, TURN_RIGHT
 from m2h_jax.env.core import direction_labels
-from m2h_jax.env.types import MOVE_FORWARD, NUM_ACTIONS, TURN_LEFT, TURN_RIGHT, Banks, EnvState
-
-NOOP = -1
+from m2h_jax.env.types import Banks, EnvState
 
 # DoA phases: search (turn right until a move is possible, then move), the two turns back,
 # and hold.

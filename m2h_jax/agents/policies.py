@@ -19,7 +19,7 @@ Adding a kind: list it in AgentKind and `describe`; a learned one names its para
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import chex
 import jax
@@ -30,7 +30,8 @@ from m2h_jax.agents.heuristics import NOOP
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvState
 from m2h_jax.nets import NetConfig
 from m2h_jax.rl import ppo
-from m2h_jax.rl.move2hear import EnvCarry, policy_step
+from m2h_jax.rl.learners import Kind, Learner, make_learner
+from m2h_jax.rl.rollout import EnvCarry, initial_gru_state, policy_step
 
 AgentKind = Literal[
     "move2hear", "composite", "novelty", "avnav", "stand", "random", "rotate", "doa", "proximity",
@@ -59,11 +60,15 @@ class Agent:
             return {"composite": ("pi_N", "pi_Q"), "oracle_nav": ("pi_Q",)}.get(self.kind, ("pi",))
         return ()
 
-    def policy_kind(self, name: str) -> str:
-        """The LearnerSpec kind (m2h_jax.rl.move2hear) of one of `policies`."""
+    def policy_kind(self, name: str) -> Kind:
+        """The learner kind (m2h_jax.rl.learners) of one of `policies`."""
         if self.kind in ("composite", "oracle_nav"):
             return "nav" if name == "pi_N" else "quality"
-        return {"move2hear": "quality"}.get(self.kind, self.kind)
+        return {"move2hear": "quality"}.get(self.kind, self.kind)  # type: ignore[return-value]
+
+    def learner(self, name: str) -> Learner:
+        """The learner that trained one of `policies` (its inputs and network)."""
+        return make_learner(self.policy_kind(name))
 
     @property
     def policy_net(self) -> NetConfig:
@@ -73,7 +78,7 @@ class Agent:
 
 def init_memory(agent: Agent, n: int) -> dict:
     """Per-env memory at an episode's start: zero GRU states of learned policies, DoA's phase."""
-    memory = {p: jnp.zeros((n, agent.net.gru_hidden), jnp.float32) for p in agent.policies}
+    memory = {p: initial_gru_state(agent.net, n) for p in agent.policies}
     if agent.kind == "doa":
         memory.update(heuristics.doa_init_memory(n))
     return memory
@@ -130,7 +135,7 @@ def _learned_actions(
     for k, name in zip(keys, agent.policies, strict=True):
         # Every policy observes every step (its GRU keeps up); the switch picks who acts.
         c = carry.replace(h=memory[name])
-        h, logits, _ = policy_step(agent.policy_net, params[name], c, agent.policy_kind(name))
+        h, logits, _ = policy_step(agent.learner(name), agent.policy_net, params[name], c)
         actions[name], _ = ppo.sample_action(k, logits, agent.deterministic)
         new[name] = h
     if agent.kind != "composite":
@@ -153,5 +158,3 @@ def describe(kind: str) -> str:
         "oracle_nav": "oracle pi_N (privileged)",
     }[kind]
 
-
-Params = Any

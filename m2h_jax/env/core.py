@@ -23,22 +23,21 @@ import jax.numpy as jnp
 
 from m2h_jax import dsp
 from m2h_jax.acoustics.dense import DenseRIRBank, dense_rir_spectrum
-from m2h_jax.env.types import (
-    F_BINS,
+from m2h_jax.acoustics.synth import binaural_rir_spectrum
+from m2h_jax.constants import (
     MOVE_FORWARD,
+    N_BINS,
+    N_FRAMES,
     NUM_CLASSES,
     NUM_TARGET_CLASSES,
-    T_FRAMES,
+    TARGET_RMS,
     TURN_LEFT,
     TURN_RIGHT,
-    Banks,
-    EnvParams,
-    EnvState,
-    Observation,
 )
+from m2h_jax.env import rewards
+from m2h_jax.env.types import Banks, EnvParams, EnvState, Observation
 
 N = dsp.N_SAMPLES
-MONO_RMS = 1.2  # GT mono magnitude scaled to this RMS over all bins (orig)
 
 
 # --------------------------------------------------------------------------------------------
@@ -131,10 +130,7 @@ def sample_clips(
 
 def rir_spectra(acoustics, scene, node, heading, src_nodes) -> chex.Array:
     """Binaural RIR spectra [k, 2, 8001] of every source at the agent's pose."""
-    if isinstance(acoustics, DenseRIRBank):
-        fn = dense_rir_spectrum
-    else:
-        from m2h_jax.acoustics.synth import binaural_rir_spectrum as fn
+    fn = dense_rir_spectrum if isinstance(acoustics, DenseRIRBank) else binaural_rir_spectrum
     return jax.vmap(fn, in_axes=(None, None, None, None, 0))(
         acoustics, scene, node, heading, src_nodes
     )
@@ -183,8 +179,8 @@ def observe(
         "src_classes": state.src_classes,
         "t": state.t,
     }
-    chex.assert_shape(obs.mix_mag, (F_BINS, T_FRAMES, 2))
-    chex.assert_shape(info["target_bin_mag"], (F_BINS, T_FRAMES, 2))
+    chex.assert_shape(obs.mix_mag, (N_BINS, N_FRAMES, 2))
+    chex.assert_shape(info["target_bin_mag"], (N_BINS, N_FRAMES, 2))
     return obs, info
 
 
@@ -193,7 +189,7 @@ def mono_target(clip: chex.Array) -> tuple[chex.Array, chex.Array]:
     spec = dsp.stft(clip)
     mag, phase = dsp.magphase(spec)
     rms = jnp.sqrt(jnp.mean(mag**2))
-    return mag * (MONO_RMS / jnp.maximum(rms, 1e-8)), phase
+    return mag * (TARGET_RMS / jnp.maximum(rms, 1e-8)), phase
 
 
 # --------------------------------------------------------------------------------------------
@@ -251,7 +247,7 @@ def step(
     new = transition(state, action, banks)
     dist = banks.scenes.geodesic[new.scene, new.node, new.src_nodes[0]]
     if params.reward == "nav":
-        reward = (new.prev_distance - dist).astype(jnp.float32)  # +1 per metre gained (pi_N)
+        reward = rewards.navigation(new.prev_distance, dist)  # +1 per metre gained (pi_N)
     else:
         reward = jnp.float32(0.0)
     new = new.replace(t=new.t + 1, prev_distance=dist)

@@ -20,8 +20,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from m2h_jax.constants import N_BINS, N_FRAMES, NUM_ACTIONS, NUM_CLASSES
 from m2h_jax.env import core
-from m2h_jax.env.types import F_BINS, NUM_ACTIONS, NUM_CLASSES, T_FRAMES, Banks, EnvParams, EnvState
+from m2h_jax.env.types import Banks, EnvParams, EnvState
 
 
 @struct.dataclass
@@ -96,7 +97,7 @@ class Move2HearGymnax:
         return Dict(
             {
                 "rgb": Box(0, 255, (h, w, 3), jnp.uint8),
-                "mix_mag": Box(0.0, jnp.inf, (F_BINS, T_FRAMES, 2), jnp.float32),
+                "mix_mag": Box(0.0, jnp.inf, (N_BINS, N_FRAMES, 2), jnp.float32),
                 "target_class": Discrete(NUM_CLASSES),
             }
         )

@@ -7,13 +7,13 @@ from typing import Any, Literal
 import numpy as np
 from flax import struct
 
-from m2h_jax.banks import NUM_HEADINGS, SPLITS, SceneBank, SoundBank
-
-NUM_ACTIONS = 3  # MoveForward, TurnLeft, TurnRight (paper §3)
-MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
-NUM_CLASSES = 12  # speakers 0..9, music 10, background 11 (orig)
-NUM_TARGET_CLASSES = 11  # targets are speakers or music (paper §5)
-F_BINS, T_FRAMES = 512, 32  # STFT of 1 s at 16 kHz, n_fft 1023, hop 512 (orig)
+from m2h_jax.banks import SPLITS, SceneBank, SoundBank
+from m2h_jax.constants import MOVE_FORWARD as MOVE_FORWARD  # "X as X": re-exports
+from m2h_jax.constants import NUM_ACTIONS as NUM_ACTIONS
+from m2h_jax.constants import NUM_CLASSES, NUM_HEADINGS
+from m2h_jax.constants import NUM_TARGET_CLASSES as NUM_TARGET_CLASSES
+from m2h_jax.constants import TURN_LEFT as TURN_LEFT
+from m2h_jax.constants import TURN_RIGHT as TURN_RIGHT
 
 
 @struct.dataclass

@@ -6,7 +6,7 @@
   start and final pose (stereo, 16 kHz);
 * ``<prefix>_pred.wav`` / ``<prefix>_target.wav``: the final prediction M''_T and the true
   target M^G as waveforms (iSTFT with the GT mono phase, as the paper's evaluation, via
-  :func:`m2h_jax.viz._wave`);
+  :func:`m2h_jax.viz.wave_from_magnitude`);
 * ``<prefix>_trajectory.png``: top-down plan with the sources (target starred), the path with
   heading arrows, and each pose coloured by that step's SI-SDR;
 * ``<prefix>_views.gif`` (when the record has views): the egocentric RGB per step, captioned
@@ -27,10 +27,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import soundfile as sf
+from PIL import Image, ImageDraw
 
+from m2h_jax.constants import SAMPLE_RATE
 from m2h_jax.eval.plots import new_figure, save_figure
+from m2h_jax.sounds import synth
+from m2h_jax.viz import wave_from_magnitude  # iSTFT(polar(mag, GT phase)), as pretraining's
+from m2h_jax.world.floorplan import floorplan_from_arrays
 
-SAMPLE_RATE = 16000
 PEAK = 0.9
 HEADING_XY = np.array([(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)])  # h = 0..3 (+x, +y, ..)
 _FLOORPLAN_KEYS = (
@@ -120,8 +125,6 @@ def pair_gain(*signals: np.ndarray, peak: float = PEAK) -> float:
 
 def write_wav(path: str | Path, x: np.ndarray, gain: float = 1.0) -> Path:
     """16 kHz 16-bit WAV of ``gain * x`` (``[N]`` mono or ``[C, N]``), written atomically."""
-    import soundfile as sf
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     y = np.asarray(x, np.float64) * gain
@@ -138,8 +141,6 @@ def write_wav(path: str | Path, x: np.ndarray, gain: float = 1.0) -> Path:
 def scene_floorplan(scenes: Any, scene: int, room_kinds: Sequence[str] | None = None):
     """The :class:`~m2h_jax.world.floorplan.Floorplan` of one scene of a SceneBank; the room
     kinds (kitchen, bedroom, ...) live in the bank's metadata, not its arrays."""
-    from m2h_jax.world.floorplan import floorplan_from_arrays
-
     return floorplan_from_arrays(
         {k: np.asarray(getattr(scenes, k))[scene] for k in _FLOORPLAN_KEYS},
         list(room_kinds) if room_kinds is not None else None,
@@ -147,38 +148,13 @@ def scene_floorplan(scenes: Any, scene: int, room_kinds: Sequence[str] | None = 
 
 
 def _class_names(names: Sequence[str] | None) -> Sequence[str]:
-    if names is not None:
-        return names
-    from m2h_jax.sounds.synth import class_names
-
-    return class_names()
+    return names if names is not None else synth.class_names()
 
 
-def save_trajectory_png(
-    path: str | Path,
-    record: EpisodeRecord,
-    scenes: Any,
-    class_names: Sequence[str] | None = None,
-    title: str = "",
-    size: tuple[float, float] = (8.0, 7.0),
-    dpi: int = 100,
-    room_kinds: Sequence[str] | None = None,
-) -> Path:
-    """Top-down plan of the episode (as Fig. 5): sources (target = red star, distractors =
-    blue crosses, with class names), the path with heading arrows, and every pose coloured by
-    its step's SI-SDR (colour bar). `room_kinds`: the scene's room labels (bank metadata)."""
-    from m2h_jax.world.plot import draw_floorplan
-
-    names = _class_names(class_names)
-    s = int(record.scene)
-    n_valid = int(np.asarray(scenes.num_nodes)[s])
-    node_xy = np.asarray(scenes.node_xy)[s, :n_valid]
-    next_node = np.asarray(scenes.next_node)[s, :n_valid]
-    fig = new_figure(size)
-    ax = fig.add_subplot()
-    draw_floorplan(ax, scene_floorplan(scenes, s, room_kinds), node_xy, next_node)
-    src = np.asarray(record.src_nodes)
-    cls = np.asarray(record.src_classes)
+def _draw_sources(ax, node_xy: np.ndarray, src: np.ndarray, cls: np.ndarray,
+                  names: Sequence[str]) -> None:  # fmt: skip
+    """The sources on the plan: the target (source 0) a red star, distractors blue crosses,
+    each labelled with its class name toward the plan's centre."""
     for i, (n, c) in enumerate(zip(src, cls)):
         x, y = node_xy[int(n)]
         target = i == 0
@@ -204,10 +180,12 @@ def save_trajectory_png(
             zorder=7,
             color="tab:red" if target else "tab:blue",
         )
-    nodes = np.asarray(record.nodes).astype(int)
-    heads = np.asarray(record.headings).astype(int) % 4
-    sdr = np.asarray(record.si_sdr_per_step, np.float64)
-    xy = node_xy[nodes]
+
+
+def _draw_path(ax, xy: np.ndarray, heads: np.ndarray, sdr: np.ndarray):
+    """The agent's path through the poses `xy` [T+1, 2] with heading arrows, each pose
+    coloured by its step's SI-SDR, start and end marked; returns the poses' scatter (for the
+    colour bar)."""
     ax.plot(xy[:, 0], xy[:, 1], color="0.3", lw=1.2, zorder=4)
     d = HEADING_XY[heads] * 0.35
     ax.quiver(
@@ -227,6 +205,39 @@ def save_trajectory_png(
     )
     ax.annotate("start", xy[0], xytext=(-8, -12), textcoords="offset points", fontsize=8)
     ax.annotate("end", xy[-1], xytext=(-8, 8), textcoords="offset points", fontsize=8)
+    return pts
+
+
+def save_trajectory_png(
+    path: str | Path,
+    record: EpisodeRecord,
+    scenes: Any,
+    class_names: Sequence[str] | None = None,
+    title: str = "",
+    size: tuple[float, float] = (8.0, 7.0),
+    dpi: int = 100,
+    room_kinds: Sequence[str] | None = None,
+) -> Path:
+    """Top-down plan of the episode (as Fig. 5): sources (target = red star, distractors =
+    blue crosses, with class names), the path with heading arrows, and every pose coloured by
+    its step's SI-SDR (colour bar). `room_kinds`: the scene's room labels (bank metadata)."""
+    # deferred: m2h_jax.world.plot selects matplotlib's Agg backend and loads pyplot on import
+    from m2h_jax.world.plot import draw_floorplan
+
+    names = _class_names(class_names)
+    s = int(record.scene)
+    n_valid = int(np.asarray(scenes.num_nodes)[s])
+    node_xy = np.asarray(scenes.node_xy)[s, :n_valid]
+    next_node = np.asarray(scenes.next_node)[s, :n_valid]
+    fig = new_figure(size)
+    ax = fig.add_subplot()
+    draw_floorplan(ax, scene_floorplan(scenes, s, room_kinds), node_xy, next_node)
+    _draw_sources(ax, node_xy, np.asarray(record.src_nodes), np.asarray(record.src_classes),
+                  names)  # fmt: skip
+    nodes = np.asarray(record.nodes).astype(int)
+    heads = np.asarray(record.headings).astype(int) % 4
+    sdr = np.asarray(record.si_sdr_per_step, np.float64)
+    pts = _draw_path(ax, node_xy[nodes], heads, sdr)
     fig.colorbar(pts, cax=ax.inset_axes((1.02, 0.0, 0.03, 1.0)), label="SI-SDR (dB) at step")
     ax.legend(loc="best", fontsize=8)
     ax.set_title(
@@ -244,8 +255,6 @@ def save_views_gif(
 ) -> Path:
     """Animated GIF of the egocentric views [T+1, H, W, 3] (supplementary video), upscaled
     (nearest) to at least ``min_width`` pixels, each captioned "step t  SI-SDR x dB"."""
-    from PIL import Image, ImageDraw
-
     v = np.asarray(views)
     if v.ndim != 4 or v.shape[-1] != 3:
         raise ValueError(f"save_views_gif: views must be [T+1, H, W, 3], got {v.shape}")
@@ -284,12 +293,11 @@ def save_episode_media(
     its metadata's per-scene room labels. The target waveforms need :mod:`m2h_jax.dsp` (JAX)
     for the iSTFT.
     """
-    from m2h_jax.viz import _wave  # iSTFT(polar(mag, GT phase)), shared with pretraining media
-
     folder = Path(folder)
     mix_gain = pair_gain(record.mix_start, record.mix_end)
-    pred = _wave(np.asarray(record.pred_mag, np.float32), np.asarray(record.target_phase))
-    true = _wave(np.asarray(record.target_mag, np.float32), np.asarray(record.target_phase))
+    phase = np.asarray(record.target_phase)
+    pred = wave_from_magnitude(np.asarray(record.pred_mag, np.float32), phase)
+    true = wave_from_magnitude(np.asarray(record.target_mag, np.float32), phase)
     target_gain = pair_gain(pred, true)
     gif_path = None
     if gif and record.views is not None:

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from m2h_jax.eval import reproduce
 from m2h_jax.eval.report import Row, format_pvalue, tables_from_json
+from m2h_jax.runlog import atomic_write_text
 
 Paper = dict[str, tuple[float, float, float, float]]  # row -> heard SI-SDR, STFT, unheard ...
 
@@ -242,7 +243,6 @@ def main(argv: list[str] | None = None) -> int:
     text = render(args.root)
     print(text)
     if args.out != "-":
-        from m2h_jax.runlog import atomic_write_text
 
         path = atomic_write_text(args.root / args.out, text)
         print(f"written to {path}", file=sys.stderr)

@@ -34,7 +34,9 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 100) -> Path:
     return path
 
 
-def _finish(ax, xlabel: str, ylabel: str, title: str, legend: bool = True) -> None:
+def finish_axes(ax, xlabel: str, ylabel: str, title: str, legend: bool = True) -> None:
+    """The common finish of every evaluation and diagnostic plot: axis labels, the title
+    (when not empty), a light grid and, with ``legend`` and labelled artists, a small legend."""
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     if title:
@@ -66,7 +68,7 @@ def plot_step_curves(
         (line,) = ax.plot(steps, mean, label=method, lw=1.5)
         ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    _finish(ax, "step", ylabel, title)
+    finish_axes(ax, "step", ylabel, title)
     return save_figure(fig, path, dpi)
 
 
@@ -98,7 +100,7 @@ def plot_noise(
             ms=3,
             capsize=2,
         )
-    _finish(ax, "SNR (dB)", ylabel, title)
+    finish_axes(ax, "SNR (dB)", ylabel, title)
     return save_figure(fig, path, dpi)
 
 
@@ -131,7 +133,7 @@ def plot_bars(
             label=method,
         )
     ax.set_xticks(x, conditions)
-    _finish(ax, "", ylabel, title)
+    finish_axes(ax, "", ylabel, title)
     return save_figure(fig, path, dpi)
 
 
@@ -183,7 +185,7 @@ def plot_vs_distance(
     for method, (dist, vals) in data.items():
         c, m, e, _ = binned_means(dist, vals, bins)
         ax.errorbar(c, m, yerr=e, label=method, marker="o", ms=3, capsize=2)
-    _finish(ax, "minimum inter-source distance (m)", ylabel, title)
+    finish_axes(ax, "minimum inter-source distance (m)", ylabel, title)
     return save_figure(fig, path, dpi)
 
 
@@ -213,5 +215,5 @@ def plot_switch_time(
             zorder=3,
             label=f"best T^N = {t[best]:g}",
         )
-    _finish(ax, "policy switch time T^N (steps)", ylabel, title)
+    finish_axes(ax, "policy switch time T^N (steps)", ylabel, title)
     return save_figure(fig, path, dpi)

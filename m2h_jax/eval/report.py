@@ -34,7 +34,6 @@ from m2h_jax.eval.stats import (
     KSResult,
     Summary,
     ks_2samp,
-    paired_test,
     summarize,
 )
 from m2h_jax.runlog import atomic_write_json, atomic_write_text
@@ -211,6 +210,147 @@ def _best(values: list[float], spec: MetricSpec) -> str | None:
     return pick(shown, key=float)
 
 
+def _column_head(group: str, metric: str, spec: MetricSpec, single: bool,
+                 p: bool = False) -> str:  # fmt: skip
+    """Header of one column: the group in italics and the metric's label (the label left out
+    when the table has one metric), or `p (<label>)` for its KS p-value column."""
+    label = f"p ({spec.label.rstrip(' ↑↓')})" if p else spec.label
+    if single and not p:
+        label = ""
+    return " ".join(x for x in (f"*{group}*" if group else "", label) if x) or label
+
+
+def _header(groups: Sequence[str], metrics: Sequence[str], sp: Mapping[str, MetricSpec],
+            pvalues: str) -> list[str]:  # fmt: skip
+    """The header cells: Model, then per column group its metrics (and their p columns)."""
+    single = len(metrics) == 1
+    header = ["Model"]
+    for g in groups:
+        header += [_column_head(g, m, sp[m], single) for m in metrics]
+        if pvalues == "columns":
+            header += [_column_head(g, m, sp[m], single, p=True) for m in metrics]
+    return header
+
+
+@dataclass
+class _Tally:
+    """What the rows of :func:`markdown_table` gather for its footnote: the KS footnotes, the
+    reference method, the (seeds, episodes) pairs seen and the episode counts per cell."""
+
+    notes: list[str] = field(default_factory=list)
+    reference: str | None = None
+    seeds_eps: set[tuple[int, int]] = field(default_factory=set)
+    cell_eps: dict[tuple[str | None, str], set[int]] = field(default_factory=dict)
+
+
+def _best_per_column(
+    block_cells, groups: Sequence[str], metrics: Sequence[str], sp: Mapping[str, MetricSpec]
+) -> dict[tuple[str, str], str | None]:
+    """The best shown mean per (group, metric) among one row block's rows (`block_cells`:
+    group -> method -> Row)."""
+    return {
+        (g, m): _best(
+            [r.stats[m].mean for r in block_cells.get(g, {}).values() if m in r.stats], sp[m]
+        )
+        for g in groups
+        for m in metrics
+    }
+
+
+def _row_cells(method: str, block: str | None, group: str, r: Row | None,
+               metrics: Sequence[str], sp: Mapping[str, MetricSpec], best, highlight: bool,
+               pvalues: str, tally: _Tally) -> tuple[list[str], list[str]]:  # fmt: skip
+    """One method's cells in one column group, `mean ± std` per metric (the column's best in
+    bold when `highlight`), and its p-value cells; gathers the footnote's facts in `tally`."""
+    cells, pcols = [], []
+    for m in metrics:
+        if r is None or m not in r.stats:
+            cells.append("—")
+            pcols.append("—")
+            continue
+        s = r.stats[m]
+        tally.seeds_eps.add((s.n_seeds, s.n_episodes))
+        tally.cell_eps.setdefault((block, group), set()).add(s.n_episodes)
+        text = f"{_fmt_value(s.mean, sp[m])} ± {_fmt_value(s.std, sp[m])}"
+        if highlight and _fmt_value(s.mean, sp[m]) == best[(group, m)]:
+            text = f"**{text}**"
+        cells.append(text)
+        k = r.ks.get(m)
+        tally.reference = tally.reference or r.reference
+        pcols.append("—" if k is None else format_pvalue(k.pvalue))
+        if k is not None and pvalues == "footnote":
+            where = " / ".join(x for x in (block, group) if x)
+            tally.notes.append(
+                f"{where} {sp[m].label}: {r.reference} vs {method} p = {format_pvalue(k.pvalue)}"
+            )
+    return cells, pcols
+
+
+def _block_lines(block: str | None, groups: Sequence[str], metrics: Sequence[str], cells,
+                 methods: Sequence[str], sp: Mapping[str, MetricSpec], n_columns: int,
+                 pvalues: str, tally: _Tally) -> list[str]:  # fmt: skip
+    """The Markdown lines of one row block: its bold title row (unless unnamed), then one
+    line per method."""
+    lines = []
+    if block is not None:
+        lines.append("| " + " | ".join([f"**{block}**"] + [""] * (n_columns - 1)) + " |")
+    block_cells = {g: cells.get((block, g), {}) for g in groups}
+    best = _best_per_column(block_cells, groups, metrics, sp)
+    # A one-row block (e.g. the no-separation reference) has no "best".
+    highlight = len(methods) > 1
+    for method in methods:
+        row = [method]
+        for g in groups:
+            values, pcols = _row_cells(method, block, g, block_cells[g].get(method), metrics, sp,
+                                       best, highlight, pvalues, tally)  # fmt: skip
+            row += values
+            if pvalues == "columns":
+                row += pcols
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def _episodes_per_cell(tally: _Tally) -> str:
+    """The footnote's episode count per cell: one number, or (cells of different sizes, e.g.
+    scenario pairs) each cell's own."""
+    counts = sorted({e for _, e in tally.seeds_eps})
+    if len(counts) <= 1:
+        return ", ".join(map(str, counts))
+    return "; ".join(
+        " ".join(
+            x for x in (" / ".join(y for y in (b, g) if y), ", ".join(map(str, sorted(n)))) if x
+        )
+        for (b, g), n in tally.cell_eps.items()
+    )
+
+
+def _footnote(metrics: Sequence[str], sp: Mapping[str, MetricSpec], pvalues: str,
+              tally: _Tally) -> str:  # fmt: skip
+    """The footnote under the table: seeds and episodes, which way is better, percent
+    metrics, the single metric's name, and what the p-values test (KS, Sec. 5)."""
+    seeds = sorted({s for s, _ in tally.seeds_eps})
+    foot = (
+        f"Mean ± std over seeds ({', '.join(map(str, seeds))} seeds; episodes per cell: "
+        f"{_episodes_per_cell(tally)}); ↑ higher / ↓ lower is better; best per column in bold."
+    )
+    if any(sp[m].scale != 1.0 for m in metrics):
+        foot += (
+            " "
+            + ", ".join(
+                f"{sp[m].label.rstrip(' ↑↓')} in %" for m in metrics if sp[m].scale == 100.0
+            )
+            + "."
+        )
+    if len(metrics) == 1:
+        foot += f" Values: {sp[metrics[0]].label}."
+    if tally.reference is not None and pvalues != "none":
+        foot += (
+            f" p: two-sided two-sample Kolmogorov-Smirnov test of {tally.reference} against the"
+            " row's method, episodes pooled across seeds."
+        )
+    return foot
+
+
 def markdown_table(
     tables: Mapping[TableKey, Sequence[Row]],
     metrics: Sequence[str] | None = None,
@@ -224,19 +364,7 @@ def markdown_table(
     metrics = list(metrics) if metrics is not None else _metrics_of(tables)
     blocks, groups, cells, methods = _layout(tables)
     sp = {m: metric_spec(m, specs) for m in metrics}
-    single = len(metrics) == 1
-
-    def head(group: str, metric: str, p: bool = False) -> str:
-        label = f"p ({sp[metric].label.rstrip(' ↑↓')})" if p else sp[metric].label
-        if single and not p:
-            label = ""
-        return " ".join(x for x in (f"*{group}*" if group else "", label) if x) or label
-
-    header = ["Model"]
-    for g in groups:
-        header += [head(g, m) for m in metrics]
-        if pvalues == "columns":
-            header += [head(g, m, p=True) for m in metrics]
+    header = _header(groups, metrics, sp, pvalues)
     lines = []
     if title:
         lines += [f"**{title}**", ""]
@@ -244,84 +372,13 @@ def markdown_table(
         "| " + " | ".join(header) + " |",
         "|" + "|".join([":---"] + ["---:"] * (len(header) - 1)) + "|",
     ]
-    notes: list[str] = []
-    reference = None
-    seeds_eps: set[tuple[int, int]] = set()
-    cell_eps: dict[tuple[str | None, str], set[int]] = {}
+    tally = _Tally()
     for b in blocks:
-        if b is not None:
-            lines.append("| " + " | ".join([f"**{b}**"] + [""] * (len(header) - 1)) + " |")
-        best = {
-            (g, m): _best(
-                [r.stats[m].mean for r in cells.get((b, g), {}).values() if m in r.stats], sp[m]
-            )
-            for g in groups
-            for m in metrics
-        }
-        for method in methods[b]:
-            row = [method]
-            for g in groups:
-                r = cells.get((b, g), {}).get(method)
-                pcols = []
-                for m in metrics:
-                    if r is None or m not in r.stats:
-                        row.append("—")
-                        pcols.append("—")
-                        continue
-                    s = r.stats[m]
-                    seeds_eps.add((s.n_seeds, s.n_episodes))
-                    cell_eps.setdefault((b, g), set()).add(s.n_episodes)
-                    text = f"{_fmt_value(s.mean, sp[m])} ± {_fmt_value(s.std, sp[m])}"
-                    # A one-row block (e.g. the no-separation reference) has no "best".
-                    if len(methods[b]) > 1 and _fmt_value(s.mean, sp[m]) == best[(g, m)]:
-                        text = f"**{text}**"
-                    row.append(text)
-                    k = r.ks.get(m)
-                    reference = reference or r.reference
-                    pcols.append("—" if k is None else format_pvalue(k.pvalue))
-                    if k is not None and pvalues == "footnote":
-                        where = " / ".join(x for x in (b, g) if x)
-                        notes.append(
-                            f"{where} {sp[m].label}: {r.reference} vs {method} "
-                            f"p = {format_pvalue(k.pvalue)}"
-                        )
-                if pvalues == "columns":
-                    row += pcols
-            lines.append("| " + " | ".join(row) + " |")
-    seeds = sorted({s for s, _ in seeds_eps})
-    counts = sorted({e for _, e in seeds_eps})
-    if len(counts) <= 1:
-        per_cell = ", ".join(map(str, counts))
-    else:  # cells of different sizes (e.g. scenario pairs): name each one's
-        per_cell = "; ".join(
-            " ".join(
-                x for x in (" / ".join(y for y in (b, g) if y), ", ".join(map(str, sorted(n))))
-                if x
-            )
-            for (b, g), n in cell_eps.items()
-        )
-    foot = (
-        f"Mean ± std over seeds ({', '.join(map(str, seeds))} seeds; episodes per cell: "
-        f"{per_cell}); ↑ higher / ↓ lower is better; best per column in bold."
-    )
-    if any(sp[m].scale != 1.0 for m in metrics):
-        foot += (
-            " "
-            + ", ".join(
-                f"{sp[m].label.rstrip(' ↑↓')} in %" for m in metrics if sp[m].scale == 100.0
-            )
-            + "."
-        )
-    if single:
-        foot += f" Values: {sp[metrics[0]].label}."
-    if reference is not None and pvalues != "none":
-        foot += (
-            f" p: two-sided two-sample Kolmogorov-Smirnov test of {reference} against the row's"
-            " method, episodes pooled across seeds."
-        )
-    lines += ["", foot]
-    if notes:
-        lines += [""] + [f"- {n}" for n in notes]
+        lines += _block_lines(b, groups, metrics, cells, methods[b], sp, len(header), pvalues,
+                              tally)  # fmt: skip
+    lines += ["", _footnote(metrics, sp, pvalues, tally)]
+    if tally.notes:
+        lines += [""] + [f"- {n}" for n in tally.notes]
     return "\n".join(lines) + "\n"
 
 
@@ -419,116 +476,3 @@ def write_tables(
         "csv": atomic_write_text(folder / f"{name}.csv", csv_table(tables)),
         "json": atomic_write_json(folder / f"{name}.json", tables_json(tables, name, title)),
     }
-
-
-# --------------------------------------------------------------------------------------------
-# Paired comparison (same episodes), beside the KS columns
-# --------------------------------------------------------------------------------------------
-
-PAIRED_NOTE = (
-    "Paired on the same episodes: the reference's mean gain per episode (reference - method; "
-    "method - reference for a ↓ metric, so positive is better) with a bootstrap 95 % interval "
-    "(4000 resamples, seed 0), the two-sided Wilcoxon signed-rank p, and the share of episodes "
-    "where the reference is better. The KS test of "
-    "the main table compares distributions and also fires when the spread differs; this one "
-    "asks whether the reference is better on the same episode."
-)
-
-
-def paired_tables(results: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]],
-                  reference: str, metrics: Sequence[str] = ("si_sdr", "stft_distance"),
-                  ) -> tuple[str, dict]:  # fmt: skip
-    """Markdown and JSON of :func:`stats.paired_test` of ``reference`` against every other
-    method, per condition (``results[condition][method][metric]`` = ``[seeds, episodes]``).
-    Differences are signed so that a positive mean means the reference is better."""
-    sp = {m: metric_spec(m) for m in metrics}
-    out: dict = {"reference": reference, "note": PAIRED_NOTE, "conditions": {}}
-    lines = []
-    for cond, per_method in results.items():
-        if reference not in per_method:
-            raise KeyError(f"paired_tables: reference {reference!r} not in {cond!r}")
-        head = " | ".join(f"{sp[m].label.rstrip(' ↑↓')}: {reference}'s gain (95 % CI), p, "
-                          f"share better" for m in metrics)  # fmt: skip
-        lines += [f"**{cond}**", "", f"| Method | {head} |",
-                  "|:---|" + "---:|" * len(metrics)]  # fmt: skip
-        rows = {}
-        for method, vals in per_method.items():
-            if method == reference:
-                continue
-            cells, rec = [], {}
-            for m in metrics:
-                sign = 1.0 if sp[m].higher_is_better else -1.0
-                r = paired_test(sign * np.asarray(per_method[reference][m]),
-                                sign * np.asarray(vals[m]))  # fmt: skip
-                rec[m] = r.as_dict()
-                share = 100 * r.share_higher
-                cells.append(f"{r.mean:+.3f} ({r.ci_low:+.3f}, {r.ci_high:+.3f}), "
-                             f"p = {format_pvalue(r.pvalue)}, {share:.0f} %")  # fmt: skip
-            rows[method] = rec
-            lines.append(f"| {method} | " + " | ".join(cells) + " |")
-        out["conditions"][cond] = rows
-        lines.append("")
-    lines.append(PAIRED_NOTE)
-    return "\n".join(lines) + "\n", out
-
-
-def _write_md_json(folder: Path, name: str, md: str, js: dict) -> str:
-    """``<name>.md`` and ``<name>.json`` in ``folder`` (atomic); returns the Markdown."""
-    atomic_write_text(Path(folder) / f"{name}.md", md)
-    atomic_write_json(Path(folder) / f"{name}.json", js)
-    return md
-
-
-def write_paired_tables(folder: Path, name: str, results, reference: str) -> str:
-    """:func:`paired_tables` as ``<name>.md`` and ``<name>.json`` in ``folder``."""
-    return _write_md_json(folder, name, *paired_tables(results, reference))
-
-
-# --------------------------------------------------------------------------------------------
-# Where the episodes end (far-target): share and final SI-SDR by final distance to the target
-# --------------------------------------------------------------------------------------------
-
-END_EDGES = (0.0, 1.0, 3.0, 5.0, 8.0, 11.0, math.inf)
-
-
-def end_distance_table(results: Mapping[str, Mapping[str, Mapping[str, np.ndarray]]],
-                       edges: Sequence[float] = END_EDGES, key: str = "distance_to_target",
-                       what: str = "the target") -> tuple[str, dict]:  # fmt: skip
-    """Markdown and JSON: per condition and method, the share of episodes whose final geodesic
-    distance to the target (``key``: ``distance_to_target``; or ``distance_to_distractor``,
-    the nearest distractor, named ``what``) falls in each bin ``[edges[i], edges[i + 1])``, and
-    their mean final SI-SDR (episodes pooled across seeds); a method without ``key`` is left
-    out. Each method is binned by its own end poses, so this says how often an agent arrives
-    and what arriving is worth, not a same-episode comparison."""
-    names = [f"{a:g}-{b:g} m" if math.isfinite(b) else f"≥ {a:g} m"
-             for a, b in zip(edges[:-1], edges[1:], strict=True)]  # fmt: skip
-    out: dict = {"edges": [float(e) for e in edges], "bins": names, "conditions": {}}
-    lines = []
-    for cond, per_method in results.items():
-        lines += [f"**{cond}**: share of episodes · mean final SI-SDR (dB), by the final "
-                  f"geodesic distance to {what}", "",
-                  "| Method | " + " | ".join(names) + " |",
-                  "|:---|" + "---:|" * len(names)]  # fmt: skip
-        rows = {}
-        for method, vals in per_method.items():
-            if key not in vals:  # a result cached before the field existed
-                continue
-            d = np.asarray(vals[key], np.float64).ravel()
-            s = np.asarray(vals["si_sdr"], np.float64).ravel()
-            rec, cells = [], []
-            for a, b in zip(edges[:-1], edges[1:], strict=True):
-                k = (d >= a) & (d < b)
-                mean = float(np.nanmean(s[k])) if k.any() else None
-                rec.append({"share": float(k.mean()), "si_sdr": mean, "episodes": int(k.sum())})
-                cells.append(f"{100 * k.mean():.0f} % · {mean:+.2f}" if k.any() else "0 %")
-            rows[method] = rec
-            lines.append(f"| {method} | " + " | ".join(cells) + " |")
-        out["conditions"][cond] = rows
-        lines.append("")
-    return "\n".join(lines), out
-
-
-def write_end_distance_table(folder: Path, name: str, results, **kw) -> str:
-    """:func:`end_distance_table` (``kw``: its ``key``, ``what``) as ``<name>.md`` and
-    ``<name>.json`` in ``folder``."""
-    return _write_md_json(folder, name, *end_distance_table(results, **kw))

@@ -9,10 +9,11 @@ current tables ("The tables as they stand"), each after the runs it reads, skipp
 Each step is one `python -m m2h_jax.train` or `python -m m2h_jax.eval` command line, exactly as
 RESULTS.md gives it. Training steps pass `--resume`, so a step killed half-way continues from
 its latest checkpoint; a step counts as done when its output marker exists (a training run's
-`final_eval.json`, an evaluation's table holding the rows it adds). The run folders' hashes
-below follow from the flags (tests check them against `policy_run_dir`), and later steps name
-earlier ones by them (`ppo.nav_init_from`, `--run-dir`-free evaluations of the default run);
-each step lists those it reads in `needs`, and starts only once they are done. The first two
+`final_eval.json`, an evaluation's table holding the rows it adds). Every run folder is derived
+from the step's flags through `m2h_jax.runs` (the functions the trainer and the evaluation
+use), and later steps name earlier ones by step name (`{far-m2h-1}` in a flag is that step's
+run folder, e.g. for `ppo.nav_init_from`); each step lists those it reads in `needs`, and
+starts only once they are done. The first two
 far Move2Hear budgets only seed warm starts, so they skip their final tables
 (`--no-final-table`) and do not wait for pi_Q.
 
@@ -25,11 +26,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import shlex
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from m2h_jax.runs import policy_run_dir, resolve_config, separator_run_dir
 
 POLL_S = 5.0  # seconds between checks on running steps
 HEARTBEAT_S = 900.0  # seconds between the lines that say how far the running steps are
@@ -67,12 +71,9 @@ class Step:
 
     def updates(self) -> int | None:
         """A policy training step's PPO updates in all (from its flags), else None."""
-        if self.module != "m2h_jax.train":
+        if self.module != "m2h_jax.train" or "--stage" in self.args:
             return None
-        from m2h_jax.train import build_parser, resolve
-
-        stage, cfg = resolve(build_parser().parse_args(list(self.args)))
-        return None if stage == "pretrain" else cfg.ppo.updates
+        return _flags_config(self.args)[1].ppo.updates
 
     def checkpoints(self, root: Path) -> list[tuple[int, float]]:
         """A training step's kept checkpoints as (update, time written), oldest first."""
@@ -106,67 +107,93 @@ class Step:
         return all(h in text for h in self.holds)
 
 
-def _train(name: str, run: str, feeds: str, args: str, *needs: str, table: bool = True) -> Step:
-    """A training step into runs/<run>; every one reads the separators. `table=False`: a budget
-    that only seeds a warm start skips its final table (and so does not wait for pi_Q)."""
-    argv = (*shlex.split(args), *(() if table else ("--no-final-table",)))
-    return Step(name, "m2h_jax.train", argv, f"runs/{run}/final_eval.json", feeds,
-                needs=("separators", *needs))  # fmt: skip
+_FLAGS = argparse.ArgumentParser(add_help=False)
+_FLAGS.add_argument("--env", default=None)
+_FLAGS.add_argument("--learner", default="move2hear")
+_FLAGS.add_argument("--preset", default="cpu")
+_FLAGS.add_argument("--stage", default=None)
+_FLAGS.add_argument("--set", dest="overrides", action="append", default=[])
+
+
+def _flags_config(args: tuple[str, ...]):
+    """(flags, config) of a step's train or eval flags: the options that name a run (--env,
+    --learner, --preset, --set; the rest is the command's own)."""
+    flags, _ = _FLAGS.parse_known_args(list(args))
+    return flags, resolve_config(flags.preset, flags.env, None, flags.overrides)
+
+
+def run_dir_of(args: tuple[str, ...]) -> str:
+    """The run folder train's flags name (the separators' for --stage pretrain); for an
+    evaluation's flags, the Move2Hear run it evaluates."""
+    flags, cfg = _flags_config(args)
+    if flags.stage == "pretrain":
+        return str(separator_run_dir(cfg, flags.preset))
+    return str(policy_run_dir(cfg, flags.preset, flags.env, flags.learner))
+
+
+_RUN_DIRS: dict[str, str] = {}  # step name -> run folder, filled as the steps are defined
+
+
+def _args(text: str) -> tuple[str, ...]:
+    """Split a flag string, replacing `{step}` by that (earlier) step's run folder."""
+    return tuple(shlex.split(re.sub(r"\{([\w-]+)\}", lambda m: _RUN_DIRS[m.group(1)], text)))
+
+
+def _train(name: str, feeds: str, args: str, *needs: str, table: bool = True) -> Step:
+    """A training step into the run folder its flags name; every one reads the separators.
+    `table=False`: a budget that only seeds a warm start skips its final table (and so does
+    not wait for pi_Q)."""
+    argv = (*_args(args), *(() if table else ("--no-final-table",)))
+    _RUN_DIRS[name] = run = run_dir_of(argv)
+    marker = "pretrain_metrics.json" if "--stage" in argv else "final_eval.json"
+    return Step(name, "m2h_jax.train", argv, f"{run}/{marker}", feeds,
+                needs=needs if name == "separators" else ("separators", *needs))  # fmt: skip
 
 
 def _eval(name: str, out: str, feeds: str, args: str, needs: tuple[str, ...], *holds: str) -> Step:
-    return Step(name, "m2h_jax.eval", tuple(shlex.split(args)), out, feeds, holds,
+    """An evaluation step; `out` is its marker inside the evaluated Move2Hear run's folder."""
+    argv = _args(args)
+    return Step(name, "m2h_jax.eval", argv, f"{run_dir_of(argv)}/{out}", feeds, holds,
                 ("separators", *needs))  # fmt: skip
 
-
-SEPARATORS = "separators-cpu-8f3d12ca"
 
 # In priority order: with --jobs 2 the far Move2Hear budgets (which must run one after the
 # other) take one lane and everything Table 2 needs beside them the other.
 STEPS: tuple[Step, ...] = (
-    Step("separators", "m2h_jax.train", ("--stage", "pretrain"),
-         f"runs/{SEPARATORS}/pretrain_metrics.json",
-         "the bake, f_B and f_M (every run reads them)"),
-    _train("far-m2h-1", "far-cpu-25b27472", "Table 3 far (first budget)", f"--env far {LR1}",
-           table=False),
-    _train("near-m2h", "near-cpu-66b9ec84", "Table 1 Move2Hear (pi_Q + f_R); pi_Q of the far "
-           "composite", "--env near"),
-    _train("far-m2h-2", "far-cpu-ae6da6ed", "the privileged bound (second budget)",
-           f"--env far {LR1} --set ppo.nav_init_from=runs/far-cpu-25b27472", "far-m2h-1",
-           table=False),
-    _train("far-novelty", "novelty-far-cpu-a20faeef", "Table 2 Novelty",
+    _train("separators", "the bake, f_B and f_M (every run reads them)", "--stage pretrain"),
+    _train("far-m2h-1", "Table 3 far (first budget)", f"--env far {LR1}", table=False),
+    _train("near-m2h", "Table 1 Move2Hear (pi_Q + f_R); pi_Q of the far composite",
+           "--env near"),
+    _train("far-m2h-2", "the privileged bound (second budget)",
+           f"--env far {LR1} --set ppo.nav_init_from={{far-m2h-1}}", "far-m2h-1", table=False),
+    _train("far-novelty", "Table 2 Novelty",
            # The learned far baselines keep rounds 3-4's settings: pi_N's entropy only.
            "--env far --learner novelty --set ppo.nav_entropy_coef=0.01"),
-    _train("far-m2h-3", "far-cpu-697730f9", "Table 2 Move2Hear (third budget)",
-           f"--env far {NAV} --set ppo.nav_lr=5e-4 --set ppo.nav_init_from=runs/far-cpu-ae6da6ed",
+    _train("far-m2h-3", "Table 2 Move2Hear (third budget)",
+           f"--env far {NAV} --set ppo.nav_lr=5e-4 --set ppo.nav_init_from={{far-m2h-2}}",
            "far-m2h-2", "near-m2h"),
-    _train("far-avnav", "avnav-far-cpu-60c1153f", "Table 2 AV Navigator",
+    _train("far-avnav", "Table 2 AV Navigator",
            "--env far --learner avnav --set ppo.nav_entropy_coef=0.01"),
-    _eval("eval-far-table2", "runs/far-cpu-697730f9/eval/far-test/table_far.md",
-          "Table 2, per-step curves",
+    _eval("eval-far-table2", "eval/far-test/table_far.md", "Table 2, per-step curves",
           f"{FAR_EVAL} --methods stand rotate random novelty avnav --suites main {NAV} "
-          "--set ppo.nav_lr=5e-4 --set ppo.nav_init_from=runs/far-cpu-ae6da6ed "
+          "--set ppo.nav_lr=5e-4 --set ppo.nav_init_from={far-m2h-2} "
           "--baseline-set ppo.nav_entropy_coef=0.01",
           ("far-m2h-3", "near-m2h", "far-novelty", "far-avnav"), "| Novelty", "| AV Navigator"),
-    _train("near-novelty", "novelty-near-cpu-f12d05ff", "Table 1 Novelty",
-           "--env near --learner novelty"),
-    _train("near-novision", "novision-near-cpu-6f6aa593", "Table 3 near w/o vision",
-           "--env near --learner novision"),
-    _train("far-novision", "novision-far-cpu-da0ed8ee", "Table 3 far w/o vision",
-           f"--env far --learner novision {LR1}"),
-    _eval("eval-near", "runs/near-cpu-66b9ec84/eval/near-test/ablations_near.md",
+    _train("near-novelty", "Table 1 Novelty", "--env near --learner novelty"),
+    _train("near-novision", "Table 3 near w/o vision", "--env near --learner novision"),
+    _train("far-novision", "Table 3 far w/o vision", f"--env far --learner novision {LR1}"),
+    _eval("eval-near", "eval/near-test/ablations_near.md",
           "Table 1, Table 3 near, near noise and k = 3",
           "--env near --episodes 128 --seeds 3 --batch 64 --extra-episodes 64 --snrs 20 10 0",
           ("near-m2h", "near-novelty", "near-novision"), "| w/o vision"),
-    _eval("eval-far-table3", "runs/far-cpu-25b27472/eval/far-test/ablations_far.md",
+    _eval("eval-far-table3", "eval/far-test/ablations_far.md",
           "Table 3 far", f"{FAR_EVAL} --methods stand rotate random --suites main ablations {LR1}",
           ("far-m2h-1", "near-m2h", "far-novision"), "| w/o vision"),
-    _eval("eval-far-bound", "runs/far-cpu-ae6da6ed/eval/far-test/ablations_far.md",
-          "the privileged bound",
+    _eval("eval-far-bound", "eval/far-test/ablations_far.md", "the privileged bound",
           f"{FAR_EVAL} --methods stand rotate random --suites main ablations {LR1} "
-          "--set ppo.nav_init_from=runs/far-cpu-25b27472",
+          "--set ppo.nav_init_from={far-m2h-1}",
           ("far-m2h-2", "near-m2h"), "| oracle pi_N"),
-    _eval("eval-far-noise", "runs/far-cpu-25b27472/eval/far-test/k3.png", "far noise and k = 3",
+    _eval("eval-far-noise", "eval/far-test/k3.png", "far noise and k = 3",
           f"{FAR_EVAL} --methods stand proximity --suites noise k3 --extra-methods "
           "'Stand In-Place' 'Proximity Prior' Move2Hear --extra-episodes 32 --snrs 20 10 0 "
           f"{LR1}", ("far-m2h-1", "near-m2h")),

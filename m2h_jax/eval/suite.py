@@ -2,7 +2,7 @@
 report.py / plots.py / media.py).
 
 Every method is run on the *same* episodes: seed s draws its batches from fold_in(key_s, b), and
-an episode's reset depends only on that key (m2h_jax.rl.evaluate.run_episodes), so Stand
+an episode's reset depends only on that key (m2h_jax.agents.episodes.run_episodes), so Stand
 In-Place, Move2Hear and every baseline hear the same scenes, sources, clips and start poses.
 Agents that sample actions draw them from the same keys too.
 
@@ -16,11 +16,22 @@ ones adapt a copy of Move2Hear's on their own train-split episodes
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
+import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from m2h_jax.agents import episodes as ev
+from m2h_jax.agents.policies import Agent, describe
+from m2h_jax.runs import policy_run_dir
+from m2h_jax.training.policy import load_finished
 
 HEURISTICS = {"near": ("stand", "rotate", "doa", "random", "proximity"),
               "far": ("stand", "rotate", "random", "proximity")}  # fmt: skip
@@ -52,10 +63,6 @@ class Method:
 
 def fingerprint(*trees: Any, extra: str = "") -> str:
     """A short hash of weights (float64 sums of every leaf) and settings."""
-    import hashlib
-
-    import jax
-
     sums = [float(np.abs(np.asarray(x, np.float64)).sum()) for x in jax.tree.leaves(trees)]
     return hashlib.sha256((repr(sums) + extra).encode()).hexdigest()[:12]
 
@@ -74,8 +81,6 @@ def train_flags(config: Path | None, overrides: list[str]) -> str:
 
 def check_run_dir(run_dir: Path, task: str, learner: str = "move2hear") -> None:
     """A run folder given by hand must hold a finished run of this task and learner."""
-    import json
-
     f = Path(run_dir) / "final_eval.json"
     if not f.is_file():
         raise MissingRun(f"{run_dir}: not a finished policy run (no final_eval.json)")
@@ -89,14 +94,11 @@ def check_run_dir(run_dir: Path, task: str, learner: str = "move2hear") -> None:
         )  # fmt: skip
 
 
-def _restore_policy(cfg, preset: str, task: str, learner: str, seps, train_banks,
-                    run_dir: Path | None = None, train_flags: str = ""):  # fmt: skip
+def restore_policy(cfg, preset: str, task: str, learner: str, seps, train_banks,
+                   run_dir: Path | None = None, train_flags: str = ""):  # fmt: skip
     """The final TrainState of a finished run, its spec and run dir (MissingRun if absent).
     `run_dir` overrides the folder the config names (checked for task and learner);
     `train_flags` (e.g. " --set k=v") end the training command the message suggests."""
-    from m2h_jax.train import policy_run_dir
-    from m2h_jax.train_policy import load_finished
-
     if run_dir is not None:
         check_run_dir(run_dir, task, learner)
     run_dir = Path(run_dir) if run_dir is not None else policy_run_dir(cfg, preset, task, learner)
@@ -123,27 +125,22 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
     `refiner_updates` / `switch_step` override `policy_eval` (evaluation-only settings, so the
     runs are still found under the config they were trained with). `run_dir`: the Move2Hear
     run of `task` to evaluate (default: the one the config names). `train_flags`: see
-    _restore_policy. `baseline_cfg` / `baseline_flags`: the config and flags that name the
+    restore_policy. `baseline_cfg` / `baseline_flags`: the config and flags that name the
     learned baselines' runs, when they were trained with other settings than Move2Hear's
     (default: `cfg` / `train_flags`)."""
-    import jax
-
-    from m2h_jax.agents.policies import Agent, describe
-    from m2h_jax.rl import evaluate as ev
-
     pe = cfg.policy_eval
     n_adapt = pe.baseline_refiner_updates if refiner_updates is None else refiner_updates
     t_n = pe.switch_step if switch_step is None else switch_step
     near_dir = run_dir if task == "near" else None
-    near, near_spec, _ = _restore_policy(cfg, preset, "near", "move2hear", seps, train_banks,
-                                         near_dir, train_flags)  # fmt: skip
+    near, near_spec, _ = restore_policy(cfg, preset, "near", "move2hear", seps, train_banks,
+                                        near_dir, train_flags)  # fmt: skip
     if task == "near":
         main = Method(MAIN, Agent("move2hear", near_spec.net, deterministic=pe.deterministic),
                       {"pi": near.policy.params}, near.refiner, near_spec)  # fmt: skip
         main.fingerprint = fingerprint(main.params, main.refiner.params)
     else:
-        far, far_spec, _ = _restore_policy(cfg, preset, "far", "move2hear", seps, train_banks,
-                                           run_dir)  # fmt: skip
+        far, far_spec, _ = restore_policy(cfg, preset, "far", "move2hear", seps, train_banks,
+                                          run_dir)  # fmt: skip
         agent = Agent("composite", far_spec.net, switch_step=t_n,
                       deterministic=pe.deterministic)  # fmt: skip
         main = Method(MAIN, agent, {"pi_N": far.policy.params, "pi_Q": near.policy.params},
@@ -156,7 +153,7 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
         if not wanted(kind):
             continue
         try:
-            st, spec, _ = _restore_policy(
+            st, spec, _ = restore_policy(
                 baseline_cfg or cfg, preset, task, kind, seps, train_banks,
                 train_flags=train_flags if baseline_flags is None else baseline_flags,
             )  # fmt: skip
@@ -173,10 +170,7 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
         agent = Agent(kind, base_spec.net)
 
         def adapt(r, agent=agent):
-            step = ev.make_refiner_adapter(base_spec, agent)
-            r = ev.fresh_refiner_opt(base_spec, r)
-            for i in range(n_adapt):
-                r, _ = step(jax.random.fold_in(key, i), {}, r, seps, train_banks)
+            r = ev.adapt_refiner(base_spec, agent, r, seps, train_banks, key, n_adapt)
             if progress:
                 print(f"  adapted f_R of {describe(agent.kind)} ({n_adapt} updates on its "
                       "own train episodes)")  # fmt: skip
@@ -196,11 +190,9 @@ def novision_method(cfg, preset: str, task: str, seps, train_banks, main: Method
                     train_flags: str = "") -> Method:  # fmt: skip
     """Table 3's "w/o vision": Move2Hear trained and run with blank views (`--learner
     novision`; far: its pi_N with its own near pi_Q). MissingRun if not trained."""
-    import dataclasses as dc
-
     try:
-        near, near_spec, _ = _restore_policy(cfg, preset, "near", "novision", seps,
-                                             train_banks, train_flags=train_flags)  # fmt: skip
+        near, near_spec, _ = restore_policy(cfg, preset, "near", "novision", seps,
+                                            train_banks, train_flags=train_flags)  # fmt: skip
     except MissingRun as e:
         if task == "near":
             raise
@@ -209,26 +201,23 @@ def novision_method(cfg, preset: str, task: str, seps, train_banks, main: Method
     if task == "near":
         params, st, spec = {"pi": near.policy.params}, near, near_spec
     else:
-        st, spec, _ = _restore_policy(cfg, preset, "far", "novision", seps, train_banks,
-                                      train_flags=train_flags)  # fmt: skip
+        st, spec, _ = restore_policy(cfg, preset, "far", "novision", seps, train_banks,
+                                     train_flags=train_flags)  # fmt: skip
         params = {"pi_N": st.policy.params, "pi_Q": near.policy.params}
-    return dc.replace(main, name="w/o vision", params=params, refiner=st.refiner, spec=spec,
-                      fingerprint=fingerprint(params, st.refiner.params))
+    return dataclasses.replace(main, name="w/o vision", params=params, refiner=st.refiner,
+                               spec=spec, fingerprint=fingerprint(params, st.refiner.params))
 
 
 def oracle_nav_method(main: Method) -> Method:
     """Far-target "oracle pi_N": the composite with pi_N replaced by the shortest path to the
     target (m2h_jax.agents.heuristics.shortest_path; privileged), then the same pi_Q and f_R.
     Not a baseline: the bound on what a better pi_N could add to the composite."""
-    import dataclasses as dc
-
-    from m2h_jax.agents.policies import Agent, describe
-
     agent = Agent("oracle_nav", main.agent.net, switch_step=main.agent.switch_step,
                   deterministic=main.agent.deterministic)  # fmt: skip
     params = {"pi_Q": main.params["pi_Q"]}
-    return dc.replace(main, name=describe("oracle_nav"), agent=agent, params=params,
-                      fingerprint=fingerprint(params, main.refiner.params, extra="oracle_nav"))
+    return dataclasses.replace(main, name=describe("oracle_nav"), agent=agent, params=params,
+                               fingerprint=fingerprint(params, main.refiner.params,
+                                                       extra="oracle_nav"))  # fmt: skip
 
 
 def method_variant(m: Method, **kw) -> Method:
@@ -263,8 +252,6 @@ class Runner:
         EnvParams(sound_split=s) from one compiled function (the split is static in EnvParams;
         the clip table is data), so heard and unheard share a compilation."""
         if sound_split not in self._banks:
-            import jax.numpy as jnp
-
             c = self.banks.clips
             rows = jnp.asarray([sound_split, 1, 2])
             self._banks[sound_split] = self.banks.replace(
@@ -272,13 +259,9 @@ class Runner:
         return self._banks[sound_split]
 
     def _fn(self, m: Method, record: bool, n: int):
-        import jax
-
-        from m2h_jax.rl import evaluate as ev
-
         key = (m.spec, m.agent, record, n)
         if key not in self._fns:
-            spec = dataclasses.replace(m.spec, kind=_spec_kind(m.agent.kind, m.spec.kind))
+            spec = ev.agent_spec(m.spec, m.agent)
 
             def run(k, params, refiner, seps, banks):
                 out, _ = ev.run_episodes(k, spec, m.agent, params, refiner, seps, banks, n,
@@ -291,8 +274,6 @@ class Runner:
     def run(self, m: Method, episodes: int, seeds: int, progress=None) -> dict[str, np.ndarray]:
         """Per-episode results: metric -> [seeds, episodes]; per-step ones -> [seeds, T+1]
         (mean over the seed's episodes); classes [seeds, episodes, k]."""
-        import jax
-
         m.ready()
         banks = self.banks_for(m.spec.env.sound_split)
         m = method_variant(m, sound_split=0)
@@ -325,8 +306,6 @@ class Runner:
 
     def record(self, m: Method, n: int) -> dict[str, np.ndarray]:
         """`n` recorded episodes (media): the first draws of seed 0 with batch size n."""
-        import jax
-
         m.ready()
         banks = self.banks_for(m.spec.env.sound_split)
         m = method_variant(m, sound_split=0)
@@ -340,8 +319,6 @@ def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int,
                progress=None, **variant) -> dict[str, np.ndarray]:  # fmt: skip
     """`runner.run(method_variant(m, **variant))`, cached under `folder` as one npz per (tag,
     method): a rerun (after a crash, or with more methods) reuses what matches its settings."""
-    import json
-
     meta = json.dumps(dict(tag=tag, method=m.name, fingerprint=m.fingerprint, episodes=episodes,
                            seeds=seeds, n_envs=runner.n_envs, seed=runner.seed,
                            variant=sorted(variant.items()), spec=repr(m.spec.env),
@@ -359,11 +336,6 @@ def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int,
     return res
 
 
-def _spec_kind(agent_kind: str, spec_kind: str) -> str:
-    """The avnav agent needs the avnav carry (mixture, Stop flag); others keep their spec."""
-    return "avnav" if agent_kind == "avnav" else spec_kind
-
-
 def scenario_of(classes: np.ndarray) -> np.ndarray:
     """Scenario pair per episode (supp. table): target vs distractor type, S (speech, classes
     0-9), M (music, 10), B (background, 11), from src_classes [..., k] (target first)."""
@@ -377,9 +349,6 @@ def scenario_of(classes: np.ndarray) -> np.ndarray:
 
 def _savez_atomic(path: Path, **arrays: np.ndarray) -> Path:
     """np.savez through a temporary file in the same folder and os.replace (no torn file)."""
-    import os
-    import tempfile
-
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
     os.close(fd)

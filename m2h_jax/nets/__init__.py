@@ -1,7 +1,8 @@
 """Flax (linen) networks of Move2Hear: separators f_B, f_M, f_R; encoders E_V, E_B, E_M; the GRU
-actor-critic. Widths come from :class:`NetConfig` (presets ``paper``, ``cpu``, ``smoke``)."""
+actor-critic. Widths come from :class:`NetConfig` (m2h_jax.config.nets; presets ``paper``,
+``cpu``, ``smoke``)."""
 
-from m2h_jax.nets.config import PRESETS, NetConfig, from_config, preset
+from m2h_jax.config.nets import WIDTHS, NetConfig, preset
 from m2h_jax.nets.encoders import BinauralEncoder, ConvEncoder, MonauralEncoder, VisualEncoder
 from m2h_jax.nets.policy import (
     ActorCritic,
@@ -20,7 +21,7 @@ from m2h_jax.nets.unet import (
 )
 
 __all__ = [
-    "PRESETS",
+    "WIDTHS",
     "AcousticMemoryRefiner",
     "ActorCritic",
     "AVNavigatorPolicy",
@@ -36,7 +37,6 @@ __all__ = [
     "UNet",
     "VisualEncoder",
     "apply_mask",
-    "from_config",
     "class_planes",
     "preset",
 ]

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 
 from m2h_jax import dsp
-from m2h_jax.nets.config import NetConfig
+from m2h_jax.config.nets import NetConfig
 from m2h_jax.nets.layers import Conv, kaiming_normal
 
 

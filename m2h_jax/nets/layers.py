@@ -46,7 +46,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-Impl = Literal["fast", "plain"]
+from m2h_jax.config.nets import (  # noqa: F401  (re-exported: the gains live with NetConfig)
+    HE_GAIN_LEAKY,
+    HE_GAIN_RELU,
+    ORIG_GAIN_LEAKY,
+    ORIG_GAIN_RELU,
+    Impl,
+    torch_kaiming_gain,
+)
+
 TapMode = Literal["auto", "gather", "scatter", "im2col"]
 _DN = ("NHWC", "HWIO", "NHWC")
 Initializer = Callable[..., jax.Array]
@@ -86,17 +94,6 @@ def kaiming_normal(gain: float, transposed: bool = False) -> Initializer:
     return init
 
 
-def torch_kaiming_gain(a: float) -> float:
-    """Gain torch's ``kaiming_normal_(w, a)`` uses: ``sqrt(2 / (1 + a^2))`` (leaky_relu default)."""
-    return math.sqrt(2.0 / (1.0 + a * a))
-
-
-# **orig** calls kaiming_normal_(w, calculate_gain(...)), passing the *gain* as the negative slope
-# ``a``; these are the effective gains that results in.
-ORIG_GAIN_LEAKY = torch_kaiming_gain(math.sqrt(2.0 / (1.0 + 0.2**2)))  # U-Net encoder, ~0.827
-ORIG_GAIN_RELU = torch_kaiming_gain(math.sqrt(2.0))  # decoder, f_R, E_*, ~0.816
-HE_GAIN_RELU = math.sqrt(2.0)
-HE_GAIN_LEAKY = math.sqrt(2.0 / (1.0 + 0.2**2))
 
 
 # ----------------------------------------------------------------------------- layout helpers

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from m2h_jax import dsp
-from m2h_jax.nets.config import NetConfig
+from m2h_jax.config.nets import NetConfig
 from m2h_jax.nets.encoders import (
     BinauralEncoder,
     ConvEncoder,
@@ -91,9 +91,6 @@ class ActorCritic(nn.Module):
         chex.assert_shape(logits, (t, b, cfg.n_actions))
         chex.assert_shape(value, (t, b))
         return h_t, logits, value
-
-    def initial_state(self, batch: int) -> jax.Array:
-        return jnp.zeros((batch, self.cfg.gru_hidden), jnp.float32)
 
 
 class Move2HearPolicy(nn.Module):

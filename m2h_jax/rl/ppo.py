@@ -3,8 +3,8 @@ of a recurrent policy over time-major sequences (epochs x minibatches over envs)
 
 Nothing here knows about Move2Hear: the policy is any `apply_fn(params, h0, inputs,
 episode_start) -> (logits [T, B, A], values [T, B])` over time-major inputs, so the same update
-trains pi_Q, pi_N (m2h_jax.rl.move2hear) and the toy policies of the tests. A batch with
-`aux_targets` also trains an auxiliary regression head: `apply_fn` then returns a third output
+trains every learner (m2h_jax.rl.learners) and the toy policies of the tests. A batch with
+`aux_target` also trains an auxiliary regression head: `apply_fn` then returns a third output
 of the targets' shape, and `aux_coef` times its mean squared error (summed over the last axis)
 joins the loss (as in the goal-descriptor heads of audio-visual navigation, e.g. SAVi).
 
@@ -24,38 +24,26 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from m2h_jax.config import PPOConfig
+
 
 @struct.dataclass
-class SequenceBatch:
-    """One rollout, time-major: T steps x B envs (B split into minibatches of whole sequences).
+class Transition:
+    """One step of a recurrent policy's rollout; stacked time-major [T, B, ...] it is the batch
+    of `ppo_update` (B split into minibatches of whole sequences).
 
-    `inputs` is the policy's input pytree ([T, B, ...] leaves); `h0` [B, H] the GRU state before
-    step 0; `episode_start` [T, B] resets it inside the sequence (paper / orig masks).
+    `inputs` is the policy's input pytree; `episode_start` resets the GRU state inside the
+    sequence (paper / orig masks); `done`: the episode ended with this step (a termination).
     """
 
     inputs: Any
-    h0: chex.Array
     episode_start: chex.Array  # [T, B] bool
-    actions: chex.Array  # [T, B] int32
-    log_probs: chex.Array  # [T, B] behaviour log pi(a|s)
-    values: chex.Array  # [T, B] V_old(s)
-    advantages: chex.Array  # [T, B]
-    returns: chex.Array  # [T, B]
-    aux_targets: chex.Array | None = None  # [T, B, D]: what the auxiliary head should predict
-
-
-@struct.dataclass
-class PPOHyper:
-    """Per-update PPO coefficients (traced, so the clip may decay without recompiling)."""
-
-    clip: chex.Array
-    value_coef: float = struct.field(pytree_node=False, default=0.5)
-    entropy_coef: float = struct.field(pytree_node=False, default=0.01)
-    clip_value_loss: bool = struct.field(pytree_node=False, default=True)
-    normalize_advantage: bool = struct.field(pytree_node=False, default=True)
-    epochs: int = struct.field(pytree_node=False, default=4)
-    minibatches: int = struct.field(pytree_node=False, default=1)
-    aux_coef: float = struct.field(pytree_node=False, default=0.0)
+    action: chex.Array  # [T, B] int32
+    log_prob: chex.Array  # [T, B] behaviour log pi(a|s)
+    value: chex.Array  # [T, B] V_old(s)
+    reward: chex.Array  # [T, B]
+    done: chex.Array  # [T, B] bool
+    aux_target: chex.Array | None = None  # [T, B, D]: what the auxiliary head should predict
 
 
 def compute_gae(
@@ -167,40 +155,40 @@ def ppo_update(
     opt_state: Any,
     opt: optax.GradientTransformation,
     apply_fn: ApplyFn,
-    batch: SequenceBatch,
-    hp: PPOHyper,
+    batch: Transition,
+    h0: chex.Array,
+    advantages: chex.Array,
+    returns: chex.Array,
+    hp: PPOConfig,
+    clip: chex.Array,
+    entropy_coef: float,
+    aux_coef: float = 0.0,
 ) -> tuple[Any, Any, dict]:
-    """`hp.epochs` passes over the rollout, each in `hp.minibatches` minibatches of whole env
-    sequences (the GRU is replayed from `h0` with the stored `episode_start` resets).
+    """`hp.epochs` passes over the rollout `batch` [T, B], each in `hp.minibatches` minibatches
+    of whole env sequences (the GRU is replayed from `h0` [B, H] with the stored
+    `episode_start` resets). `hp` is the config section (value_coef, clip_value_loss,
+    normalize_advantage, epochs, minibatches); `clip` is traced, so it may decay without
+    recompiling; `entropy_coef` and `aux_coef` are the learner's.
 
     Every loss is a mean over the global minibatch, so with the env axis sharded over a device
     mesh XLA reduces the gradients across devices: the update equals the one-device update.
     """
-    t, b = batch.actions.shape
+    t, b = batch.action.shape
     chex.assert_shape(batch.episode_start, (t, b))
-    adv = normalize(batch.advantages) if hp.normalize_advantage else batch.advantages
-    batch = batch.replace(advantages=adv)
+    chex.assert_shape([advantages, returns], (t, b))
+    adv = normalize(advantages) if hp.normalize_advantage else advantages
     mb = b // hp.minibatches
 
-    def loss_fn(p, mbatch: SequenceBatch):
-        out = apply_fn(p, mbatch.h0, mbatch.inputs, mbatch.episode_start)
+    def loss_fn(p, mbatch: Transition, mh0, madv, mret):
+        out = apply_fn(p, mh0, mbatch.inputs, mbatch.episode_start)
         logits, values = out[:2]
         total, m = ppo_loss(
-            logits,
-            values,
-            mbatch.actions,
-            mbatch.log_probs,
-            mbatch.values,
-            mbatch.advantages,
-            mbatch.returns,
-            hp.clip,
-            hp.value_coef,
-            hp.entropy_coef,
-            hp.clip_value_loss,
-        )
-        if mbatch.aux_targets is not None:
-            m["aux_loss"] = aux_regression_loss(out[2], mbatch.aux_targets)
-            total = total + hp.aux_coef * m["aux_loss"]
+            logits, values, mbatch.action, mbatch.log_prob, mbatch.value, madv, mret, clip,
+            hp.value_coef, entropy_coef, hp.clip_value_loss,
+        )  # fmt: skip
+        if mbatch.aux_target is not None:
+            m["aux_loss"] = aux_regression_loss(out[2], mbatch.aux_target)
+            total = total + aux_coef * m["aux_loss"]
             m["loss"] = total
         return total, m
 
@@ -208,22 +196,8 @@ def ppo_update(
 
     def minibatch_step(carry, idx):
         p, o = carry
-        seq = {
-            k: getattr(batch, k)
-            for k in (
-                "inputs",
-                "episode_start",
-                "actions",
-                "log_probs",
-                "values",
-                "advantages",
-                "returns",
-                "aux_targets",
-            )
-        }
-        sub = _take_envs(seq, idx, axis=1)
-        mbatch = SequenceBatch(h0=jnp.take(batch.h0, idx, axis=0), **sub)
-        (_, m), grads = grad_fn(p, mbatch)
+        mbatch, madv, mret = _take_envs((batch, adv, returns), idx, axis=1)
+        (_, m), grads = grad_fn(p, mbatch, jnp.take(h0, idx, axis=0), madv, mret)
         m["grad_norm"] = optax.tree.norm(grads)
         upd, o = opt.update(grads, o, p)
         return (optax.apply_updates(p, upd), o), m

@@ -24,6 +24,7 @@ import optax
 from flax import struct
 
 from m2h_jax import dsp
+from m2h_jax.constants import TARGET_RMS
 from m2h_jax.env import core
 from m2h_jax.env.types import Banks, EnvParams
 from m2h_jax.nets import BinauralSeparator, MonauralPredictor, NetConfig, apply_mask
@@ -184,7 +185,7 @@ def make_pretrain_chunk(
     return jax.jit(chunk)
 
 
-def scale_to_rms(mag: chex.Array, rms: float = 1.2) -> chex.Array:
+def scale_to_rms(mag: chex.Array, rms: float = TARGET_RMS) -> chex.Array:
     """Scale each [..., F, T] magnitude to the GT mono convention (RMS 1.2 over bins, orig)."""
     cur = jnp.sqrt(jnp.mean(mag**2, axis=(-2, -1), keepdims=True))
     return mag * (rms / jnp.maximum(cur, 1e-8))

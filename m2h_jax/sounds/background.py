@@ -13,7 +13,9 @@ from collections.abc import Callable
 import numpy as np
 from scipy.signal import butter, sosfilt
 
-from m2h_jax.sounds.catalog import SOUNDFONT_EFFECTS
+from m2h_jax.config.catalog import SOUNDFONT_EFFECTS
+from m2h_jax.constants import SAMPLE_RATE
+from m2h_jax.sounds.music import render
 
 Recipe = Callable[[np.random.Generator, int, int], np.ndarray]
 
@@ -285,7 +287,6 @@ def crackling_fire(rng, n, sr):
 
 def _soundfont_effect(program: int) -> Recipe:
     def recipe(rng, n, sr):
-        from m2h_jax.sounds.music import render
 
         seconds = n / sr
         notes = []
@@ -320,7 +321,7 @@ KINDS: dict[str, Recipe] = {
 
 
 def background_recording(
-    kind: str, rng: np.random.Generator, seconds: float, sr: int = 16000
+    kind: str, rng: np.random.Generator, seconds: float, sr: int = SAMPLE_RATE
 ) -> tuple[np.ndarray, str]:
     n = int(seconds * sr)
     x = np.asarray(KINDS[kind](rng, n, sr), dtype=np.float64)[:n]

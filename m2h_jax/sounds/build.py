@@ -20,8 +20,12 @@ from typing import Any
 
 import numpy as np
 
+from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank
+from m2h_jax.config import config_hash
+from m2h_jax.config.sounds import SoundsConfig
+from m2h_jax.constants import NUM_CLASSES
+from m2h_jax.paths import data_dir
 from m2h_jax.sounds.clips import assign_splits
-from m2h_jax.sounds.config import NUM_CLASSES, SoundsConfig
 from m2h_jax.sounds.synth import Cut, class_names, cut_job, recording_rng
 
 # Bump when synthesis or cutting changes, so cached banks of older code are not reused.
@@ -52,13 +56,11 @@ class BuiltBank:
 
 
 def bank_hash(cfg: SoundsConfig) -> str:
-    from m2h_jax.config import config_hash
 
     return config_hash(cfg, extra=SYNTH_VERSION)
 
 
 def default_bank_path(cfg: SoundsConfig) -> Path:
-    from m2h_jax.paths import data_dir
 
     return data_dir() / "sounds" / bank_hash(cfg) / "sound_bank.npz"
 
@@ -189,7 +191,6 @@ def load_or_build(
     show_progress: bool = False,
 ) -> tuple[Any, dict, Path, bool]:
     """Return (SoundBank, record, path, built) using the cache file when it is valid."""
-    from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank
 
     path = Path(path) if path is not None else default_bank_path(cfg)
     expected = bank_hash(cfg)

@@ -13,9 +13,16 @@ import json
 import sys
 from pathlib import Path
 
+from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank
+from m2h_jax.config import add_config_args, load_config
+from m2h_jax.errors import ConfigError
+from m2h_jax.paths import data_dir
+from m2h_jax.sounds.build import load_or_build
+from m2h_jax.sounds.importer import CollectionError, import_folder, import_hash
+from m2h_jax.sounds.preview import write_preview
+
 
 def add_sounds_parser(subparsers) -> argparse.ArgumentParser:
-    from m2h_jax.config import add_config_args
 
     p = subparsers.add_parser("sounds", help="build, import or preview the sound bank")
     p.add_argument("action", nargs="?", choices=("build", "preview"), default="build")
@@ -31,8 +38,6 @@ def add_sounds_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _bank(args) -> tuple[object, dict, Path]:
-    from m2h_jax.config import load_config
-    from m2h_jax.sounds.build import load_or_build
 
     cfg = load_config(args.config, args.overrides).sounds
     bank_out = args.out if args.action == "build" else None
@@ -42,9 +47,6 @@ def _bank(args) -> tuple[object, dict, Path]:
         )
         print(f"{'built' if built else 'cached'} {path}", file=sys.stderr)
         return bank, record, path
-    from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank
-    from m2h_jax.paths import data_dir
-    from m2h_jax.sounds.importer import import_folder, import_hash
 
     key = import_hash(args.from_dir, cfg)
     path = bank_out or data_dir() / "sounds" / f"import-{key}" / "sound_bank.npz"
@@ -66,8 +68,6 @@ def _bank(args) -> tuple[object, dict, Path]:
 
 
 def run_sounds(args) -> int:
-    from m2h_jax.errors import ConfigError
-    from m2h_jax.sounds.importer import CollectionError
 
     try:
         bank, record, path = _bank(args)
@@ -76,7 +76,6 @@ def run_sounds(args) -> int:
         return 2
     meta = record["meta"]
     if args.action == "preview":
-        from m2h_jax.sounds.preview import write_preview
 
         out = args.out or path.parent / "preview"
         stats = write_preview(bank, meta, out, per_class=args.per_class)

@@ -17,9 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from m2h_jax.config import config_hash
+from m2h_jax.config.sounds import SoundsConfig
+from m2h_jax.constants import NUM_CLASSES
 from m2h_jax.sounds.build import SYNTH_VERSION, BuiltBank
 from m2h_jax.sounds.clips import assign_splits, cut_recording, resample, to_mono
-from m2h_jax.sounds.config import NUM_CLASSES, SoundsConfig
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".aif", ".aiff", ".au")
 
@@ -73,7 +75,6 @@ def read_audio(path: Path, sr: int) -> np.ndarray:
 
 def import_hash(root: Path, cfg: SoundsConfig) -> str:
     """Config hash + the collection's file list, sizes and mtimes (cache key)."""
-    from m2h_jax.config import config_hash
 
     h = hashlib.sha256()
     for p in sorted(root.rglob("*")):

@@ -15,7 +15,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from m2h_jax.sounds.catalog import INSTRUMENTS, Instrument
+from m2h_jax.config.catalog import INSTRUMENTS, Instrument
+from m2h_jax.constants import SAMPLE_RATE
 from m2h_jax.sounds.clips import add_room_tone, resample, to_mono
 
 _MAJOR = (0, 2, 4, 5, 7, 9, 11)
@@ -143,7 +144,7 @@ def music_recording(
     rng: np.random.Generator,
     seconds: float,
     tempo_bpm: tuple[int, int],
-    sr: int = 16000,
+    sr: int = SAMPLE_RATE,
 ) -> tuple[np.ndarray, str]:
     inst = INSTRUMENTS[instrument]
     notes, desc = compose(inst, rng, seconds, tempo_bpm)

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from m2h_jax.constants import NUM_CLASSES, SAMPLE_RATE
 from m2h_jax.sounds.measure import pitch_stats, spectral_stats
 
 
@@ -48,8 +49,8 @@ def write_preview(
     out.mkdir(parents=True, exist_ok=True)
     clips = np.asarray(bank.clips)
     label, rec = np.asarray(bank.label), np.asarray(bank.recording)
-    sr = int(meta.get("sample_rate", 16000))
-    names = meta.get("classes", [str(i) for i in range(12)])
+    sr = int(meta.get("sample_rate", SAMPLE_RATE))
+    names = meta.get("classes", [str(i) for i in range(NUM_CLASSES)])
     descs = meta.get("recordings", [])
     present = [c for c in range(len(names)) if np.any(label == c)]
     fig, axes = plt.subplots(

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from m2h_jax.sounds.catalog import SPEAKERS
+from m2h_jax.config.catalog import SPEAKERS
+from m2h_jax.constants import SAMPLE_RATE
 from m2h_jax.sounds.clips import add_room_tone, resample
 from m2h_jax.sounds.espeak import Prosody, session
 from m2h_jax.sounds.grammar import sentence
@@ -16,7 +17,7 @@ def speech_recording(
     sentences: tuple[int, int],
     pitch_jitter: int,
     rate_jitter: int,
-    sr: int = 16000,
+    sr: int = SAMPLE_RATE,
 ) -> tuple[np.ndarray, str]:
     """A monologue of `sentences` (lo, hi) sentences by SPEAKERS[speaker]; (float64 [n], text)."""
     spk = SPEAKERS[speaker]

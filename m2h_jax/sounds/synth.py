@@ -7,9 +7,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from m2h_jax.sounds.catalog import SPEAKERS
+from m2h_jax.config.catalog import SPEAKERS
+from m2h_jax.config.sounds import SoundsConfig
+from m2h_jax.sounds.background import background_recording
 from m2h_jax.sounds.clips import cut_recording
-from m2h_jax.sounds.config import SoundsConfig
+from m2h_jax.sounds.music import music_recording
+from m2h_jax.sounds.speech import speech_recording
 
 MUSIC_CLASS = 10
 BACKGROUND_CLASS = 11
@@ -26,9 +29,6 @@ def recording_rng(seed: int, label: int, index: int, stream: int = 0) -> np.rand
 
 def make_recording(cfg: SoundsConfig, label: int, index: int) -> tuple[np.ndarray, str]:
     """The `index`-th source recording of class `label` (mono float64 at cfg.sample_rate)."""
-    from m2h_jax.sounds.background import background_recording
-    from m2h_jax.sounds.music import music_recording
-    from m2h_jax.sounds.speech import speech_recording
 
     rng = recording_rng(cfg.seed, label, index)
     sr = cfg.sample_rate

@@ -18,12 +18,13 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, shortest_path
 
-from m2h_jax.world.floorplan import Floorplan
+from m2h_jax.config import WorldConfig
+from m2h_jax.constants import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from m2h_jax.world.floorplan import Box, Floorplan
 
 # Unit step per heading: +x, +y, -x, -y.
 HEADING_STEP = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], dtype=np.int64)
 # Action ids (paper: MoveForward, TurnLeft, TurnRight).
-MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
 
 
 @dataclass(frozen=True)
@@ -162,3 +163,14 @@ def step_pose(next_node: np.ndarray, node: int, heading: int, action: int) -> tu
     raise ValueError(
         f"action: expected 0 (MoveForward), 1 (TurnLeft) or 2 (TurnRight), got {action}"
     )
+
+
+def keep_connected(fp: Floorplan, candidates: list[Box], cfg: WorldConfig) -> list[Box]:
+    """Accept furniture one piece at a time, refusing a piece that would cut the free space
+    (a sofa may block a path, but not wall off part of a room: SoundSpaces-like plans)."""
+    accepted: list[Box] = []
+    for box in candidates:
+        g = build_navgraph(fp.replace(boxes=(*accepted, box)), cfg.agent_radius, cfg.door_height)
+        if sum(g.dropped_islands) <= 1:
+            accepted.append(box)
+    return accepted

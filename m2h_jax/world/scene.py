@@ -17,10 +17,11 @@ import numpy as np
 from tqdm import tqdm
 
 from m2h_jax.banks import SPLITS, SceneBank, cached_bank, save_scene_bank, stack_padded
-from m2h_jax.config import Config, config_hash, to_dict
-from m2h_jax.world.floorplan import Floorplan, floorplan_arrays, generate_floorplan
+from m2h_jax.config import Config, ConfigError, config_hash, to_dict
+from m2h_jax.world.floorplan import Floorplan, floorplan_arrays
+from m2h_jax.world.layout import generate_floorplan
 from m2h_jax.world.mesh import build_mesh
-from m2h_jax.world.navgraph import NavGraph, build_navgraph, count_far_episodes
+from m2h_jax.world.navgraph import NavGraph, build_navgraph, count_far_episodes, keep_connected
 from m2h_jax.world.render import render_views
 
 # Bump when the generator or renderer changes what a given config bakes (invalidates caches).
@@ -44,6 +45,16 @@ class BakedScene:
 
 def scene_name(split: str, index: int) -> str:
     return f"{split}-{index:03d}"
+
+
+def parse_scene(spec: str) -> tuple[str, int]:
+    """'train-003', 'train/3' or 'train:3' -> ('train', 3) (the SCENE argument of bake show)."""
+    for sep in ("-", "/", ":"):
+        if sep in spec:
+            split, idx = spec.split(sep, 1)
+            if split in SPLITS and idx.isdigit():
+                return split, int(idx)
+    raise ConfigError(f"SCENE: expected SPLIT-INDEX such as train-003 or val/2, got {spec!r}")
 
 
 def hostable(graph: NavGraph, cfg: Config) -> tuple[bool, int, str]:
@@ -72,6 +83,7 @@ def generate_scene_layout(
         if fp is None:
             reasons.append("rooms could not be connected by doors")
             continue
+        fp = fp.replace(boxes=tuple(keep_connected(fp.replace(boxes=()), list(fp.boxes), w)))
         graph = build_navgraph(fp, w.agent_radius, w.door_height)
         ok, far, why = hostable(graph, cfg)
         if ok:

@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 from scipy.io import wavfile
 
-SAMPLE_RATE = 16000
+from m2h_jax.constants import SAMPLE_RATE
+
 HEIGHT_OFFSET = 1.5  # mp3d: habitat y = mesh z - 1.5
 ROTATIONS = (0, 90, 180, 270)
 # Facing direction in the mesh frame -> colour painted on the view's upper half.

@@ -1,28 +1,39 @@
-"""Policy-training driver (not jitted): the Python loop around jitted Move2Hear chunks.
+"""Policy training (the driver around m2h_jax.rl.cyclic's jitted chunk): pi_Q / pi_N with their
+f_R, or a learned baseline with its own f_R, and the final table.
 
-Per chunk: TensorBoard scalars, a non-finite check (stop with a message; the last good
-checkpoint stays), val evaluation every `ppo.eval_every` updates (history.json, curve.png),
-checkpoints every `ppo.ckpt_every` updates. At the end: the final table on val against Stand
-In-Place and Random, whose f_R start from Move2Hear's and are adapted on their own episodes.
+Per chunk (m2h_jax.training.loop): TensorBoard scalars, a non-finite check (stop with a
+message; the last good checkpoint stays), val evaluation every `ppo.eval_every` updates
+(history.json, curve.png), checkpoints every `ppo.ckpt_every` updates. At the end: the final
+table on val against Stand In-Place and Random, whose f_R start from Move2Hear's and are
+adapted on their own episodes.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import math
 import time
 from pathlib import Path
 
-from m2h_jax.config import Config, ConfigError
+import jax
+import matplotlib
+import numpy as np
+
+from m2h_jax.agents import episodes as ev
+from m2h_jax.agents.policies import Agent, describe
+from m2h_jax.config import Config, ConfigError, key_name
+from m2h_jax.data import load_env_banks
+from m2h_jax.rl import cyclic, learners, sharding
+from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock, tensorboard
+from m2h_jax.runs import policy_run_dir
+from m2h_jax.training import loop
+from m2h_jax.training.separators import ensure_separators
+from m2h_jax.world.navgraph import count_far_episodes
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
 
 
 def _plot_curve(path: Path, history: list[dict], baselines: dict, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     fig, ax = plt.subplots(figsize=(6, 4))
     xs = [h["env_steps"] for h in history]
     ax.plot(xs, [h["si_sdr"] for h in history], "o-", label="Move2Hear M''_T (val)")
@@ -53,12 +64,8 @@ def format_table(rows: dict[str, dict], episodes: int) -> str:
 
 
 def check_start_range(spec, banks) -> None:
-    """Refuse a far-target start range (ppo.nav_start_range) under which some train scene
+    """Refuse a far-target start range (nav.start_range) under which some train scene
     hosts no episode: rejection sampling would fall back to rule-breaking episodes there."""
-    import numpy as np
-
-    from m2h_jax.world.navgraph import count_far_episodes
-
     env = spec.env
     geo, mask = np.asarray(banks.scenes.geodesic), np.asarray(banks.scenes.node_mask)
     empty = [i for i in range(geo.shape[0])
@@ -67,27 +74,23 @@ def check_start_range(spec, banks) -> None:
     if empty:
         lo, hi = env.far_start_range
         raise ConfigError(
-            f"ppo.nav_start_range: [{lo:g}, {hi:g}] m leaves train scenes {empty} with no "
-            f"far-target episode (sources >= {env.min_source_separation:g} m apart, the start "
-            f"within the range of both); widen it"
+            f"{key_name('nav.start_range')}: [{lo:g}, {hi:g}] m leaves train scenes {empty} "
+            f"with no far-target episode (sources >= {env.min_source_separation:g} m apart, "
+            f"the start within the range of both); widen it"
         )
 
 
-def warm_start_source(pc, task: str, kind: str) -> Path | None:
-    """The run `ppo.nav_init_from` names, for the runs that read it: far-target and not pi_Q
-    (the key is nav_only and far_only, so no other run's folder depends on it)."""
-    if pc.nav_init_from is None or task != "far" or kind == "quality":
-        return None
-    return Path(pc.nav_init_from)
+def warm_start_source(nav, task: str, learner: str) -> Path | None:
+    """The run `nav.init_from` names, for the runs that read it (far-target ones)."""
+    init_from = nav.for_run(task, learner).init_from
+    return None if init_from is None else Path(init_from)
 
 
 def warm_start(state, source: Path):
     """`state` with the policy's and f_R's weights (and f_R's BatchNorm statistics) of the
-    latest checkpoint in run directory `source` (ppo.nav_init_from); Adam states, the update
+    latest checkpoint in run directory `source` (nav.init_from); Adam states, the update
     count and the env carry stay `state`'s own, so the new run starts its schedule afresh."""
-    from m2h_jax.runlog import Checkpoints
-
-    key = "ppo.nav_init_from"
+    key = key_name("nav.init_from")
     missing = ConfigError(f"{key}: {source} holds no checkpoint (expected a far-target run "
                           f"directory with ckpt/ inside; train that run first)")  # fmt: skip
     if not (source / "ckpt").is_dir():
@@ -103,8 +106,9 @@ def warm_start(state, source: Path):
     try:
         got = ckpts.restore(like, step)
     except ValueError as e:
+        aux = key_name("nav.aux_coef")
         raise ConfigError(f"{key}: {source}'s networks do not match this run's ({e}); the "
-                          f"nets.* settings and ppo.nav_aux_coef (> 0 or not) must agree") from e
+                          f"nets.* settings and {aux} (> 0 or not) must agree") from e
     finally:
         ckpts.close()
     print(f"warm start: policy and f_R weights from update {step} of {source}")
@@ -132,41 +136,27 @@ def train_policy(
     (`learner` novelty / avnav) with its own f_R; returns (state, spec, history).
 
     `max_chunks` stops early (tests: a run "killed" after a checkpoint)."""
-    import jax
-    import numpy as np
-    from tqdm import tqdm
-
-    from m2h_jax.agents.policies import Agent
-    from m2h_jax.nets import from_config
-    from m2h_jax.rl import evaluate as ev
-    from m2h_jax.rl import move2hear as mh
-    from m2h_jax.rl import sharding
-    from m2h_jax.runlog import Checkpoints, atomic_write_json, tensorboard
-
     pc = cfg.ppo
-    net = from_config(cfg.nets)
-    spec = mh.spec_from_config(cfg, task, net, learner)
+    net = cfg.nets
+    spec = learners.spec_from_config(cfg, task, net, learner)
     # Validation, the final table and the evaluation use `spec` (the world's start range).
-    train_spec = mh.training_spec(cfg, spec)
+    train_spec = learners.training_spec(cfg, spec)
     if train_spec is not spec:
         check_start_range(train_spec, train_banks)
     mesh = sharding.make_mesh(devices)
     if spec.num_envs % mesh.size:
         raise ConfigError(f"ppo.num_envs: {spec.num_envs} is not divisible by {mesh.size} devices")
     ckpts = Checkpoints(run_dir / "ckpt")
-    if ckpts.latest_step() is not None and not resume:
-        raise ConfigError(
-            f"--run-dir: {run_dir} already holds checkpoints (latest update "
-            f"{ckpts.latest_step()}); pass --resume to continue or choose another --run-dir"
-        )
+    loop.refuse_existing(ckpts, run_dir, resume, "update")
     base = jax.random.PRNGKey(pc.seed)
     seps = sharding.replicate(seps, mesh)
     train_banks = sharding.replicate(train_banks, mesh)
-    state = mh.init_train_state(jax.random.fold_in(base, 0), train_spec, seps, train_banks)
+    init, chunk = cyclic.make_train(train_spec, sharding.make_constrain(mesh))
+    state = init(jax.random.fold_in(base, 0), seps, train_banks)
     hist_path = run_dir / "history.json"
     history: list[dict] = []
     resuming = resume and ckpts.latest_step() is not None
-    source = warm_start_source(pc, task, spec.kind)
+    source = warm_start_source(cfg.nav, task, learner)
     if source is not None and not resuming:  # a resumed run continues its own weights
         state = warm_start(state, source)
     if resuming:
@@ -176,10 +166,9 @@ def train_policy(
                        if h["update"] <= int(state.update)]  # fmt: skip
         print(f"resumed {task} policy from update {int(state.update)} in {ckpts.folder}")
     state = sharding.place_train_state(state, mesh)
-    chunk = mh.make_chunk(train_spec, sharding.make_constrain(mesh))
     run_key = jax.random.fold_in(base, 1)
 
-    val_spec = dataclasses.replace(spec, env=spec.env.replace(sound_split=1))
+    val_spec = spec.with_env(sound_split=1)
     agent = Agent("move2hear" if learner in ("move2hear", "novision") else learner, net,
                   deterministic=cfg.policy_eval.deterministic)  # fmt: skip
     n_eval = min(spec.num_envs, cfg.policy_eval.episodes)
@@ -190,11 +179,12 @@ def train_policy(
     steps_per_update = spec.rollout * spec.num_envs
     label = {"quality": "pi_Q", "nav": "pi_N"}.get(spec.kind, learner)
 
-    def validate(update: int) -> dict:
-        m = ev.evaluate_many(
-            evaluate, eval_key, n_eval_batches, {"pi": state.policy.params}, state.refiner,
-            seps, val_banks,
-        )  # fmt: skip
+    current = {"state": state}
+
+    def evaluate_val(update: int) -> dict:
+        st = current["state"]
+        m = ev.evaluate_many(evaluate, eval_key, n_eval_batches, {"pi": st.policy.params},
+                             st.refiner, seps, val_banks)  # fmt: skip
         rec = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
         rec.update(update=update, env_steps=update * steps_per_update,
                    wall_s=time.perf_counter() - t0)  # fmt: skip
@@ -204,45 +194,32 @@ def train_policy(
         atomic_write_json(hist_path, history)
         return rec
 
-    update = int(state.update)
-    t0 = time.perf_counter()
-    if update == 0 and not history:
-        v = validate(0)
-        print(f"update 0: val SI-SDR {v['si_sdr']:.2f} dB (f_M alone {v['si_sdr_passive']:.2f})")
-    bar = tqdm(total=pc.updates, initial=update, desc=f"train {label}", unit="upd",
-               disable=not progress, dynamic_ncols=True)  # fmt: skip
-    n0, tc, chunks = update, time.perf_counter(), 0
-    while update < pc.updates:
-        new_state, m = chunk(state, run_key, seps, train_banks)
-        m = {k: float(v) for k, v in jax.device_get(m).items()}
-        if m.pop("all_finite") < 1.0 or not all(math.isfinite(v) for v in m.values()):
-            bar.close()
-            raise FloatingPointError(
-                f"non-finite {label} training at update {update} ({m}); the last good "
-                f"checkpoint is kept in {ckpts.folder} (latest update {ckpts.latest_step()})"
-            )
-        state, update = new_state, int(new_state.update)
-        chunks += 1
-        env_steps = update * steps_per_update
-        for k, v in m.items():
-            writer.add_scalar(f"train/{k}", v, env_steps)
-        rate = (update - n0) * steps_per_update / (time.perf_counter() - tc)
+    def validate(update: int, write) -> None:
+        v = evaluate_val(update)
+        write(f"update {update} ({update * steps_per_update} steps): val SI-SDR "
+              f"{v['si_sdr']:.2f} dB (f_M alone {v['si_sdr_passive']:.2f}), L_R {v['L_R']:.3f}, "
+              f"return {v['return']:.3f}")  # fmt: skip
+
+    def run_chunk(s):
+        s, m = chunk(s, run_key, seps, train_banks)
+        current["state"] = s
+        return s, m
+
+    def postfix(m: dict, rate: float) -> dict:
         aux = {"aux": f"{m['aux_loss']:.3f}"} if "aux_loss" in m else {}
-        bar.set_postfix(ret=f"{m['episode_return']:.2f}", L_R=f"{m['episode_L_R']:.3f}",
-                        sdr=f"{m['episode_si_sdr']:.2f}", sps=f"{rate:.0f}", **aux)  # fmt: skip
-        bar.update(update - bar.n)
-        if update % pc.eval_every == 0 or update == pc.updates:
-            v = validate(update)
-            bar.write(
-                f"update {update} ({env_steps} steps): val SI-SDR {v['si_sdr']:.2f} dB "
-                f"(f_M alone {v['si_sdr_passive']:.2f}), L_R {v['L_R']:.3f}, "
-                f"return {v['return']:.3f}"
-            )
-        if update % pc.ckpt_every == 0 or update == pc.updates:
-            ckpts.save(update, jax.device_get(state))
-        if max_chunks is not None and chunks >= max_chunks:
-            break
-    bar.close()
+        return dict(ret=f"{m['episode_return']:.2f}", L_R=f"{m['episode_L_R']:.3f}",
+                    sdr=f"{m['episode_si_sdr']:.2f}", sps=f"{rate:.0f}", **aux)  # fmt: skip
+
+    t0 = time.perf_counter()
+    if int(state.update) == 0 and not history:
+        v = evaluate_val(0)
+        print(f"update 0: val SI-SDR {v['si_sdr']:.2f} dB (f_M alone {v['si_sdr_passive']:.2f})")
+    state = loop.run(loop.Loop(
+        chunk=run_chunk, step_of=lambda s: int(s.update), total=pc.updates,
+        eval_every=pc.eval_every, ckpt_every=pc.ckpt_every, label=f"{label} training",
+        desc=f"train {label}", ckpts=ckpts, writer=writer, validate=validate, postfix=postfix,
+        x_of=lambda update: update * steps_per_update, progress=progress, max_chunks=max_chunks,
+    ), state)  # fmt: skip
     writer.close()
     ckpts.close()
     return state, spec, history
@@ -251,19 +228,12 @@ def train_policy(
 def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks,
                   learner: str = "move2hear"):  # fmt: skip
     """(final state, spec) of a finished policy run, or None."""
-    import jax
-
-    from m2h_jax.nets import from_config
-    from m2h_jax.rl import move2hear as mh
-    from m2h_jax.runlog import Checkpoints
-
     ck = Checkpoints(run_dir / "ckpt")
     try:
         if ck.latest_step() != cfg.ppo.updates:
             return None
-        spec = mh.spec_from_config(cfg, task, from_config(cfg.nets),
-                                   learner)  # fmt: skip
-        like = mh.init_train_state(jax.random.PRNGKey(0), spec, seps, train_banks)
+        spec = learners.spec_from_config(cfg, task, cfg.nets, learner)
+        like = cyclic.init_train_state(jax.random.PRNGKey(0), spec, seps, train_banks)
         return ck.restore(like), spec
     finally:
         ck.close()
@@ -273,11 +243,6 @@ def final_table(cfg: Config, task: str, states: dict, spec, seps, train_banks, v
                 progress: bool = True) -> tuple[dict, str]:  # fmt: skip
     """Move2Hear vs Stand In-Place and Random on val; each baseline adapts its own f_R
     (from Move2Hear's) for `policy_eval.baseline_refiner_updates` updates on train episodes."""
-    import jax
-
-    from m2h_jax.agents.policies import Agent, describe
-    from m2h_jax.rl import evaluate as ev
-
     pe = cfg.policy_eval
     net = spec.net
     if task == "near":
@@ -288,7 +253,7 @@ def final_table(cfg: Config, task: str, states: dict, spec, seps, train_banks, v
         main = Agent("composite", net, switch_step=pe.switch_step, deterministic=pe.deterministic)
         params = {"pi_N": states["far"].policy.params, "pi_Q": states["near"].policy.params}
         refiner = states["far"].refiner  # f_R trained on far-target episodes
-    val_spec = dataclasses.replace(spec, env=spec.env.replace(sound_split=1))
+    val_spec = spec.with_env(sound_split=1)
     n = min(spec.num_envs, pe.final_episodes)
     batches = max(1, pe.final_episodes // n)
     key = jax.random.PRNGKey(pe.seed + 1)
@@ -296,10 +261,8 @@ def final_table(cfg: Config, task: str, states: dict, spec, seps, train_banks, v
     for agent in (main, Agent("stand", net), Agent("random", net)):
         r = refiner
         if agent.kind in ("stand", "random") and pe.baseline_refiner_updates:
-            adapt = ev.make_refiner_adapter(spec, agent)
-            r = ev.fresh_refiner_opt(spec, refiner)
-            for i in range(pe.baseline_refiner_updates):
-                r, _ = adapt(jax.random.fold_in(key, 10_000 + i), {}, r, seps, train_banks)
+            r = ev.adapt_refiner(spec, agent, refiner, seps, train_banks, key,
+                                 pe.baseline_refiner_updates, first=10_000)  # fmt: skip
         evaluate = ev.make_evaluator(val_spec, agent, n)
         m = ev.evaluate_many(evaluate, key, batches, params if agent.policies else {}, r, seps,
                              val_banks)  # fmt: skip
@@ -327,13 +290,7 @@ def run_policy(
     A learned baseline (`learner` novelty / avnav) trains alone; `python -m m2h_jax.eval`
     compares it with the others. `with_table=False` (`--no-final-table`) ends a finished run
     without the table, and a far run without waiting for pi_Q: for a budget whose weights only
-    seed a warm start (`ppo.nav_init_from`)."""
-    import jax
-
-    from m2h_jax.bake import load_env_banks
-    from m2h_jax.runlog import atomic_write_json, run_lock
-    from m2h_jax.train import ensure_separators, policy_run_dir
-
+    seed a warm start (`nav.init_from`)."""
     seps = ensure_separators(cfg, preset_name, progress)
     train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
     val_banks = jax.device_put(load_env_banks(cfg, "val", progress))

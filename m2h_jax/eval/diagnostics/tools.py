@@ -1,5 +1,5 @@
-"""What the evaluation's stand-alone diagnostics (`eval.oracle`, `eval.cue_probe`,
-`eval.policy_probe`) share: the command-line shell, loading a task's config and frozen
+"""What the stand-alone diagnostics (`diagnostics.oracle`, `diagnostics.cue_probe`,
+`diagnostics.policy_probe`) share: the command-line shell, loading a task's config and frozen
 separators, and writing the outputs."""
 
 from __future__ import annotations
@@ -10,6 +10,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 from m2h_jax.config import ConfigError, load_config
+from m2h_jax.rl.learners import spec_from_config
+from m2h_jax.runlog import atomic_write_json, atomic_write_text
+from m2h_jax.runs import PRESETS, task_config_path
+from m2h_jax.training.separators import load_separators
 
 
 def add_tool_args(parser: argparse.ArgumentParser, out_default: str,
@@ -45,22 +49,16 @@ def load_task(args, task: str):
     """(cfg, frozen separators, NetConfig, EnvParams) for `task` ("near" / "far"): the config
     as training reads it (configs/<task>.yaml unless --config, the preset, --set), the
     separators of --separators or the ones it names, and the task's episode rules."""
-    from m2h_jax.nets import from_config
-    from m2h_jax.rl.move2hear import spec_from_config
-    from m2h_jax.train import PRESETS, load_separators, task_config_path
-
     config = args.config if args.config is not None else task_config_path(task)
     cfg = load_config(config, args.overrides, base_overrides=PRESETS[args.preset])
     seps = load_separators(cfg, args.preset, args.separators)
-    net = from_config(cfg.nets)
+    net = cfg.nets
     return cfg, seps, net, spec_from_config(cfg, task, net).env
 
 
 def write_outputs(out: Path, stem: str, md: str, summary: dict,
                   plot: Callable[[Path, dict], Path]) -> None:  # fmt: skip
     """`<stem>.md`, `<stem>.json` and `<stem>.png` into `out` (atomic), and the table printed."""
-    from m2h_jax.runlog import atomic_write_json, atomic_write_text
-
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / f"{stem}.md", md)
     atomic_write_json(out / f"{stem}.json", summary)

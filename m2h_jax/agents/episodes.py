@@ -8,27 +8,22 @@ L^R per step (the paper's per-step curves).
 
 from __future__ import annotations
 
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
-import optax
+import numpy as np
 
 from m2h_jax import dsp
 from m2h_jax.agents.policies import Agent, act, init_memory
 from m2h_jax.env import core
 from m2h_jax.env.types import Banks
-from m2h_jax.rl import ppo
-from m2h_jax.rl.move2hear import (
-    EnvCarry,
-    LearnerSpec,
-    RefinerBatch,
-    RefinerState,
-    env_step,
-    flatten_refiner_data,
-    refiner_update,
-    reset_carry,
-)
-from m2h_jax.rl.pretrain import SeparatorState
+from m2h_jax.rl import refiner as fr
+from m2h_jax.rl.learners import LearnerSpec, make_learner
+from m2h_jax.rl.pretrain import SeparatorState, scale_to_rms
+from m2h_jax.rl.refiner import RefinerBatch, RefinerState
+from m2h_jax.rl.rollout import EnvCarry, env_step, reset_carry
 
 
 def _step_sdr(carry: EnvCarry) -> chex.Array:
@@ -54,8 +49,6 @@ def mixture_metrics(env_state, banks: Banks) -> dict:
 def score_mixture(mix_spec: chex.Array, target_mag: chex.Array, target_phase: chex.Array) -> dict:
     """SI-SDR and STFT distance [N] of binaural mixture spectra [N, 2, F, T] as a prediction
     of the mono target [N, F, T]: mean-ear magnitude, scaled like M^G, GT phase."""
-    from m2h_jax.rl.pretrain import scale_to_rms
-
     mag = scale_to_rms(jnp.mean(jnp.abs(mix_spec), axis=-3))
     return dsp.separation_metrics(mag, target_mag, target_phase, stft_kind="orig")
 
@@ -156,12 +149,7 @@ def run_episodes(
             target_mag=es.target_mono_mag,
             target_phase=es.target_mono_phase,
         )
-    data = RefinerBatch(
-        mono=jnp.concatenate([mono, carry.sep.mono[None]], 0),
-        prev_refined=jnp.concatenate([prev, carry.sep.prev_refined[None]], 0),
-        target=jnp.broadcast_to(es.target_mono_mag, (steps + 1, *es.target_mono_mag.shape)),
-    )
-    return out, data
+    return out, fr.examples(mono, prev, carry.sep, es.target_mono_mag)
 
 
 def agent_episode(
@@ -196,30 +184,46 @@ def make_evaluator(spec: LearnerSpec, agent: Agent, n_envs: int):
 
 def evaluate_many(evaluate, key, n_batches: int, *args) -> dict:
     """Mean of `evaluate` over deterministic batches fold_in(key, i)."""
-    import numpy as np
-
     ms = [jax.device_get(evaluate(jax.random.fold_in(key, i), *args)) for i in range(n_batches)]
     return {k: np.mean([np.asarray(m[k]) for m in ms], axis=0) for k in ms[0]}
 
 
-def adapter_optimizer(spec: LearnerSpec) -> optax.GradientTransformation:
-    return ppo.make_optimizer(spec.refiner_lr, spec.adam_eps, spec.max_grad_norm, None)
-
-
-def fresh_refiner_opt(spec: LearnerSpec, refiner: RefinerState) -> RefinerState:
-    """The same f_R with a new (constant-lr) Adam state, for a baseline's adaptation."""
-    return refiner.replace(opt_state=adapter_optimizer(spec).init(refiner.params))
+def agent_spec(spec: LearnerSpec, agent: Agent) -> LearnerSpec:
+    """The spec an agent's episodes run under: the AV Navigator needs its learner's carry
+    (mixture, Stop flag); every other agent keeps the spec's (views, reward)."""
+    if agent.kind != "avnav" or spec.kind == "avnav":
+        return spec
+    return dataclasses.replace(spec, learner=make_learner("avnav", vision=spec.learner.vision))
 
 
 def make_refiner_adapter(spec: LearnerSpec, agent: Agent):
     """`adapt(key, params, refiner, seps, banks) -> (refiner, metrics)`: one refiner update of
-    an agent's own f_R on a fresh batch of its own training episodes (`spec.num_envs` envs).
-    Constant lr: start it from `fresh_refiner_opt`."""
-    ropt = adapter_optimizer(spec)
+    an agent's own f_R on a fresh batch of its own training episodes (`spec.num_envs` envs),
+    with a constant lr (start from `fresh_refiner_opt`)."""
+    ropt = fr.adapter_optimizer(spec)
 
     def adapt(key, params, refiner: RefinerState, seps, banks):
         k_ep, k_up = jax.random.split(key)
         _, data = agent_episode(k_ep, spec, agent, params, refiner, seps, banks, spec.num_envs)
-        return refiner_update(k_up, spec, refiner, ropt, flatten_refiner_data(data))
+        return fr.refiner_update(k_up, spec, refiner, ropt, fr.flatten(data))
 
     return jax.jit(adapt)
+
+
+def fresh_refiner_opt(spec: LearnerSpec, refiner: RefinerState) -> RefinerState:
+    """The same f_R with a new (constant-lr) Adam state, for a baseline's adaptation."""
+    return refiner.replace(opt_state=fr.adapter_optimizer(spec).init(refiner.params))
+
+
+def adapt_refiner(
+    spec: LearnerSpec, agent: Agent, refiner: RefinerState, seps: SeparatorState, banks: Banks,
+    key: chex.PRNGKey, updates: int, params: dict | None = None, first: int = 0,
+) -> RefinerState:
+    """A baseline's own f_R (paper §4: every agent trains its own f_R online): `refiner`
+    adapted for `updates` updates on the agent's own train episodes, update i with key
+    fold_in(key, first + i), from a fresh constant-lr Adam state."""
+    step = make_refiner_adapter(spec, agent)
+    r = fresh_refiner_opt(spec, refiner)
+    for i in range(updates):
+        r, _ = step(jax.random.fold_in(key, first + i), params or {}, r, seps, banks)
+    return r

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from m2h_jax.constants import CLIP_SAMPLES, SAMPLE_RATE
 from m2h_jax.errors import require as _require
 
 CEILING_CHOICES = ("ceiling_plasterboard", "ceiling_fissured_tile", "plasterboard", "hard_surface")
@@ -21,8 +22,8 @@ class AcousticsConfig:
     rooms, starting `max_order` mean free paths after the direct sound.
     """
 
-    sample_rate: int = 16000
-    rir_length: int = 16000  # samples; the periodic 1-s clip's period
+    sample_rate: int = SAMPLE_RATE
+    rir_length: int = CLIP_SAMPLES  # samples; the periodic 1-s clip's period
     speed_of_sound: float = 343.0
     max_order: int = 2
     max_paths: int = 24  # lossless in practice: <1% of early energy dropped, worst pair
@@ -47,8 +48,8 @@ class AcousticsConfig:
     tail_fade_ms: float = 4.0
 
     def __post_init__(self) -> None:
-        _require(self.sample_rate == 16000, "sample_rate", "only 16000 Hz is supported")
-        _require(self.rir_length == 16000, "rir_length", "must equal the 1-s clip (16000)")
+        _require(self.sample_rate == SAMPLE_RATE, "sample_rate", "only 16000 Hz is supported")
+        _require(self.rir_length == CLIP_SAMPLES, "rir_length", "must equal the 1-s clip (16000)")
         _require(300.0 < self.speed_of_sound < 400.0, "speed_of_sound", "must be in (300, 400)")
         _require(0 <= self.max_order <= 2, "max_order", "must be in [0, 2] (2.5D image model)")
         _require(1 <= self.max_paths <= 256, "max_paths", "must be in [1, 256]")

@@ -1,7 +1,7 @@
-"""Config section for the sound bank (DESIGN §4). Owned by the sounds package.
+"""Config section for the sound bank (DESIGN §4).
 
 The ten speakers, the instrument table and the background kinds are defined in code
-(`m2h_jax.sounds.catalog`: SPEAKERS, INSTRUMENTS, BACKGROUND_KINDS); the config picks
+(`m2h_jax.config.catalog`: SPEAKERS, INSTRUMENTS, BACKGROUND_KINDS); the config picks
 which instruments / background kinds are used and how much audio is made.
 """
 
@@ -9,10 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from m2h_jax.config.catalog import BACKGROUND_KINDS, INSTRUMENTS
+from m2h_jax.constants import CLIP_POWER, SAMPLE_RATE
 from m2h_jax.errors import require as _require
-from m2h_jax.sounds.catalog import BACKGROUND_KINDS, INSTRUMENTS
-
-NUM_CLASSES = 12  # speakers 0..9, music 10, background 11 (orig)
 
 DEFAULT_INSTRUMENTS: tuple[str, ...] = (
     "accordion",
@@ -40,10 +39,10 @@ class SoundsConfig:
     seed: int = 0
     clips_per_class: int = 300
     clips_per_recording: int = 4
-    sample_rate: int = 16000
+    sample_rate: int = SAMPLE_RATE
     # Candidate 1-s windows start every `window_hop_s`; the chosen clips never overlap.
     window_hop_s: float = 0.25
-    power: float = 1.2  # average power of every clip after normalization (orig)
+    power: float = CLIP_POWER  # average power of every clip after normalization (orig)
     split_ratio: tuple[int, int, int] = (16, 1, 2)
     # Speech: sentences per recording (from a per-language grammar), per-sentence jitter.
     sentences_per_recording: tuple[int, int] = (3, 5)
@@ -69,7 +68,9 @@ class SoundsConfig:
             "train, val and test each get a recording",
         )
         _require(self.clips_per_class <= 100_000, "clips_per_class", "must be <= 100000")
-        _require(self.sample_rate == 16000, "sample_rate", "only 16000 Hz is supported (orig)")
+        _require(
+            self.sample_rate == SAMPLE_RATE, "sample_rate", "only 16000 Hz is supported (orig)"
+        )
         _require(0.01 <= self.window_hop_s <= 1.0, "window_hop_s", "must be in [0.01, 1] s")
         _require(self.power > 0, "power", "must be > 0")
         _require(

@@ -1,0 +1,116 @@
+"""Network widths and options (:class:`NetConfig`, the `nets` config section); the width
+presets ``paper``, ``cpu``, ``smoke`` (WIDTHS)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from m2h_jax.constants import NUM_ACTIONS, NUM_CLASSES
+
+ClassInput = Literal["orig", "one_hot"]
+InitGains = Literal["orig", "he"]
+Impl = Literal["fast", "plain"]
+Preset = Literal["paper", "cpu", "smoke"]
+
+
+def torch_kaiming_gain(a: float) -> float:
+    """Gain torch's ``kaiming_normal_(w, a)`` uses: ``sqrt(2 / (1 + a^2))`` (leaky_relu default)."""
+    return math.sqrt(2.0 / (1.0 + a * a))
+
+
+# **orig** calls kaiming_normal_(w, calculate_gain(...)), passing the *gain* as the negative slope
+# ``a``; these are the effective gains that results in.
+ORIG_GAIN_LEAKY = torch_kaiming_gain(math.sqrt(2.0 / (1.0 + 0.2**2)))  # U-Net encoder, ~0.827
+ORIG_GAIN_RELU = torch_kaiming_gain(math.sqrt(2.0))  # decoder, f_R, E_*, ~0.816
+HE_GAIN_RELU = math.sqrt(2.0)
+HE_GAIN_LEAKY = math.sqrt(2.0 / (1.0 + 0.2**2))
+
+WIDTHS: dict[str, dict] = {
+    "paper": dict(unet_widths=(64, 128, 256, 512, 512), refiner_width=32,
+                  enc_channels=(32, 64, 32), embed=512, gru_hidden=512),
+    # Half-width separators and 256-wide controller: trains on a few CPU cores.
+    "cpu": dict(unet_widths=(32, 64, 128, 256, 256), refiner_width=32,
+                enc_channels=(16, 32, 16), embed=256, gru_hidden=256),
+    # Tiny widths for tests and smoke runs.
+    "smoke": dict(unet_widths=(8, 8, 16, 16, 16), refiner_width=8, enc_channels=(8, 8, 8),
+                  embed=16, gru_hidden=16),
+}  # fmt: skip
+_FROM_PRESET = {"hash": "omit_preset"}  # hashed only where it differs from the preset's
+_OMIT = {"hash": "omit_default"}
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Widths of every network and the choices the paper leaves open: the config's `nets`
+    section and the static argument of every network (one class for both).
+
+    `preset` names a row of WIDTHS (paper, cpu, smoke); the width fields left unset (None) at
+    construction take that row's values. A run's hash holds the preset, impl and
+    refiner_residual, and only those other fields that differ from the preset's values (so
+    existing run folders keep their names).
+
+    Attributes:
+      unet_widths: encoder conv widths of the f_B / f_M U-Nets (paper: 64..512); the decoder
+        mirrors them. Five entries for the 32x32 sliced spectrogram.
+      refiner_width: hidden channels of f_R (**orig**: 32).
+      refiner_residual: f_R predicts a correction to M~_t, its last conv zero at init, so it
+        starts as the identity on f_M's estimate (ours; **orig** False: a plain random map).
+      enc_channels: conv widths of E_V / E_B / E_M (paper: 32, 64, 32).
+      embed: FC output of each encoder (paper: 512).
+      gru_hidden: GRU hidden size of the actor-critic (paper: 512).
+      n_actions: MoveForward / TurnLeft / TurnRight.
+      n_classes: target classes (speakers 0-9, music 10, background 11).
+      class_input: how f_B sees the target class: ``"orig"`` one plane filled with class + 1
+        (**orig**), or ``"one_hot"`` planes.
+      init_gains: ``"orig"``: the effective Kaiming-normal gains of the original code (it passes
+        ``calculate_gain(...)`` as torch's negative-slope argument: ~0.83 / ~0.82); ``"he"``:
+        textbook He gains (sqrt(2 / (1 + a^2))).
+      impl: ``"fast"`` (matmul formulation, the default on every backend) or ``"plain"``
+        (XLA convolutions); both share one parameter tree.
+      bn_momentum / bn_eps: BatchNorm (torch momentum 0.1 == flax 0.9; paper eps 1e-5).
+    """
+
+    preset: Preset = "cpu"  # the config's default; the command lines' presets set it
+    impl: Impl = "fast"
+    refiner_residual: bool = False
+    unet_widths: tuple[int, ...] | None = field(default=None, metadata=_FROM_PRESET)
+    refiner_width: int | None = field(default=None, metadata=_FROM_PRESET)
+    enc_channels: tuple[int, int, int] | None = field(default=None, metadata=_FROM_PRESET)
+    embed: int | None = field(default=None, metadata=_FROM_PRESET)
+    gru_hidden: int | None = field(default=None, metadata=_FROM_PRESET)
+    n_actions: int = field(default=NUM_ACTIONS, metadata=_OMIT)
+    n_classes: int = field(default=NUM_CLASSES, metadata=_OMIT)
+    class_input: ClassInput = field(default="orig", metadata=_OMIT)
+    init_gains: InitGains = field(default="orig", metadata=_OMIT)
+    bn_momentum: float = field(default=0.9, metadata=_OMIT)
+    bn_eps: float = field(default=1e-5, metadata=_OMIT)
+
+    def __post_init__(self) -> None:
+        for name, value in WIDTHS[self.preset].items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
+
+    def preset_value(self, name: str):
+        """The preset's value of a width field (what the hash leaves out)."""
+        return WIDTHS[self.preset][name]
+
+    def replace(self, **kw: object) -> NetConfig:
+        return dataclasses.replace(self, **kw)
+
+    @property
+    def gain_leaky(self) -> float:
+        return ORIG_GAIN_LEAKY if self.init_gains == "orig" else HE_GAIN_LEAKY
+
+    @property
+    def gain_relu(self) -> float:
+        return ORIG_GAIN_RELU if self.init_gains == "orig" else HE_GAIN_RELU
+
+
+def preset(name: str, **overrides: object) -> NetConfig:
+    """A named preset (``paper``, ``cpu``, ``smoke``) with optional field overrides."""
+    if name not in WIDTHS:
+        raise KeyError(f"unknown net preset {name!r}; known: {sorted(WIDTHS)}")
+    return NetConfig(preset=name, **overrides)  # type: ignore[arg-type]

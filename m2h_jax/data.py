@@ -1,0 +1,43 @@
+"""The data a run reads, baked and cached on first use: the env's `Banks` of one scene split
+(world, acoustics, sounds; or imported SoundSpaces scenes) and the scenes' room labels.
+
+Every command line (train, eval, the diagnostics) loads its banks here; bake.py is only the
+command line that bakes them ahead of time."""
+
+from __future__ import annotations
+
+from m2h_jax.acoustics.bake import ensure_acoustics
+from m2h_jax.acoustics.dense import DenseRIRBank
+from m2h_jax.banks import load_acoustic_bank, load_scene_bank, read_bank_meta
+from m2h_jax.config import Config
+from m2h_jax.env.types import Banks, make_banks
+from m2h_jax.paths import data_dir
+from m2h_jax.sounds.build import load_or_build
+from m2h_jax.world.importers.soundspaces import load_soundspaces
+from m2h_jax.world.scene import ensure_world
+
+
+def load_env_banks(cfg: Config, split: str, progress: bool = True) -> Banks:
+    """The env's Banks for one scene split, baking world, acoustics and sounds if needed.
+
+    With `soundspaces.root` set, the split's imported SoundSpaces scenes are used instead.
+    """
+    sounds, _, _, _ = load_or_build(cfg.sounds, show_progress=progress)
+    if cfg.soundspaces.root:  # real SoundSpaces scenes: dense RIRs behind the same interface
+        ss = load_soundspaces(cfg.soundspaces.root, getattr(cfg.soundspaces, split))
+        return make_banks(ss.scenes, DenseRIRBank(rir=ss.rir), sounds)
+    root = data_dir()
+    world = ensure_world(cfg, root, (split,), progress=progress)[split]
+    acoustics = ensure_acoustics(cfg, root, (split,), progress=progress)[split]
+    scenes, _ = load_scene_bank(world, with_depth=False)
+    acoustic_bank, _ = load_acoustic_bank(acoustics)
+    return make_banks(scenes, acoustic_bank, sounds)
+
+
+def scene_room_kinds(cfg: Config, split: str) -> list[list[str]] | None:
+    """Each scene's room labels (kitchen, bedroom, ...), kept in the world bank's metadata;
+    None for imported SoundSpaces scenes, which carry none."""
+    if cfg.soundspaces.root:
+        return None
+    path = ensure_world(cfg, data_dir(), (split,), progress=False)[split]
+    return read_bank_meta(path)["meta"]["room_kinds"]

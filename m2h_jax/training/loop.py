@@ -1,0 +1,95 @@
+"""The one driver loop: a Python loop around a jitted chunk (pretraining and policy training
+alike), with a progress bar, TensorBoard scalars, a non-finite check that keeps the last good
+checkpoint, validation every `eval_every` updates and checkpoints every `ckpt_every`.
+
+The chunk's own update counter (`step_of(state)`) drives the loop, so a resumed run continues
+where its checkpoint stopped and, since chunks draw their randomness from that counter,
+repeats the uninterrupted run exactly.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+from tqdm import tqdm
+
+from m2h_jax.errors import ConfigError
+from m2h_jax.runlog import Checkpoints
+
+
+@dataclass
+class Loop:
+    """What differs between the pretraining and the policy loop.
+
+    chunk(state) -> (state, metrics); `step_of(state)` its update counter; `x_of(step)` the
+    TensorBoard x axis (env steps for policies); `postfix(metrics, rate)` the progress bar's
+    fields (`rate` in x units per second); `validate(step, write)` runs every `eval_every` and at
+    the end; `label` names the run in messages."""
+
+    chunk: Callable[[Any], tuple[Any, Any]]
+    step_of: Callable[[Any], int]
+    total: int
+    eval_every: int
+    ckpt_every: int
+    label: str
+    desc: str
+    ckpts: Checkpoints
+    writer: Any
+    validate: Callable[[int, Callable[[str], None]], None]  # (step, write a line)
+    postfix: Callable[[dict, float], dict]
+    x_of: Callable[[int], int] = lambda step: step
+    progress: bool = True
+    max_chunks: int | None = None  # stop early (tests: a run "killed" after a checkpoint)
+
+
+def refuse_existing(ckpts: Checkpoints, run_dir: Path, resume: bool, unit: str) -> None:
+    """A run directory that already holds checkpoints is continued only with --resume."""
+    if ckpts.latest_step() is not None and not resume:
+        raise ConfigError(
+            f"--run-dir: {run_dir} already holds checkpoints (latest {unit} "
+            f"{ckpts.latest_step()}); pass --resume to continue or choose another --run-dir"
+        )
+
+
+def host_metrics(metrics) -> dict[str, float]:
+    return {k: float(v) for k, v in jax.device_get(metrics).items()}
+
+
+def run(loop: Loop, state):
+    """Chunks until `loop.total` updates; returns the final state. A non-finite metric (or an
+    `all_finite` flag of 0) raises FloatingPointError naming the kept checkpoint."""
+    step = loop.step_of(state)
+    bar = tqdm(total=loop.total, initial=step, desc=loop.desc, unit="upd",
+               disable=not loop.progress, dynamic_ncols=True)  # fmt: skip
+    n0, t0, chunks = step, time.perf_counter(), 0
+    while step < loop.total:
+        new_state, m = loop.chunk(state)
+        m = host_metrics(m)
+        finite = m.pop("all_finite", 1.0) >= 1.0 and all(math.isfinite(v) for v in m.values())
+        if not finite:
+            bar.close()
+            raise FloatingPointError(
+                f"non-finite {loop.label} at update {step} ({m}); the last good checkpoint is "
+                f"kept in {loop.ckpts.folder} (latest update {loop.ckpts.latest_step()})"
+            )
+        state, step = new_state, loop.step_of(new_state)
+        chunks += 1
+        for k, v in m.items():
+            loop.writer.add_scalar(f"train/{k}", v, loop.x_of(step))
+        rate = (loop.x_of(step) - loop.x_of(n0)) / (time.perf_counter() - t0)
+        bar.set_postfix(**loop.postfix(m, rate))
+        bar.update(step - bar.n)
+        if step % loop.eval_every == 0 or step == loop.total:
+            loop.validate(step, bar.write)
+        if step % loop.ckpt_every == 0 or step == loop.total:
+            loop.ckpts.save(step, jax.device_get(state))
+        if loop.max_chunks is not None and chunks >= loop.max_chunks:
+            break
+    bar.close()
+    return state

@@ -1,0 +1,139 @@
+"""Passive pretraining of the separators f_B, f_M (the driver around m2h_jax.rl.pretrain's
+jitted chunk), and the frozen separators every policy run and evaluation reads.
+
+The run directory holds orbax checkpoints (`ckpt/`, resumable), TensorBoard scalars (`tb/`),
+`pretrain_metrics.json`, a PNG of predicted vs true spectrograms and WAVs of the separated
+target (GT phase) next to the mixture and the true target (`samples/`).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from m2h_jax.config import Config, ConfigError
+from m2h_jax.data import load_env_banks
+from m2h_jax.env.types import EnvParams
+from m2h_jax.rl import pretrain as pt
+from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock, tensorboard
+from m2h_jax.runs import separator_run_dir
+from m2h_jax.training import loop
+from m2h_jax.viz import save_separation_samples
+
+
+def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True) -> dict:
+    """Passive pretraining loop around jitted chunks; returns the final validation metrics."""
+    pc = cfg.pretrain
+    net_cfg = cfg.nets
+    ckpts = Checkpoints(run_dir / "ckpt")
+    loop.refuse_existing(ckpts, run_dir, resume, "step")
+    train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
+    val_banks = jax.device_put(load_env_banks(cfg, "val", progress))
+    rules = dict(num_sources=pc.num_sources, min_source_separation=cfg.world.min_source_separation,
+                 far_start_range=tuple(cfg.world.far_start_range))  # fmt: skip
+    env_train = EnvParams(task="passive", sound_split=0, **rules)
+    env_val = EnvParams(task="passive", sound_split=1, **rules)
+    opt = pt.make_optimizer(pc.lr, pc.adam_eps)
+    base = jax.random.PRNGKey(pc.seed)
+    state = pt.init_separators(jax.random.fold_in(base, 1), net_cfg, opt)
+    if resume and ckpts.latest_step() is not None:
+        state = ckpts.restore(state)
+        print(f"resumed from step {int(state.step)} in {ckpts.folder}")
+    chunk = pt.make_pretrain_chunk(net_cfg, opt, env_train, pc.batch_size, pc.chunk,
+                                   pc.near_fraction)  # fmt: skip
+    evaluate = pt.make_evaluator(net_cfg, env_val, pc.batch_size)
+    # Also at the near-target start (agent on the target), where the mixture itself is clean.
+    evaluate_near = pt.make_evaluator(net_cfg, env_val.replace(task="near"), pc.batch_size)
+    data_key = jax.random.fold_in(base, 2)
+    eval_keys = [jax.random.fold_in(base, 1000 + i) for i in range(pc.eval_batches)]
+    writer = tensorboard(run_dir / "tb")
+    val: dict = {}
+    current = {"state": state}
+
+    def validate(step: int, write=print) -> None:
+        m = {}
+        for prefix, ev in (("", evaluate), ("near_", evaluate_near)):
+            ms = [jax.device_get(ev(current["state"], k, val_banks)) for k in eval_keys]
+            m.update({prefix + k: float(np.mean([x[k] for x in ms])) for k in ms[0]})
+        for k, v in m.items():
+            writer.add_scalar(f"val/{k}", v, step)
+        val.clear()
+        val.update(m)
+        write(f"step {step}: val SI-SDR {m['si_sdr']:.2f} dB (mixture "
+              f"{m['mixture_si_sdr']:.2f}), STFT {m['stft_distance']:.3f} "
+              f"(mixture {m['mixture_stft_distance']:.3f}); at the near-target start "
+              f"{m['near_si_sdr']:.2f} dB (mixture {m['near_mixture_si_sdr']:.2f})")  # fmt: skip
+
+    def run_chunk(s):
+        s, m = chunk(s, data_key, train_banks)
+        current["state"] = s
+        return s, m
+
+    t0 = time.perf_counter()
+    state = loop.run(loop.Loop(
+        chunk=run_chunk, step_of=lambda s: int(s.step), total=pc.steps,
+        eval_every=pc.eval_every, ckpt_every=pc.ckpt_every, label="pretraining loss",
+        desc="pretrain f_B,f_M", ckpts=ckpts, writer=writer, validate=validate,
+        postfix=lambda m, rate: dict(L_B=f"{m['L_B']:.3f}", L_M=f"{m['L_M']:.3f}",
+                                     upd_s=f"{rate:.2f}"),
+        progress=progress,
+    ), state)  # fmt: skip
+    current["state"] = state
+    if not val:
+        validate(int(state.step), write=lambda line: None)
+    writer.close()
+    out = {
+        "step": int(state.step),
+        "val": dict(val),
+        "wall_seconds_this_session": time.perf_counter() - t0,
+        "net_preset": cfg.nets.preset,
+        "batch_size": pc.batch_size,
+    }
+    if pc.samples:
+        b = jax.jit(pt.passive_batch, static_argnums=(1, 3))(
+            eval_keys[0], env_val, val_banks, pc.batch_size
+        )
+        _, mono = jax.jit(lambda s, bb: pt.predict_batch(net_cfg, s, bb))(state, b)
+        out["samples"] = save_separation_samples(run_dir / "samples", b, mono, pc.samples)
+    atomic_write_json(run_dir / "pretrain_metrics.json", out)
+    ckpts.close()
+    return out
+
+
+def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None):
+    """The frozen f_B, f_M of a finished pretraining run (ConfigError naming the command that
+    makes one if there is none)."""
+    sep_dir = sep_dir or separator_run_dir(cfg, preset)
+    ckpts = Checkpoints(sep_dir / "ckpt")
+    try:
+        latest = ckpts.latest_step()
+        if latest is None or latest < cfg.pretrain.steps:
+            raise ConfigError(
+                f"{sep_dir}: no finished separator pretraining (pretrain.steps="
+                f"{cfg.pretrain.steps}); run python -m m2h_jax.train --stage pretrain "
+                f"--preset {preset} (or train a policy, which pretrains first)"
+            )
+        net = cfg.nets
+        like = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
+        state = ckpts.restore(like)
+    finally:
+        ckpts.close()
+    print(f"separators f_B, f_M: step {int(state.step)} from {sep_dir}")
+    return pt.SeparatorState(params=state.params, batch_stats=state.batch_stats,
+                             opt_state=None, step=state.step)  # fmt: skip
+
+
+def ensure_separators(cfg: Config, preset: str, progress: bool):
+    """The frozen f_B, f_M: restored from the default pretraining run, pretrained if needed."""
+    sep_dir = separator_run_dir(cfg, preset)
+    with run_lock(sep_dir, wait=True):  # policy runs started together pretrain once
+        ckpts = Checkpoints(sep_dir / "ckpt")
+        latest = ckpts.latest_step()
+        ckpts.close()
+        if latest is None or latest < cfg.pretrain.steps:
+            print(f"pretraining separators f_B, f_M -> {sep_dir}")
+            run_pretrain(cfg, sep_dir, resume=latest is not None, progress=progress)
+    return load_separators(cfg, preset, sep_dir)
