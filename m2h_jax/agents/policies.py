@@ -72,8 +72,8 @@ class Agent:
 
     @property
     def policy_net(self) -> NetConfig:
-        """The AV Navigator has a fourth action, Stop."""
-        return self.net.replace(n_actions=NUM_ACTIONS + 1) if self.kind == "avnav" else self.net
+        """The NetConfig of its policies (the AV Navigator's has a fourth action, Stop)."""
+        return self.learner(self.policies[0]).policy_net(self.net) if self.policies else self.net
 
 
 def init_memory(agent: Agent, n: int) -> dict:

@@ -29,8 +29,8 @@ class Loop:
 
     chunk(state) -> (state, metrics); `step_of(state)` its update counter; `x_of(step)` the
     TensorBoard x axis (env steps for policies); `postfix(metrics, rate)` the progress bar's
-    fields (`rate` in x units per second); `validate(step, write)` runs every `eval_every` and at
-    the end; `label` names the run in messages."""
+    fields (`rate` in x units per second); `validate(step, state, write)` runs every
+    `eval_every` and at the end; `label` names the run in messages."""
 
     chunk: Callable[[Any], tuple[Any, Any]]
     step_of: Callable[[Any], int]
@@ -41,7 +41,7 @@ class Loop:
     desc: str
     ckpts: Checkpoints
     writer: Any
-    validate: Callable[[int, Callable[[str], None]], None]  # (step, write a line)
+    validate: Callable[[int, Any, Callable[[str], None]], None]  # (step, state, write a line)
     postfix: Callable[[dict, float], dict]
     x_of: Callable[[int], int] = lambda step: step
     progress: bool = True
@@ -86,7 +86,7 @@ def run(loop: Loop, state):
         bar.set_postfix(**loop.postfix(m, rate))
         bar.update(step - bar.n)
         if step % loop.eval_every == 0 or step == loop.total:
-            loop.validate(step, bar.write)
+            loop.validate(step, state, bar.write)
         if step % loop.ckpt_every == 0 or step == loop.total:
             loop.ckpts.save(step, jax.device_get(state))
         if loop.max_chunks is not None and chunks >= loop.max_chunks:

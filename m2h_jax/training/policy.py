@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 import jax
-import matplotlib
 import numpy as np
+from matplotlib.figure import Figure
 
 from m2h_jax.agents import episodes as ev
 from m2h_jax.agents.policies import Agent, describe
@@ -29,12 +29,10 @@ from m2h_jax.training import loop
 from m2h_jax.training.separators import ensure_separators
 from m2h_jax.world.navgraph import count_far_episodes
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
 
 def _plot_curve(path: Path, history: list[dict], baselines: dict, title: str) -> None:
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = Figure(figsize=(6, 4))  # no pyplot: importing this module sets no global backend
+    ax = fig.subplots()
     xs = [h["env_steps"] for h in history]
     ax.plot(xs, [h["si_sdr"] for h in history], "o-", label="Move2Hear M''_T (val)")
     ax.plot(xs, [h["si_sdr_passive"] for h in history], "x--", label="f_M alone M~_T (val)")
@@ -47,7 +45,6 @@ def _plot_curve(path: Path, history: list[dict], baselines: dict, title: str) ->
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def format_table(rows: dict[str, dict], episodes: int) -> str:
@@ -179,10 +176,7 @@ def train_policy(
     steps_per_update = spec.rollout * spec.num_envs
     label = {"quality": "pi_Q", "nav": "pi_N"}.get(spec.kind, learner)
 
-    current = {"state": state}
-
-    def evaluate_val(update: int) -> dict:
-        st = current["state"]
+    def evaluate_val(update: int, st) -> dict:
         m = ev.evaluate_many(evaluate, eval_key, n_eval_batches, {"pi": st.policy.params},
                              st.refiner, seps, val_banks)  # fmt: skip
         rec = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
@@ -194,16 +188,11 @@ def train_policy(
         atomic_write_json(hist_path, history)
         return rec
 
-    def validate(update: int, write) -> None:
-        v = evaluate_val(update)
+    def validate(update: int, st, write) -> None:
+        v = evaluate_val(update, st)
         write(f"update {update} ({update * steps_per_update} steps): val SI-SDR "
               f"{v['si_sdr']:.2f} dB (f_M alone {v['si_sdr_passive']:.2f}), L_R {v['L_R']:.3f}, "
               f"return {v['return']:.3f}")  # fmt: skip
-
-    def run_chunk(s):
-        s, m = chunk(s, run_key, seps, train_banks)
-        current["state"] = s
-        return s, m
 
     def postfix(m: dict, rate: float) -> dict:
         aux = {"aux": f"{m['aux_loss']:.3f}"} if "aux_loss" in m else {}
@@ -212,10 +201,11 @@ def train_policy(
 
     t0 = time.perf_counter()
     if int(state.update) == 0 and not history:
-        v = evaluate_val(0)
+        v = evaluate_val(0, state)
         print(f"update 0: val SI-SDR {v['si_sdr']:.2f} dB (f_M alone {v['si_sdr_passive']:.2f})")
     state = loop.run(loop.Loop(
-        chunk=run_chunk, step_of=lambda s: int(s.update), total=pc.updates,
+        chunk=lambda s: chunk(s, run_key, seps, train_banks), step_of=lambda s: int(s.update),
+        total=pc.updates,
         eval_every=pc.eval_every, ckpt_every=pc.ckpt_every, label=f"{label} training",
         desc=f"train {label}", ckpts=ckpts, writer=writer, validate=validate, postfix=postfix,
         x_of=lambda update: update * steps_per_update, progress=progress, max_chunks=max_chunks,

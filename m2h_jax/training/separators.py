@@ -51,12 +51,10 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     eval_keys = [jax.random.fold_in(base, 1000 + i) for i in range(pc.eval_batches)]
     writer = tensorboard(run_dir / "tb")
     val: dict = {}
-    current = {"state": state}
-
-    def validate(step: int, write=print) -> None:
+    def validate(step: int, st, write=print) -> None:
         m = {}
         for prefix, ev in (("", evaluate), ("near_", evaluate_near)):
-            ms = [jax.device_get(ev(current["state"], k, val_banks)) for k in eval_keys]
+            ms = [jax.device_get(ev(st, k, val_banks)) for k in eval_keys]
             m.update({prefix + k: float(np.mean([x[k] for x in ms])) for k in ms[0]})
         for k, v in m.items():
             writer.add_scalar(f"val/{k}", v, step)
@@ -67,23 +65,18 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
               f"(mixture {m['mixture_stft_distance']:.3f}); at the near-target start "
               f"{m['near_si_sdr']:.2f} dB (mixture {m['near_mixture_si_sdr']:.2f})")  # fmt: skip
 
-    def run_chunk(s):
-        s, m = chunk(s, data_key, train_banks)
-        current["state"] = s
-        return s, m
-
     t0 = time.perf_counter()
     state = loop.run(loop.Loop(
-        chunk=run_chunk, step_of=lambda s: int(s.step), total=pc.steps,
+        chunk=lambda s: chunk(s, data_key, train_banks), step_of=lambda s: int(s.step),
+        total=pc.steps,
         eval_every=pc.eval_every, ckpt_every=pc.ckpt_every, label="pretraining loss",
         desc="pretrain f_B,f_M", ckpts=ckpts, writer=writer, validate=validate,
         postfix=lambda m, rate: dict(L_B=f"{m['L_B']:.3f}", L_M=f"{m['L_M']:.3f}",
                                      upd_s=f"{rate:.2f}"),
         progress=progress,
     ), state)  # fmt: skip
-    current["state"] = state
     if not val:
-        validate(int(state.step), write=lambda line: None)
+        validate(int(state.step), state, write=lambda line: None)
     writer.close()
     out = {
         "step": int(state.step),
