@@ -15,9 +15,11 @@ from pathlib import Path
 
 from m2h_jax.acoustics.cli import add_acoustics_parser
 from m2h_jax.acoustics.soundspaces_cli import add_soundspaces_parser
-from m2h_jax.banks import SPLITS, BankError, load_scene_bank
-from m2h_jax.config import ConfigError, add_config_args, load_config
+from m2h_jax.banks import SPLITS, load_scene_bank
+from m2h_jax.config import ConfigError
+from m2h_jax.errors import M2HError, report
 from m2h_jax.paths import data_dir as data_root
+from m2h_jax.runs import add_global_args, global_config, hoist_global_flags
 from m2h_jax.sounds.cli import add_sounds_parser
 from m2h_jax.world.floorplan import floorplan_from_arrays
 from m2h_jax.world.mesh import build_mesh, export_mesh
@@ -26,8 +28,7 @@ from m2h_jax.world.scene import ensure_world, parse_scene, world_dir
 
 
 def cmd_world(args: argparse.Namespace) -> int:
-
-    cfg = load_config(args.config, args.overrides)
+    cfg = args.cfg
     splits = SPLITS if args.split == "all" else (args.split,)
     t0 = time.perf_counter()
     paths = ensure_world(cfg, data_root(), splits, workers=args.workers)
@@ -41,8 +42,7 @@ def cmd_world(args: argparse.Namespace) -> int:
 def cmd_show(args: argparse.Namespace) -> int:
     import numpy as np
 
-
-    cfg = load_config(args.config, args.overrides)
+    cfg = args.cfg
     split, idx = parse_scene(args.scene)
     count = getattr(cfg.world.num_scenes, split)
     if idx >= count:
@@ -76,8 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m m2h_jax.bake",
         description="Bake the world, acoustics and sound banks (cached by config hash under "
-        "$M2H_DATA, default ~/.cache/m2h_jax).",
+        "$M2H_DATA, default ~/.cache/m2h_jax). --preset, --config and --set may stand "
+        "anywhere on the line.",
     )
+    add_global_args(p)
     sub = p.add_subparsers(dest="command", required=True)
     pw = sub.add_parser("world", help="bake scene banks (floorplans, graphs, views)")
     pw.add_argument(
@@ -89,7 +91,6 @@ def build_parser() -> argparse.ArgumentParser:
     pw.add_argument(
         "--workers", type=int, default=None, help="parallel processes (default: one per CPU core)"
     )
-    add_config_args(pw)
     pw.set_defaults(func=cmd_world)
     ps = sub.add_parser("show", help="top-down PNG of one scene plus a strip of views")
     ps.add_argument("scene", help="scene to show: SPLIT-INDEX, e.g. train-003")
@@ -106,7 +107,6 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="also export the scene mesh to this .glb/.ply/.obj path",
     )
-    add_config_args(ps)
     ps.set_defaults(func=cmd_show)
 
     add_sounds_parser(sub).set_defaults(func=lambda a: a.handler(a))
@@ -117,13 +117,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# Subcommands whose options are all their own flags (they read no config).
+NO_CONFIG = ("soundspaces",)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(hoist_global_flags(argv))
     try:
+        reads = args.command not in NO_CONFIG
+        args.cfg = global_config(args, reads, f"bake {args.command}")
         return args.func(args)
-    except (ConfigError, BankError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except M2HError as e:
+        return report(e)
 
 
 if __name__ == "__main__":

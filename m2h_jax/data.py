@@ -30,7 +30,7 @@ def load_env_banks(cfg: Config, split: str, progress: bool = True) -> Banks:
     world = ensure_world(cfg, root, (split,), progress=progress)[split]
     acoustics = ensure_acoustics(cfg, root, (split,), progress=progress)[split]
     scenes, _ = load_scene_bank(world, with_depth=False)
-    acoustic_bank, _ = load_acoustic_bank(acoustics)
+    acoustic_bank, _ = load_acoustic_bank(acoustics, scenes=scenes)  # delays vs scene sizes
     return make_banks(scenes, acoustic_bank, sounds)
 
 

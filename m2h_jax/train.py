@@ -29,16 +29,25 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 from pathlib import Path
 
 import jax
 
 from m2h_jax.config import Config, ConfigError, add_config_args
+from m2h_jax.errors import M2HError, one_line, report
 from m2h_jax.paths import enable_compile_cache
 from m2h_jax.runlog import run_lock
-from m2h_jax.runs import PRESETS, policy_run_dir, resolve_config, separator_run_dir
-from m2h_jax.training.policy import run_policy
+from m2h_jax.runs import (
+    PRESETS,
+    check_resume,
+    policy_run_dir,
+    resolve_config,
+    run_config,
+    separator_run_dir,
+)
+from m2h_jax.training.policy import check_warm_start_source, run_policy, warm_start_source
 from m2h_jax.training.separators import run_pretrain
 
 
@@ -98,6 +107,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume", action="store_true", help="continue from the run directory's latest checkpoint"
     )
     p.add_argument(
+        "--allow-change",
+        dest="allow_changes",
+        action="append",
+        default=[],
+        metavar="KEY",
+        help="with --resume: accept this key's change from the config the run recorded "
+        "(config.yaml; repeatable; recorded in run.json). Without it a resume under a config "
+        "that changes the math is refused",
+    )
+    p.add_argument(
         "--no-final-table",
         action="store_true",
         help="end a finished policy run without its final val table (and a far run without "
@@ -118,28 +137,73 @@ def resolve(args: argparse.Namespace) -> tuple[str, Config]:
     return stage, resolve_config(args.preset, args.env, args.config, args.overrides)
 
 
+def preflight(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) -> None:
+    """What can be refused before any bake, compile or run-directory creation: the device
+    count, files the config names, the warm-start source, a resume under another config."""
+    n = jax.device_count()
+    if args.devices is not None and not 1 <= args.devices <= n:
+        raise ConfigError(f"--devices: {args.devices} requested, this machine has {n} device(s)")
+    devices = args.devices or n
+    if stage != "pretrain" and cfg.ppo.num_envs % devices:
+        raise ConfigError(
+            f"ppo.num_envs: {cfg.ppo.num_envs} is not divisible by {devices} devices (--devices)"
+        )
+    if cfg.sounds.bank and not Path(cfg.sounds.bank).is_file():
+        raise ConfigError(f"sounds.bank: {cfg.sounds.bank} is not a file")
+    if cfg.soundspaces.root and not Path(cfg.soundspaces.root).is_dir():
+        raise ConfigError(f"soundspaces.root: {cfg.soundspaces.root} is not a folder")
+    if args.allow_changes and not args.resume:
+        raise ConfigError("--allow-change: only applies with --resume")
+    resuming = args.resume and (run_dir / "ckpt").is_dir()
+    if stage != "pretrain":
+        source = warm_start_source(cfg.nav, args.env, args.learner)
+        if source is not None and not resuming:
+            check_warm_start_source(source)
+        current = run_config(cfg, args.env, args.learner)
+    else:
+        current = run_config(cfg)
+    if resuming:
+        check_resume(run_dir, current, tuple(args.allow_changes))
+
+
+def discard_if_empty(run_dir: Path) -> None:
+    """Remove a run directory this process created when it holds no checkpoint: a refused
+    run leaves nothing behind (its lock, config record, empty log folders)."""
+    ckpt = run_dir / "ckpt"
+    if ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir()):
+        return
+    shutil.rmtree(run_dir, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    run_dir, created = None, False
     try:
         stage, cfg = resolve(args)
         if stage != "pretrain":
             run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env, args.learner)
+        else:
+            run_dir = args.run_dir or separator_run_dir(cfg, args.preset)
+        preflight(args, stage, cfg, run_dir)
+        created = not run_dir.exists()
+        if stage != "pretrain":
             out = run_policy(
                 cfg, args.preset, args.env, run_dir, args.resume,
                 progress=not args.no_progress, devices=args.devices, learner=args.learner,
-                with_table=not args.no_final_table,
+                with_table=not args.no_final_table, allow_changes=tuple(args.allow_changes),
             )  # fmt: skip
             print(out["table"])
             print(f"policy training done -> {run_dir}")
             return 0
-        run_dir = args.run_dir or separator_run_dir(cfg, args.preset)
         with run_lock(run_dir):  # not beside a policy run's own pretraining of the same dir
-            out = run_pretrain(cfg, run_dir, args.resume, progress=not args.no_progress)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+            out = run_pretrain(cfg, run_dir, args.resume, progress=not args.no_progress,
+                               allow_changes=tuple(args.allow_changes))  # fmt: skip
+    except M2HError as e:
+        if created:
+            discard_if_empty(run_dir)
+        return report(e)
     except FloatingPointError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {one_line(e)}", file=sys.stderr)
         return 3
     v = out["val"]
     print(f"pretraining done at step {out['step']} -> {run_dir}")

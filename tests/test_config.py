@@ -100,9 +100,14 @@ def test_nav_entropy_coef_hash_and_run_folders():
     assert hash_view(nav_cfg)["ppo"] == {**to_dict(cfg.ppo), "nav_entropy_coef": 0.01}
     assert "nav" not in hash_view(nav_cfg)
     # every other section hashes exactly as its plain to_dict did
+    # (less the fields added later that hash only when set: sounds.bank)
     for f in dataclasses.fields(cfg):
         if f.name not in ("ppo", "nav", "nets"):
-            assert hash_view(getattr(cfg, f.name)) == to_dict(getattr(cfg, f.name)), f.name
+            sec = getattr(cfg, f.name)
+            later = {g.name for g in dataclasses.fields(sec)
+                     if g.metadata.get("hash") == "omit_default"}  # fmt: skip
+            plain = {k: v for k, v in to_dict(sec).items() if k not in later}
+            assert hash_view(sec) == plain, f.name
     # nets hashes as the three keys it had before the widths joined it, unless one is changed
     assert hash_view(cfg.nets) == {"preset": "cpu", "impl": "fast", "refiner_residual": False}
     wide = load_config(None, ["nets.embed=64"]).nets
@@ -174,7 +179,6 @@ def test_far_only_fields_name_far_run_folders_only(override):
         assert policy_run_dir(cur, "cpu", "far", learner) != policy_run_dir(
             base, "cpu", "far", learner
         )
-
 
 
 def test_far_only_fields_refusals():

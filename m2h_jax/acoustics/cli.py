@@ -20,7 +20,6 @@ from m2h_jax.acoustics import synth
 from m2h_jax.acoustics.bake import acoustics_dir, ensure_acoustics
 from m2h_jax.acoustics.late import schroeder_t30
 from m2h_jax.banks import SPLITS, load_acoustic_bank, load_scene_bank
-from m2h_jax.config import add_config_args, load_config
 from m2h_jax.constants import CLIP_POWER, CLIP_SAMPLES, SAMPLE_RATE
 from m2h_jax.paths import data_dir
 from m2h_jax.world.floorplan import floorplan_from_arrays
@@ -32,7 +31,6 @@ def add_acoustics_parser(sub) -> argparse.ArgumentParser:
     pa = sub.add_parser("acoustics", help="bake / show / export the acoustic path tables")
     pa.add_argument("--split", choices=[*SPLITS, "all"], default="all")
     pa.add_argument("--workers", type=int, default=None, help="parallel processes")
-    add_config_args(pa)
     asub = pa.add_subparsers(dest="acoustics_command", required=False)
     ps = asub.add_parser("show", help="received-level heat map PNG and WAVs for one source")
     ps.add_argument("scene", help="SPLIT-INDEX, e.g. val-000")
@@ -40,13 +38,11 @@ def add_acoustics_parser(sub) -> argparse.ArgumentParser:
     ps.add_argument("--nodes", type=int, nargs="*", default=None, help="listening nodes")
     ps.add_argument("--headings", type=int, nargs="*", default=[0], help="headings 0..3")
     ps.add_argument("--out", type=Path, default=Path("acoustics_show"))
-    add_config_args(ps)
     pe = asub.add_parser("export", help="dense binaural RIRs of one scene (.npy, float16)")
     pe.add_argument("scene")
     pe.add_argument("--out", type=Path, required=True)
     pe.add_argument("--nodes", type=int, nargs="*", default=None, help="node subset")
     pe.add_argument("--length", type=int, default=CLIP_SAMPLES, help="samples kept per RIR")
-    add_config_args(pe)
     pa.set_defaults(func=cmd_acoustics)
     return pa
 
@@ -55,12 +51,11 @@ def _load(args, split: str):
     import jax
     import jax.numpy as jnp
 
-
-    cfg = load_config(args.config, args.overrides)
+    cfg = args.cfg  # preset, --config, --set: m2h_jax.bake resolves them
     world = ensure_world(cfg, data_dir(), (split,))[split]
     acoustics = ensure_acoustics(cfg, data_dir(), (split,))[split]
     scenes, record = load_scene_bank(world, with_depth=False)
-    bank, arec = load_acoustic_bank(acoustics)
+    bank, arec = load_acoustic_bank(acoustics, scenes=scenes)
     return cfg, scenes, record, jax.tree.map(jnp.asarray, bank), arec
 
 
@@ -70,7 +65,7 @@ def cmd_acoustics(args) -> int:
     if args.acoustics_command == "export":
         return cmd_export(args)
 
-    cfg = load_config(args.config, args.overrides)
+    cfg = args.cfg
     splits = SPLITS if args.split == "all" else (args.split,)
     t0 = time.perf_counter()
     paths = ensure_acoustics(cfg, data_dir(), splits, workers=args.workers)
@@ -95,7 +90,6 @@ def demo_clip(n: int = CLIP_SAMPLES, fs: int = SAMPLE_RATE) -> np.ndarray:
 def measure(h: np.ndarray, fs: int = SAMPLE_RATE) -> dict:
     """Level, direct-to-reverberant ratio, T30 (Schroeder), 4k/500 tilt, ITD of a binaural RIR."""
     import scipy.signal as sps
-
 
     e = np.sum(h**2, axis=-1)
     mono = h.mean(0)
@@ -130,7 +124,6 @@ def cmd_show(args) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import soundfile as sf
-
 
     split, idx = parse_scene(args.scene)
     cfg, scenes, record, bank, _ = _load(args, split)
@@ -198,7 +191,6 @@ def _default_nodes(xy, rooms, src) -> list[int]:
 def cmd_export(args) -> int:
     import jax
     import jax.numpy as jnp
-
 
     split, idx = parse_scene(args.scene)
     _, scenes, _, bank, _ = _load(args, split)

@@ -24,6 +24,7 @@ import hashlib
 import json
 import multiprocessing as mp
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -65,10 +66,16 @@ def read_rir(path: Path, sample_rate: int) -> tuple[np.ndarray | None, str]:
     """One WAV -> ([2, T] float64 folded to <= 1 s, 'ok') or (None, 'empty'|'unreadable'|
     'missing'). Silence, as the orig, for the last three; a wrong rate is an error."""
     try:
-        rate, x = wavfile.read(path)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", wavfile.WavFileWarning)
+            rate, x = wavfile.read(path)
     except FileNotFoundError:
         return None, "missing"
     except (ValueError, EOFError, OSError):
+        return None, "unreadable"
+    # scipy reads a file cut short up to where it ends, with only a warning: a truncated
+    # RIR is as unreadable as a malformed one (silence, counted, named in the report).
+    if any("EOF" in str(w.message) or "truncat" in str(w.message).lower() for w in caught):
         return None, "unreadable"
     if rate != sample_rate:
         raise SoundSpacesError(f"{path}: sample rate {rate} Hz, expected {sample_rate} Hz")

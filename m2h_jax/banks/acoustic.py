@@ -10,7 +10,16 @@ from typing import Any
 import numpy as np
 from flax import struct
 
-from m2h_jax.banks.io import FieldSpec, check_specs, load_bank, require, save_bank
+from m2h_jax.banks.io import (
+    BankError,
+    FieldSpec,
+    check_specs,
+    load_bank,
+    nonneg_max,
+    read_bank_meta,
+    require,
+    save_bank,
+)
 
 # Ha/He HRTF grid (azimuth, elevation), Q fractional-delay phases (+1), L FIR taps.
 ACOUSTIC_SPECS: dict[str, FieldSpec] = {
@@ -74,23 +83,76 @@ class AcousticBank:
         return {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
 
-def validate_acoustic_arrays(a: Mapping[str, np.ndarray], where: str) -> None:
-    """Shapes, dtypes, finiteness and index ranges of AcousticBank arrays."""
+@dataclasses.dataclass(frozen=True)
+class PathLimits:
+    """What the bake can produce, from its acoustics config (the bank's `meta.config`): no
+    path longer than (max(max_order, 1) + 1) legs across the scene's box (image sources of
+    max_order reflections, or a first-order diffraction), no gain above 1 / min_distance."""
+
+    speed_of_sound: float = 343.0
+    sample_rate: int = 16000
+    rir_length: int = 16000
+    max_order: int = 2
+    min_distance: float = 0.5
+
+    def max_delay(self, diagonal: np.ndarray | float) -> np.ndarray:
+        """Longest path delay (samples) in scenes whose box has this diagonal (m)."""
+        legs = max(self.max_order, 1) + 1
+        return np.asarray(legs * np.asarray(diagonal) / self.speed_of_sound * self.sample_rate)
+
+
+def path_limits(meta: Mapping[str, Any], where: str) -> PathLimits:
+    """PathLimits of a bank's metadata (defaults for what it does not record)."""
+    cfg = meta.get("config") if isinstance(meta, Mapping) else None
+    cfg = cfg if isinstance(cfg, Mapping) else {}
+    kw = {}
+    for f in dataclasses.fields(PathLimits):
+        v = cfg.get(f.name, f.default)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
+            raise BankError(f"{where}: meta.config.{f.name} is {v!r}, expected a positive number")
+        kw[f.name] = type(f.default)(v)
+    return PathLimits(**kw)
+
+
+def validate_acoustic_arrays(
+    a: Mapping[str, np.ndarray],
+    where: str,
+    limits: PathLimits | None = None,
+    diagonal: np.ndarray | None = None,
+) -> None:
+    """Shapes, dtypes, finiteness, index ranges and physical bounds of AcousticBank arrays:
+    delays within the RIR (and, given each scene's box `diagonal` [S] in m, within what
+    paths across that box take), gains at most 1 / min_distance (`limits`)."""
+    lim = limits or PathLimits()
     dims = check_specs(a, ACOUSTIC_SPECS, where)
-    for name in ("path_gain", "late_energy", "room_rt60", "hrtf_gain"):
-        require(bool(np.all(a[name] >= 0)), where, name, "must be >= 0")
+    top = {}
+    for name in ("path_gain", "late_energy", "room_rt60", "hrtf_gain", "path_delay", "late_onset"):
+        top[name] = nonneg_max(a[name])
+        require(top[name] is not None, where, name, "must be >= 0")
     require(
         bool(np.all(a["path_gain"][~a["path_mask"]] == 0)),
         where,
         "path_gain",
         "must be 0 where path_mask is False",
     )
-    require(
-        bool(np.all(a["path_delay"] >= 0) and np.all(a["late_onset"] >= 0)),
-        where,
-        "path_delay",
-        "delays and onsets must be >= 0",
-    )
+    # 1% slack: float16 gains, float32 delays.
+    g_max = 1.0 / lim.min_distance
+    require(top["path_gain"] <= 1.01 * g_max, where, "path_gain",
+            f"reaches {top['path_gain']:.3g}, above 1 / min_distance = {g_max:.3g}")  # fmt: skip
+    for name in ("path_delay", "late_onset"):
+        rir = lim.rir_length
+        require(top[name] < rir, where, name,
+                f"reaches {top[name]:.3g} samples, beyond the {rir}-sample RIR")  # fmt: skip
+    if diagonal is not None:
+        require(len(diagonal) == dims["S"], where, "path_delay",
+                f"holds {dims['S']} scenes, its scene bank {len(diagonal)}")  # fmt: skip
+        bound = lim.max_delay(diagonal) * 1.01 + 1
+        d = np.where(a["path_mask"], a["path_delay"], 0).reshape(len(bound), -1).max(axis=1)
+        bad = np.flatnonzero(d > bound)
+        first = bad[:1]
+        require(len(bad) == 0, where, "path_delay",
+                f"scene {first.tolist()} reaches {d[first].tolist()} samples, beyond the "
+                f"{bound[first].round(1).tolist()} paths across its box can take")  # fmt: skip
     room = a["node_room"]
     require(
         bool(np.all((room >= 0) & (room < dims["R"]))),
@@ -112,6 +174,13 @@ def validate_acoustic_arrays(a: Mapping[str, np.ndarray], where: str) -> None:
     )
 
 
+def scene_diagonals(scenes: Any) -> np.ndarray:
+    """Each scene's box diagonal (m): footprint and wall height of a SceneBank."""
+    fp = np.asarray(scenes.footprint, np.float64)
+    h = np.asarray(scenes.wall_height, np.float64)
+    return np.sqrt(np.sum(fp**2, axis=-1) + h**2)
+
+
 def acoustic_bank_from_arrays(a: Mapping[str, np.ndarray]) -> AcousticBank:
     return AcousticBank(**{f.name: a[f.name] for f in dataclasses.fields(AcousticBank)})
 
@@ -120,14 +189,18 @@ def save_acoustic_bank(
     path: str | Path, bank: AcousticBank, config_hash: str, meta: Mapping[str, Any] | None = None
 ) -> Path:
     arrays = bank.arrays()
-    validate_acoustic_arrays(arrays, str(path))
+    validate_acoustic_arrays(arrays, str(path), path_limits(meta or {}, str(path)))
     return save_bank(path, "acoustic_bank", arrays, config_hash, meta)
 
 
 def load_acoustic_bank(
-    path: str | Path, expected_hash: str | None = None
+    path: str | Path, expected_hash: str | None = None, scenes: Any = None
 ) -> tuple[AcousticBank, dict]:
-    """Load an AcousticBank file; returns (bank, record)."""
+    """Load an AcousticBank file; returns (bank, record). Given the SceneBank it was baked
+    for (`scenes`), path delays are also checked against each scene's size."""
+    limits = path_limits(read_bank_meta(path).get("meta", {}), str(path))
+    diagonal = None if scenes is None else scene_diagonals(scenes)
     arrays, record = load_bank(path, "acoustic_bank", ACOUSTIC_SPECS, expected_hash,
-                               validate=validate_acoustic_arrays)  # fmt: skip
+                               validate=lambda a, where: validate_acoustic_arrays(
+                                   a, where, limits, diagonal))  # fmt: skip
     return acoustic_bank_from_arrays(arrays), record

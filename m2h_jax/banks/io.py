@@ -15,12 +15,14 @@ own `validate` hook (index ranges, finiteness), and raises `BankError` naming th
 field. `save_bank` writes to a temporary file in the same folder and renames it, so an
 interrupted bake never leaves a file that loads.
 
-Hashing and scanning a multi-GB bank takes a minute or more on a CPU machine, and every
-training or evaluation process loads its banks again. So a full check leaves a stamp beside
-the file (`<file>.verified`: its size, mtime and inode, the schema, the fields checked); a
-later load of the same, untouched file skips the checksums and value scans of those fields
-and keeps the cheap checks (kind, schema, config hash, dtypes, shapes). Rewriting the file
-changes its stat, so it is fully checked again; `verify="full"` always checks everything.
+Hashing a multi-GB bank takes a minute or more on a CPU machine, and every training or
+evaluation process loads its banks again. So a full check leaves a stamp beside the file
+(`<file>.verified`: its size, mtime, inode and ctime, the schema, the fields checked); a later
+load of the same, untouched file skips only the checksums. Every load runs the value checks
+whose failure would make a run silently wrong (finiteness, index ranges, the graph's geodesics,
+physical bounds): they cost a few seconds at most. The ctime is what `touch -r` cannot restore,
+so a file rewritten in place that keeps its inode and size and gets its mtime back is fully
+checked again; `verify="full"` always checks everything.
 """
 
 from __future__ import annotations
@@ -37,12 +39,10 @@ from typing import Any
 
 import numpy as np
 
+from m2h_jax.errors import BankError  # re-exported: banks.BankError
+
 SCHEMA_VERSION = 2
 _EPOCH = (1980, 1, 1, 0, 0, 0)
-
-
-class BankError(ValueError):
-    """A bank file that cannot be used; the message names the file and the field."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,8 +126,9 @@ def _stamp_path(path: Path) -> Path:
 
 
 def _stat_key(path: Path) -> list[int]:
+    # ctime too: any write (or `touch -r`, which restores mtime) moves it, and no call sets it.
     st = path.stat()
-    return [st.st_size, st.st_mtime_ns, st.st_ino]
+    return [st.st_size, st.st_mtime_ns, st.st_ino, st.st_ctime_ns]
 
 
 def _verified_fields(path: Path) -> set[str]:
@@ -164,10 +165,11 @@ def load_bank(
 ) -> tuple[dict[str, np.ndarray], dict]:
     """Load and check a bank file; return (arrays, record). Fields in `skip` are not read.
 
-    `validate(arrays, where)` is the bank's own value check (ranges, finiteness, graph).
-    `verify`: "stamp" skips the checksums and value scans (the finiteness part of the spec
-    check, and `validate`) when a stamp shows that this untouched file was fully checked
-    before, for every field read now; "full" always runs them. A full check writes the stamp.
+    `validate(arrays, where)` is the bank's own value check (ranges, finiteness, graph,
+    physical bounds); it runs on every load, as does the finiteness part of the spec check.
+    `verify`: "stamp" skips the checksums when a stamp shows that this untouched file was
+    fully checked before, for every field read now; "full" always runs them. A full check
+    writes the stamp.
     """
     if verify not in ("stamp", "full"):
         raise ValueError(f"load_bank: verify must be 'stamp' or 'full', got {verify!r}")
@@ -203,7 +205,8 @@ def load_bank(
         raise BankError(
             f"{path}: not a valid bank file (truncated or corrupt: {e.__class__.__name__}: {e})"
         ) from None
-    trusted = verify == "stamp" and set(arrays) <= _verified_fields(path)
+    stamped = _verified_fields(path)
+    trusted = verify == "stamp" and set(arrays) <= stamped
     if not trusted:
         sums = record.get("checksums") or {}
         for name, a in arrays.items():
@@ -211,11 +214,11 @@ def load_bank(
                 raise BankError(
                     f"{path}: field {name!r} checksum mismatch (file modified or damaged)"
                 )
-    check_specs(arrays, specs, str(path), values=not trusted)
+    check_specs(arrays, specs, str(path), values=validate is None)  # validate scans values
+    if validate is not None:
+        validate(arrays, str(path))
     if not trusted:
-        if validate is not None:
-            validate(arrays, str(path))
-        _write_stamp(path, stat, set(arrays) | _verified_fields(path))
+        _write_stamp(path, stat, set(arrays) | stamped)
     return arrays, record
 
 
@@ -280,9 +283,33 @@ def check_specs(
                 raise BankError(
                     f"{where}: field {name!r} axis {axis} has size {n}, expected {expect}"
                 )
-        if values and np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+        if values and np.issubdtype(a.dtype, np.floating) and not all_finite(a):
             raise BankError(f"{where}: field {name!r} holds non-finite values")
     return dims
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """np.isfinite(a).all(), on the bits for float16 (numpy's float16 arithmetic is ~10x
+    slower than integer ops, and a default path-gain table holds ~300 M of them)."""
+    if a.dtype == np.float16:
+        return a.size == 0 or int(np.max(a.view(np.uint16) & 0x7C00)) < 0x7C00
+    return bool(np.all(np.isfinite(a)))
+
+
+def nonneg_max(a: np.ndarray) -> float | None:
+    """max(a) if every entry is >= 0 (a finite), else None; one integer pass for float16:
+    the bit patterns of non-negative floats order as their values."""
+    if a.size == 0:
+        return 0.0
+    if a.dtype != np.float16:
+        lo, hi = np.min(a), np.max(a)
+        return float(hi) if lo >= 0 else None
+    top = int(np.max(a.view(np.uint16)))
+    if top > 0x8000:  # a sign bit on a non-zero value
+        return None
+    if top == 0x8000:  # -0 only: the largest value hides behind it
+        top = int(np.max(a.view(np.uint16) & 0x7FFF))
+    return float(np.uint16(top).view(np.float16))
 
 
 def require(cond: bool, where: str, field_name: str, msg: str) -> None:

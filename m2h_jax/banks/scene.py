@@ -10,7 +10,14 @@ from typing import Any
 import numpy as np
 from flax import struct
 
-from m2h_jax.banks.io import FieldSpec, check_specs, load_bank, require, save_bank
+from m2h_jax.banks.io import (
+    FieldSpec,
+    check_specs,
+    load_bank,
+    read_bank_meta,
+    require,
+    save_bank,
+)
 from m2h_jax.constants import NUM_HEADINGS  # re-exported by m2h_jax.banks
 
 # Symbols: S scenes, N max nodes, Hh image height, Ww image width, E max wall pieces,
@@ -106,8 +113,12 @@ class SceneBank:
         return out
 
 
-def validate_scene_arrays(a: Mapping[str, np.ndarray], where: str) -> None:
-    """Shapes, dtypes, index ranges and graph consistency of SceneBank arrays."""
+def validate_scene_arrays(
+    a: Mapping[str, np.ndarray], where: str, geodesic: str = "metric"
+) -> None:
+    """Shapes, dtypes, finiteness, index ranges, positions inside the footprint and graph
+    consistency of SceneBank arrays. `geodesic`: "metric" (generated worlds: path lengths in
+    m, at least the straight line) or "hops" (imported SoundSpaces scenes: hop counts)."""
     specs = dict(SCENE_SPECS)
     if "depth" in a:
         specs["depth"] = SCENE_DEPTH_SPEC
@@ -163,6 +174,54 @@ def validate_scene_arrays(a: Mapping[str, np.ndarray], where: str) -> None:
     )
     for name in ("wall_material", "box_material", "box_kind", "room_material"):
         require(bool(np.all(a[name] >= 0)), where, name, "ids must be >= 0")
+    check_geometry(a, where)
+    for s in range(len(num)):
+        check_geodesics(a, s, where, geodesic)
+
+
+# Slack for float32 positions and distances (m).
+_TOL_M = 1e-3
+
+
+def check_geometry(a: Mapping[str, np.ndarray], where: str) -> None:
+    """Footprints and wall heights of a plausible building, nodes inside their footprint."""
+    fp, h = a["footprint"], a["wall_height"]
+    require(bool(np.all((fp > 0) & (fp < 1e4))), where, "footprint", "must be in (0, 1e4) m")
+    require(bool(np.all((h > 0) & (h < 100))), where, "wall_height", "must be in (0, 100) m")
+    xy, mask = a["node_xy"], a["node_mask"]
+    inside = (xy >= -_TOL_M) & (xy <= fp[:, None, :] + _TOL_M)
+    bad = np.argwhere(mask & ~np.all(inside, axis=-1))
+    require(len(bad) == 0, where, "node_xy",
+            f"must lie inside the scene's footprint (scene {bad[:1, 0].tolist()} node "
+            f"{bad[:1, 1].tolist()})")  # fmt: skip
+
+
+def check_geodesics(a: Mapping[str, np.ndarray], s: int, where: str, mode: str) -> None:
+    """Scene `s`'s geodesics against its graph: symmetric, zero on the diagonal, at most
+    (nodes - 1) x the longest edge; "metric" ones at least the straight-line distance,
+    "hops" ones whole multiples of one hop."""
+    n = int(a["num_nodes"][s])
+    geo = a["geodesic"][s, :n, :n].astype(np.float64)
+    at = f"(scene {s})"
+    require(bool(np.all(np.diag(geo) == 0)), where, "geodesic", f"must be 0 on the diagonal {at}")
+    tol = _TOL_M + 1e-5 * geo
+    require(bool(np.all(np.abs(geo - geo.T) <= tol)), where, "geodesic", f"must be symmetric {at}")
+    if mode == "hops":
+        hop = geo[geo > 0].min(initial=1.0)
+        longest = hop
+        steps = geo / hop
+        require(bool(np.all(np.abs(steps - np.round(steps)) <= 1e-3)), where, "geodesic",
+                f"must count whole hops of {hop:g} m {at}")  # fmt: skip
+    else:
+        xy = a["node_xy"][s, :n].astype(np.float64)
+        nxt = a["next_node"][s, :n]
+        longest = float(np.linalg.norm(xy[nxt] - xy[:, None], axis=-1).max())
+        line = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+        require(bool(np.all(geo >= line - tol)), where, "geodesic",
+                f"is shorter than the straight line between node positions {at}")  # fmt: skip
+    bound = (n - 1) * longest
+    require(bool(np.all(geo <= bound + tol)), where, "geodesic",
+            f"exceeds (nodes - 1) x the longest edge = {bound:.3g} m {at}")  # fmt: skip
 
 
 def scene_bank_from_arrays(a: Mapping[str, np.ndarray]) -> SceneBank:
@@ -174,8 +233,15 @@ def save_scene_bank(
     path: str | Path, bank: SceneBank, config_hash: str, meta: Mapping[str, Any] | None = None
 ) -> Path:
     arrays = bank.arrays()
-    validate_scene_arrays(arrays, str(path))
+    validate_scene_arrays(arrays, str(path), geodesic_mode(meta or {}))
     return save_bank(path, "scene_bank", arrays, config_hash, meta)
+
+
+def geodesic_mode(meta: Mapping[str, Any]) -> str:
+    """How a scene bank's geodesics are measured: "hops" for imported SoundSpaces scenes
+    (BFS hop counts), "metric" for generated worlds (path lengths along the graph)."""
+    source = meta.get("source") if isinstance(meta, Mapping) else None
+    return "hops" if source == "soundspaces" else "metric"
 
 
 def load_scene_bank(
@@ -186,8 +252,15 @@ def load_scene_bank(
     `with_depth=False` skips reading the depth images (the agent sees RGB only).
     """
     skip = () if with_depth else ("depth",)
-    arrays, record = load_bank(path, "scene_bank", SCENE_SPECS, expected_hash, skip=skip,
-                               validate=validate_scene_arrays)  # fmt: skip
+    mode = geodesic_mode(read_bank_meta(path).get("meta", {}))
+    arrays, record = load_bank(
+        path,
+        "scene_bank",
+        SCENE_SPECS,
+        expected_hash,
+        skip=skip,
+        validate=lambda a, where: validate_scene_arrays(a, where, mode),
+    )
     return scene_bank_from_arrays(arrays), record
 
 

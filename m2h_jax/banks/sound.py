@@ -10,7 +10,15 @@ from typing import Any
 import numpy as np
 from flax import struct
 
-from m2h_jax.banks.io import FieldSpec, check_specs, load_bank, read_bank_meta, require, save_bank
+from m2h_jax.banks.io import (
+    BankError,
+    FieldSpec,
+    check_specs,
+    load_bank,
+    read_bank_meta,
+    require,
+    save_bank,
+)
 from m2h_jax.constants import CLIP_SAMPLES
 
 SPLITS = ("train", "val", "test")
@@ -100,14 +108,27 @@ def save_sound_bank(
     meta: Mapping[str, Any] | None = None,
 ) -> Path:
     arrays = bank.arrays() if isinstance(bank, SoundBank) else dict(bank)
-    power = float((meta or {}).get("power", SOUND_POWER))
+    power = bank_power(meta or {}, str(path))
     validate_sound_arrays(arrays, str(path), power)
     return save_bank(path, "sound_bank", arrays, config_hash, meta)
 
 
+def bank_power(meta: Any, where: str) -> float:
+    """The clips' average power a bank's metadata records (`meta.power`, default 1.2)."""
+    v = meta.get("power", SOUND_POWER) if isinstance(meta, Mapping) else SOUND_POWER
+    if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
+        raise BankError(f"{where}: meta.power is {v!r}, expected a positive number")
+    return float(v)
+
+
 def load_sound_bank(path: str | Path, expected_hash: str | None = None) -> tuple[SoundBank, dict]:
     """Load a SoundBank file; returns (bank, record); record['meta'] names classes/recordings."""
-    power = float(read_bank_meta(path).get("meta", {}).get("power", SOUND_POWER))
-    arrays, record = load_bank(path, "sound_bank", SOUND_SPECS, expected_hash,
-                               validate=lambda a, where: validate_sound_arrays(a, where, power))
+    power = bank_power(read_bank_meta(path).get("meta", {}), str(path))
+    arrays, record = load_bank(
+        path,
+        "sound_bank",
+        SOUND_SPECS,
+        expected_hash,
+        validate=lambda a, where: validate_sound_arrays(a, where, power),
+    )
     return sound_bank_from_arrays(arrays), record

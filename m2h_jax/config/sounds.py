@@ -7,7 +7,7 @@ which instruments / background kinds are used and how much audio is made.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from m2h_jax.config.catalog import BACKGROUND_KINDS, INSTRUMENTS
 from m2h_jax.constants import CLIP_POWER, SAMPLE_RATE
@@ -57,6 +57,9 @@ class SoundsConfig:
     background_seconds: float = 10.0
     # Importer (`bake sounds --from DIR`): at most this many clips from one file.
     max_clips_per_file: int = 60
+    # A bank file to use instead of the synthesized bank (what `bake sounds --from DIR --out
+    # FILE` wrote); empty: the synthesized bank. Runs that set it get their own folders.
+    bank: str = field(default="", metadata={"hash": "omit_default"})
 
     def __post_init__(self) -> None:
         _require(self.seed >= 0, "seed", "must be >= 0")
@@ -73,9 +76,7 @@ class SoundsConfig:
         )
         _require(0.01 <= self.window_hop_s <= 1.0, "window_hop_s", "must be in [0.01, 1] s")
         _require(self.power > 0, "power", "must be > 0")
-        _require(
-            all(r >= 1 for r in self.split_ratio), "split_ratio", "every part must be >= 1"
-        )
+        _require(all(r >= 1 for r in self.split_ratio), "split_ratio", "every part must be >= 1")
         lo, hi = self.sentences_per_recording
         _require(1 <= lo <= hi <= 50, "sentences_per_recording", "must satisfy 1 <= lo <= hi <= 50")
         _require(0 <= self.pitch_jitter <= 30, "pitch_jitter", "must be in [0, 30]")

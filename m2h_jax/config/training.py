@@ -9,6 +9,11 @@ from typing import Literal
 
 from m2h_jax.errors import require as _require
 
+# Field metadata of a key that leaves the training math alone (cadences, sample counts,
+# evaluation settings): `--resume` accepts a change of it (runs.check_resume); every other key
+# changes the math, `ppo.updates` too (it sets the lr decay).
+FREE = {"math": False}
+
 
 @dataclass(frozen=True)
 class PretrainConfig:
@@ -19,15 +24,16 @@ class PretrainConfig:
     lr: float = 5e-4
     adam_eps: float = 1e-5
     chunk: int = 25  # updates per jitted call (one progress-bar tick)
-    eval_every: int = 250
-    eval_batches: int = 4
-    ckpt_every: int = 500
+    eval_every: int = field(default=250, metadata=FREE)
+    eval_batches: int = field(default=4, metadata=FREE)
+    ckpt_every: int = field(default=500, metadata=FREE)
     num_sources: int = 2
     # Share of each batch with the agent on the target's node, the near-target start (ours;
     # paper: 0, agent and sources placed at random). The rest are placed at random.
     near_fraction: float = 0.0
     seed: int = 0
-    samples: int = 4  # val examples drawn as PNG and written as WAV at the end
+    # val examples drawn as PNG and written as WAV at the end
+    samples: int = field(default=4, metadata=FREE)
 
     def __post_init__(self) -> None:
         _require(self.steps >= 1, "steps", "must be >= 1")
@@ -87,8 +93,8 @@ class PPOConfig:
     terminal_coef: float = 10.0  # the -10 L^R_T term
     updates: int = 600  # PPO updates in total (env steps = updates * rollout * num_envs)
     chunk_cycles: int = 1  # cycles per jitted call
-    eval_every: int = 60  # updates between val evaluations (multiple of the chunk)
-    ckpt_every: int = 60  # updates between checkpoints (multiple of the chunk)
+    eval_every: int = field(default=60, metadata=FREE)  # updates between val evaluations
+    ckpt_every: int = field(default=60, metadata=FREE)  # updates between checkpoints
     seed: int = 0
 
     @property
@@ -194,14 +200,16 @@ ALIASES = {f"ppo.nav_{f.name}": f"nav.{f.name}" for f in dataclasses.fields(NavC
 class PolicyEvalConfig:
     """Evaluation of the policies on the val split (curves during training, the final table)."""
 
-    episodes: int = 64  # val episodes per evaluation (a multiple of ppo.num_envs)
-    final_episodes: int = 128  # val episodes of the final table
-    deterministic: bool = False  # argmax actions instead of sampling (orig samples)
-    switch_step: int = 80  # T_N of the far-target composite policy (paper)
+    # Every field evaluates the policies; none changes what training does (FREE).
+    episodes: int = field(default=64, metadata=FREE)  # val episodes per evaluation
+    final_episodes: int = field(default=128, metadata=FREE)  # val episodes of the final table
+    # argmax actions instead of sampling (orig samples)
+    deterministic: bool = field(default=False, metadata=FREE)
+    switch_step: int = field(default=80, metadata=FREE)  # T_N of the far-target composite (paper)
     # Refiner updates that adapt each baseline's own f_R (initialised from Move2Hear's) on its
     # own trajectories before the final table (paper: every agent trains its own f_R).
-    baseline_refiner_updates: int = 24
-    seed: int = 12345
+    baseline_refiner_updates: int = field(default=24, metadata=FREE)
+    seed: int = field(default=12345, metadata=FREE)
 
     def __post_init__(self) -> None:
         _require(self.episodes >= 1, "episodes", "must be >= 1")

@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 from m2h_jax.config import ConfigError, add_config_args
+from m2h_jax.errors import M2HError, report
 from m2h_jax.eval import parts as P
 from m2h_jax.eval.parts import SUITES
 from m2h_jax.runlog import atomic_write_json
@@ -39,51 +40,113 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--env", choices=["near", "far"], required=True,
                    help="near-target (Table 1) or far-target (Table 2) task")  # fmt: skip
-    p.add_argument("--split", choices=["test", "val"], default="test",
-                   help="scenes to evaluate on (test: unseen scenes, the paper's setting)")
-    p.add_argument("--sounds", choices=["heard", "unheard", "both"], default="both",
-                   help="heard: train-split clips; unheard: test-split clips (paper §5)")
-    p.add_argument("--preset", choices=["smoke", "cpu", "paper"], default="cpu",
-                   help="the training preset of the runs to evaluate (as given to train)")
-    add_config_args(p, "YAML config of the runs, as given to train (default: "
-                    "configs/<env>.yaml); it names the run folders", "ppo.updates=600")
+    p.add_argument(
+        "--split",
+        choices=["test", "val"],
+        default="test",
+        help="scenes to evaluate on (test: unseen scenes, the paper's setting)",
+    )
+    p.add_argument(
+        "--sounds",
+        choices=["heard", "unheard", "both"],
+        default="both",
+        help="heard: train-split clips; unheard: test-split clips (paper §5)",
+    )
+    p.add_argument(
+        "--preset",
+        choices=["smoke", "cpu", "paper"],
+        default="cpu",
+        help="the training preset of the runs to evaluate (as given to train)",
+    )
+    add_config_args(
+        p,
+        "YAML config of the runs, as given to train (default: "
+        "configs/<env>.yaml); it names the run folders",
+        "ppo.updates=600",
+    )
     p.add_argument("--baseline-set", dest="baseline_overrides", action="append", default=None,
                    metavar="KEY=VALUE",
                    help="the learned baselines' (Novelty, AV Navigator) own --set flags, used "
                    "instead of --set to find their runs, when they were trained with other "
                    "settings than Move2Hear's (e.g. without ppo.nav_init_from); repeatable "
                    "(default: the --set flags)")  # fmt: skip
-    p.add_argument("--refiner-updates", type=int, default=None,
-                   help="updates that adapt each heuristic baseline's own f_R (from Move2Hear's) "
-                   "on its own train episodes (default policy_eval.baseline_refiner_updates)")
-    p.add_argument("--switch-step", type=int, default=None,
-                   help="far: T_N of the composite pi_N -> pi_Q (default policy_eval.switch_step)")
-    p.add_argument("--episodes", type=int, default=1000,
-                   help="episodes per seed and condition (paper: 1000)")
+    p.add_argument(
+        "--refiner-updates",
+        type=int,
+        default=None,
+        help="updates that adapt each heuristic baseline's own f_R (from Move2Hear's) "
+        "on its own train episodes (default policy_eval.baseline_refiner_updates)",
+    )
+    p.add_argument(
+        "--switch-step",
+        type=int,
+        default=None,
+        help="far: T_N of the composite pi_N -> pi_Q (default policy_eval.switch_step)",
+    )
+    p.add_argument(
+        "--episodes", type=int, default=1000, help="episodes per seed and condition (paper: 1000)"
+    )
     p.add_argument("--seeds", type=int, default=3, help="evaluation seeds (paper: 3)")
-    p.add_argument("--batch", type=int, default=50,
-                   help="episodes run in lock-step per jitted call (memory vs speed)")
-    p.add_argument("--methods", nargs="+", default=[],
-                   help="evaluate only these baselines (kinds like novelty, doa, or names); "
-                   "Move2Hear is always included")
-    p.add_argument("--suites", nargs="+", choices=SUITES, default=list(SUITES),
-                   help="which parts to run (default all; nav / switch apply to far only)")
-    p.add_argument("--extra-methods", nargs="+",
-                   default=["Stand In-Place", "Proximity Prior", "Novelty", "Move2Hear"],
-                   help="methods of the noise and k = 3 figures")
-    p.add_argument("--snrs", nargs="+", type=float, default=[30.0, 20.0, 10.0, 5.0],
-                   help="microphone-noise SNRs (dB) of the noise figure")
-    p.add_argument("--extra-episodes", type=int, default=None,
-                   help="episodes per seed for noise / k3 / nav / switch and the far-target "
-                   "w/o pi_N / w/o pi_Q rows (default --episodes)")
-    p.add_argument("--media-episodes", type=int, default=3,
-                   help="episodes per method written as WAVs / PNGs / GIFs")
-    p.add_argument("--run-dir", type=Path, default=None,
-                   help="the Move2Hear run of --env to evaluate (default: the folder the config "
-                   "and preset name, runs/<env>-<preset>-<hash>); it must hold a finished run "
-                   "of that task")
-    p.add_argument("--out", type=Path, default=None,
-                   help="output folder (default <run dir>/eval/<env>-<split>)")
+    p.add_argument(
+        "--batch",
+        type=int,
+        default=50,
+        help="episodes run in lock-step per jitted call (memory vs speed)",
+    )
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=[],
+        help="evaluate only these baselines (kinds like novelty, doa, or names); "
+        "Move2Hear is always included",
+    )
+    p.add_argument(
+        "--suites",
+        nargs="+",
+        choices=SUITES,
+        default=list(SUITES),
+        help="which parts to run (default all; nav / switch apply to far only)",
+    )
+    p.add_argument(
+        "--extra-methods",
+        nargs="+",
+        default=["Stand In-Place", "Proximity Prior", "Novelty", "Move2Hear"],
+        help="methods of the noise and k = 3 figures",
+    )
+    p.add_argument(
+        "--snrs",
+        nargs="+",
+        type=float,
+        default=[30.0, 20.0, 10.0, 5.0],
+        help="microphone-noise SNRs (dB) of the noise figure",
+    )
+    p.add_argument(
+        "--extra-episodes",
+        type=int,
+        default=None,
+        help="episodes per seed for noise / k3 / nav / switch and the far-target "
+        "w/o pi_N / w/o pi_Q rows (default --episodes)",
+    )
+    p.add_argument(
+        "--media-episodes",
+        type=int,
+        default=3,
+        help="episodes per method written as WAVs / PNGs / GIFs",
+    )
+    p.add_argument(
+        "--run-dir",
+        type=Path,
+        default=None,
+        help="the Move2Hear run of --env to evaluate (default: the folder the config "
+        "and preset name, runs/<env>-<preset>-<hash>); it must hold a finished run "
+        "of that task",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder (default <run dir>/eval/<env>-<split>)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -128,12 +191,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _check(args)
         evaluate(args)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except M2HError as e:  # a config value, a bank file, a missing run: one line, exit 2
+        return report(e)
     return 0
 
 
 if __name__ == "__main__":
     sys.exit(main())
-

@@ -115,9 +115,11 @@ def build_sound_bank(
     while pending:
         jobs = []
         for c, missing in pending.items():
-            count = planned_recordings(cfg) if rounds == 0 else math.ceil(
-                1.5 * missing / cfg.clips_per_recording
-            ) + 1
+            count = (
+                planned_recordings(cfg)
+                if rounds == 0
+                else math.ceil(1.5 * missing / cfg.clips_per_recording) + 1
+            )
             jobs += [(c, next_index[c] + i) for i in range(count)]
             next_index[c] += count
         made.update(_run_jobs(cfg, jobs, workers, progress))
@@ -183,6 +185,27 @@ def _assemble(
     )
 
 
+def load_chosen_bank(path: Path) -> tuple[Any, dict, Path]:
+    """The bank file `sounds.bank` names, refused (BankError) unless every class has clips in
+    every split: the env draws a clip of any class in the train, val or test split."""
+    if not path.is_file():
+        raise BankError(f"sounds.bank: {path} is not a file (write one with python -m "
+                        "m2h_jax.bake sounds --from DIR --out FILE)")  # fmt: skip
+    bank, record = load_sound_bank(path)
+    label, split = np.asarray(bank.label), np.asarray(bank.split)
+    names = record.get("meta", {}).get("classes") or [""] * NUM_CLASSES
+    for s, split_name in enumerate(("train", "val", "test")):
+        have = set(np.unique(label[split == s]).tolist())
+        gaps = [c for c in range(NUM_CLASSES) if c not in have]
+        if gaps:
+            shown = ", ".join(f"{c} {names[c]!r}" if c < len(names) else str(c) for c in gaps)
+            raise BankError(
+                f"sounds.bank: {path} has no {split_name} clips of class(es) "
+                f"{shown}; the env draws all {NUM_CLASSES} classes in every split"
+            )
+    return bank, record, path
+
+
 def load_or_build(
     cfg: SoundsConfig,
     path: str | Path | None = None,
@@ -192,6 +215,8 @@ def load_or_build(
 ) -> tuple[Any, dict, Path, bool]:
     """Return (SoundBank, record, path, built) using the cache file when it is valid."""
 
+    if cfg.bank and path is None:  # an imported bank (sounds.bank): used as it is
+        return (*load_chosen_bank(Path(cfg.bank)), False)
     path = Path(path) if path is not None else default_bank_path(cfg)
     expected = bank_hash(cfg)
     if path.exists() and not rebuild:

@@ -1,9 +1,9 @@
 """`bake sounds` subcommand: build / import / preview the SoundBank.
 
-    python -m m2h_jax.bake sounds                      # default synthesized bank (cached)
-    python -m m2h_jax.bake sounds --from DIR           # import DIR/<class>/<file>.wav
-    python -m m2h_jax.bake sounds preview [--out DIR]  # WAVs + spectrograms.png + stats.json
-    ... --config configs/sounds_tiny.yaml --set sounds.clips_per_class=60 --workers 2
+python -m m2h_jax.bake sounds                      # default synthesized bank (cached)
+python -m m2h_jax.bake sounds --from DIR           # import DIR/<class>/<file>.wav
+python -m m2h_jax.bake sounds preview [--out DIR]  # WAVs + spectrograms.png + stats.json
+... --config configs/sounds_tiny.yaml --set sounds.clips_per_class=60 --workers 2
 """
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ import sys
 from pathlib import Path
 
 from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank
-from m2h_jax.config import add_config_args, load_config
-from m2h_jax.errors import ConfigError
+from m2h_jax.errors import M2HError, report
 from m2h_jax.paths import data_dir
+from m2h_jax.runs import add_global_args, global_config, hoist_global_flags
 from m2h_jax.sounds.build import load_or_build
-from m2h_jax.sounds.importer import CollectionError, import_folder, import_hash
+from m2h_jax.sounds.importer import import_folder, import_hash
 from m2h_jax.sounds.preview import write_preview
 
 
@@ -27,9 +27,11 @@ def add_sounds_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("sounds", help="build, import or preview the sound bank")
     p.add_argument("action", nargs="?", choices=("build", "preview"), default="build")
     p.add_argument("--from", dest="from_dir", type=Path, help="import DIR/<class>/<file>.wav")
-    add_config_args(p, example="sounds.clips_per_class=100")
-    p.add_argument("--out", type=Path,
-                   help="bank file (build) or folder (preview); default under $M2H_DATA/sounds")
+    p.add_argument(
+        "--out",
+        type=Path,
+        help="bank file (build) or folder (preview); default under $M2H_DATA/sounds",
+    )
     p.add_argument("--workers", type=int, default=None, help="processes (default min(2, cores))")
     p.add_argument("--rebuild", action="store_true", help="ignore a cached bank")
     p.add_argument("--per-class", type=int, default=3, help="preview WAVs per class")
@@ -38,8 +40,7 @@ def add_sounds_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _bank(args) -> tuple[object, dict, Path]:
-
-    cfg = load_config(args.config, args.overrides).sounds
+    cfg = args.cfg.sounds  # preset, --config, --set: resolved by the command line's main
     bank_out = args.out if args.action == "build" else None
     if args.from_dir is None:
         bank, record, path, built = load_or_build(
@@ -61,22 +62,20 @@ def _bank(args) -> tuple[object, dict, Path]:
     for line in report.lines():
         print(line, file=sys.stderr)
     save_sound_bank(path, built.arrays(), key, built.meta)
-    print(f"imported {len(report.used)} files ({len(report.skipped)} skipped) -> {path}",
-          file=sys.stderr)
+    dropped = f", {len(report.dropped)} classes dropped" if report.dropped else ""
+    print(f"imported {len(report.used)} files ({len(report.skipped)} skipped{dropped}) -> {path}",
+          file=sys.stderr)  # fmt: skip
     bank, record = load_sound_bank(path, key)
     return bank, record, path
 
 
 def run_sounds(args) -> int:
-
     try:
         bank, record, path = _bank(args)
-    except (ConfigError, CollectionError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except M2HError as e:  # config, bank file, collection
+        return report(e)
     meta = record["meta"]
     if args.action == "preview":
-
         out = args.out or path.parent / "preview"
         stats = write_preview(bank, meta, out, per_class=args.per_class)
         print(json.dumps(stats["classes"], indent=1))
@@ -85,21 +84,32 @@ def run_sounds(args) -> int:
         import numpy as np
 
         split = np.asarray(bank.split)
-        print(json.dumps({
-            "path": str(path), "clips": int(len(split)),
-            "train": int((split == 0).sum()), "val": int((split == 1).sum()),
-            "test": int((split == 2).sum()),
-            "recordings": int(len(np.unique(np.asarray(bank.recording)))),
-            "build_seconds": meta.get("build_seconds"),
-        }))
+        print(
+            json.dumps(
+                {
+                    "path": str(path),
+                    "clips": int(len(split)),
+                    "train": int((split == 0).sum()),
+                    "val": int((split == 1).sum()),
+                    "test": int((split == 2).sum()),
+                    "recordings": int(len(np.unique(np.asarray(bank.recording)))),
+                    "build_seconds": meta.get("build_seconds"),
+                }
+            )
+        )
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m m2h_jax.sounds.cli")
+    add_global_args(parser)
     sub = parser.add_subparsers(dest="command", required=True)
     add_sounds_parser(sub)
-    args = parser.parse_args(argv)
+    args = parser.parse_args(hoist_global_flags(list(sys.argv[1:] if argv is None else argv)))
+    try:
+        args.cfg = global_config(args, True, "sounds")
+    except M2HError as e:
+        return report(e)
     return args.handler(args)
 
 

@@ -20,13 +20,14 @@ import numpy as np
 from m2h_jax.config import config_hash
 from m2h_jax.config.sounds import SoundsConfig
 from m2h_jax.constants import NUM_CLASSES
+from m2h_jax.errors import M2HError
 from m2h_jax.sounds.build import SYNTH_VERSION, BuiltBank
 from m2h_jax.sounds.clips import assign_splits, cut_recording, resample, to_mono
 
 AUDIO_SUFFIXES = (".wav", ".flac", ".ogg", ".aif", ".aiff", ".au")
 
 
-class CollectionError(ValueError):
+class CollectionError(M2HError, ValueError):
     """The collection as a whole cannot be imported (no classes, too many, ...)."""
 
 
@@ -34,9 +35,12 @@ class CollectionError(ValueError):
 class ImportReport:
     used: list[str] = field(default_factory=list)
     skipped: list[tuple[str, str]] = field(default_factory=list)  # (file, reason)
+    dropped: list[tuple[str, str]] = field(default_factory=list)  # (class folder, reason)
 
     def lines(self) -> list[str]:
-        return [f"skipped {f}: {why}" for f, why in self.skipped]
+        return [f"skipped {f}: {why}" for f, why in self.skipped] + [
+            f"dropped class {c}: {why}" for c, why in self.dropped
+        ]
 
 
 def class_folders(root: Path) -> list[tuple[int, str, Path]]:
@@ -58,10 +62,33 @@ def class_folders(root: Path) -> list[tuple[int, str, Path]]:
     return sorted(zip(labels, [p.name for p in folders], folders, strict=True))
 
 
+def wav_truncation(path: Path) -> str | None:
+    """Why a RIFF/WAVE file is cut short (its data chunk declares more bytes than the file
+    holds), or None. libsndfile reads such a file without a word, up to where it ends."""
+    with open(path, "rb") as f:
+        head = f.read(12)
+        if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+            return None
+        size = path.stat().st_size
+        while True:
+            chunk = f.read(8)
+            if len(chunk) < 8:
+                return None
+            n = int.from_bytes(chunk[4:], "little")
+            if chunk[:4] == b"data":
+                have = size - f.tell()
+                if n > have:
+                    return f"truncated (its header declares {n} data bytes, the file holds {have})"
+                return None
+            f.seek(n + (n & 1), 1)
+
+
 def read_audio(path: Path, sr: int) -> np.ndarray:
     """Mono float64 at `sr`; raises ValueError with a short reason."""
     import soundfile
 
+    if path.suffix.lower() == ".wav" and (why := wav_truncation(path)):
+        raise ValueError(why)
     try:
         x, native = soundfile.read(str(path), dtype="float64", always_2d=True)
     except Exception as e:  # libsndfile reports many formats of damage; all mean "skip"
@@ -93,7 +120,6 @@ def import_folder(root: str | Path, cfg: SoundsConfig) -> tuple[BuiltBank, Impor
     clips, label, split, recording, start, descs = [], [], [], [], [], []
     names: dict[int, str] = {}
     for lab, name, folder in class_folders(root):
-        names[lab] = name
         cuts = []
         files = sorted(p for p in folder.rglob("*") if p.is_file())
         for f in files:
@@ -106,8 +132,9 @@ def import_folder(root: str | Path, cfg: SoundsConfig) -> tuple[BuiltBank, Impor
             except ValueError as e:
                 report.skipped.append((rel, str(e)))
                 continue
-            if len(x) < sr:
-                report.skipped.append((rel, f"too short ({len(x) / sr:.2f} s < 1 s)"))
+            if len(x) < sr:  # samples, not rounded seconds: 15999 is not "1.00 s"
+                report.skipped.append((rel, f"too short ({len(x)} samples at {sr} Hz, a clip "
+                                            f"needs {sr})"))  # fmt: skip
                 continue
             c, s = cut_recording(x, sr, cfg.max_clips_per_file, cfg.window_hop_s, cfg.power)
             if len(c) == 0:
@@ -115,8 +142,10 @@ def import_folder(root: str | Path, cfg: SoundsConfig) -> tuple[BuiltBank, Impor
                 continue
             report.used.append(rel)
             cuts.append((rel, c, s))
-        if not cuts:
+        if not cuts:  # named, and absent from meta.classes: the bank holds none of it
+            report.dropped.append((name, f"none of its {len(files)} files is usable"))
             continue
+        names[lab] = name
         rng = np.random.default_rng([cfg.seed, lab, 0, 3])
         splits = assign_splits(np.asarray([len(c) for _, c, _ in cuts]), cfg.split_ratio, rng)
         for (rel, c, s), sp in zip(cuts, splits, strict=True):
@@ -137,6 +166,7 @@ def import_folder(root: str | Path, cfg: SoundsConfig) -> tuple[BuiltBank, Impor
         "sample_rate": sr,
         "power": cfg.power,
         "skipped": [f"{f}: {why}" for f, why in report.skipped],
+        "dropped_classes": [f"{c}: {why}" for c, why in report.dropped],
     }
     bank = BuiltBank(
         np.concatenate(clips).astype(np.float32),

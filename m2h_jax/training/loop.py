@@ -10,6 +10,7 @@ repeats the uninterrupted run exactly.
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -48,6 +49,32 @@ class Loop:
     max_chunks: int | None = None  # stop early (tests: a run "killed" after a checkpoint)
 
 
+class ScalarLog:
+    """TensorBoard scalars under `folder`, written synchronously: after `flush()` every scalar
+    added so far is in the events file. (tensorboardX's SummaryWriter queues them for a
+    thread that writes every 2 minutes, and its flush misses what is still queued: a killed
+    run lost its first scalars.)"""
+
+    def __init__(self, folder: Path):
+        from tensorboardX.event_file_writer import EventsWriter
+
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        self._events = EventsWriter(str(Path(folder) / "events"))
+
+    def add_scalar(self, tag: str, value: float, step: int) -> None:
+        from tensorboardX.proto.event_pb2 import Event
+        from tensorboardX.summary import scalar
+
+        ev = Event(summary=scalar(tag, float(value)), step=int(step), wall_time=time.time())
+        self._events.write_event(ev)
+
+    def flush(self) -> None:
+        self._events.flush()
+
+    def close(self) -> None:
+        self._events.close()
+
+
 def refuse_existing(ckpts: Checkpoints, run_dir: Path, resume: bool, unit: str) -> None:
     """A run directory that already holds checkpoints is continued only with --resume."""
     if ckpts.latest_step() is not None and not resume:
@@ -55,6 +82,41 @@ def refuse_existing(ckpts: Checkpoints, run_dir: Path, resume: bool, unit: str) 
             f"--run-dir: {run_dir} already holds checkpoints (latest {unit} "
             f"{ckpts.latest_step()}); pass --resume to continue or choose another --run-dir"
         )
+
+
+def restore_intact(ckpts: Checkpoints, like: Any, set_aside: bool = False,
+                   warn: Callable[[str], None] = print) -> tuple[Any, int]:  # fmt: skip
+    """(state, step) of the newest checkpoint that reads back whole, into the structure of
+    `like`. A damaged one (a truncated or missing file) is named in one warning line and
+    skipped; with `set_aside` (a run that writes on) it is moved to `<ckpt>.damaged/<step>`,
+    so the run saves that step again. None intact: ConfigError naming the folder."""
+    steps = sorted(ckpts.mngr.all_steps(), reverse=True)
+    notes = []  # printed once a checkpoint reads back: with none, the error alone says it
+    for step in steps:
+        try:
+            state = ckpts.restore(like, step)
+        except Exception as e:  # orbax / tensorstore report damage with many types
+            # A structure mismatch (runlog's own message) is a wrong run, not a damaged one.
+            if str(e).startswith(f"{ckpts.folder}: checkpoint {step} "):
+                raise
+            notes.append((step, e.__class__.__name__))
+            continue
+        for bad, why in notes:
+            note = f"{ckpts.folder}/{bad}: damaged checkpoint ({why})"
+            if set_aside:
+                dest = ckpts.folder.with_name(ckpts.folder.name + ".damaged") / str(bad)
+                dest.parent.mkdir(exist_ok=True)
+                shutil.rmtree(dest, ignore_errors=True)
+                (ckpts.folder / str(bad)).rename(dest)
+                note += f", moved to {dest}"
+            warn(f"warning: {note}; using step {step}")
+        if set_aside and notes:
+            ckpts.mngr.reload()
+        return state, step
+    raise ConfigError(
+        f"{ckpts.folder}: no intact checkpoint (steps {sorted(steps)} all damaged); "
+        "start the run afresh in another --run-dir"
+    )
 
 
 def host_metrics(metrics) -> dict[str, float]:
@@ -82,6 +144,7 @@ def run(loop: Loop, state):
         chunks += 1
         for k, v in m.items():
             loop.writer.add_scalar(f"train/{k}", v, loop.x_of(step))
+        loop.writer.flush()  # on disk now: a killed run keeps every logged step
         rate = (loop.x_of(step) - loop.x_of(n0)) / (time.perf_counter() - t0)
         bar.set_postfix(**loop.postfix(m, rate))
         bar.update(step - bar.n)

@@ -23,10 +23,10 @@ from m2h_jax.agents.policies import Agent, describe
 from m2h_jax.config import Config, ConfigError, key_name
 from m2h_jax.data import load_env_banks
 from m2h_jax.rl import cyclic, learners, sharding
-from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock, tensorboard
-from m2h_jax.runs import policy_run_dir
+from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
+from m2h_jax.runs import check_resume, policy_run_dir, record_run, run_config
 from m2h_jax.training import loop
-from m2h_jax.training.separators import ensure_separators
+from m2h_jax.training.separators import bank_hashes, ensure_separators
 from m2h_jax.world.navgraph import count_far_episodes
 
 
@@ -83,29 +83,37 @@ def warm_start_source(nav, task: str, learner: str) -> Path | None:
     return None if init_from is None else Path(init_from)
 
 
+def check_warm_start_source(source: Path) -> None:
+    """`nav.init_from` must name a run directory holding a checkpoint (checked before any
+    work; creates nothing)."""
+    ckpt = Path(source) / "ckpt"
+    if not (ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir())):
+        raise ConfigError(
+            f"{key_name('nav.init_from')}: {source} holds no checkpoint (expected "
+            "a far-target run directory with ckpt/ inside; train that run first)"
+        )
+
+
 def warm_start(state, source: Path):
     """`state` with the policy's and f_R's weights (and f_R's BatchNorm statistics) of the
     latest checkpoint in run directory `source` (nav.init_from); Adam states, the update
     count and the env carry stay `state`'s own, so the new run starts its schedule afresh."""
     key = key_name("nav.init_from")
-    missing = ConfigError(f"{key}: {source} holds no checkpoint (expected a far-target run "
-                          f"directory with ckpt/ inside; train that run first)")  # fmt: skip
-    if not (source / "ckpt").is_dir():
-        raise missing
+    check_warm_start_source(source)
     ckpts = Checkpoints(source / "ckpt")
-    step = ckpts.latest_step()
-    if step is None:
-        ckpts.close()
-        raise missing
     like = {"policy": {"params": state.policy.params},
             "refiner": {"params": state.refiner.params,
                         "batch_stats": state.refiner.batch_stats}}  # fmt: skip
     try:
-        got = ckpts.restore(like, step)
+        got, step = loop.restore_intact(ckpts, like)
+    except ConfigError:  # no intact checkpoint: named as such
+        raise
     except ValueError as e:
         aux = key_name("nav.aux_coef")
-        raise ConfigError(f"{key}: {source}'s networks do not match this run's ({e}); the "
-                          f"nets.* settings and {aux} (> 0 or not) must agree") from e
+        raise ConfigError(
+            f"{key}: {source}'s networks do not match this run's ({e}); the "
+            f"nets.* settings and {aux} (> 0 or not) must agree"
+        ) from e
     finally:
         ckpts.close()
     print(f"warm start: policy and f_R weights from update {step} of {source}")
@@ -128,10 +136,13 @@ def train_policy(
     devices: int | None = None,
     max_chunks: int | None = None,
     learner: str = "move2hear",
+    allow_changes: tuple[str, ...] = (),
 ):
     """Train pi_Q (task near) or pi_N (task far) with its f_R, or a learned baseline
     (`learner` novelty / avnav) with its own f_R; returns (state, spec, history).
 
+    The run directory records its config (a resume under another one is refused unless
+    `allow_changes` names the keys) and each session's versions and banks (runs.record_run).
     `max_chunks` stops early (tests: a run "killed" after a checkpoint)."""
     pc = cfg.ppo
     net = cfg.nets
@@ -145,6 +156,10 @@ def train_policy(
         raise ConfigError(f"ppo.num_envs: {spec.num_envs} is not divisible by {mesh.size} devices")
     ckpts = Checkpoints(run_dir / "ckpt")
     loop.refuse_existing(ckpts, run_dir, resume, "update")
+    resuming = resume and ckpts.latest_step() is not None
+    current = run_config(cfg, task, learner)
+    changes = check_resume(run_dir, current, allow_changes) if resuming else {}
+    record_run(run_dir, current, bank_hashes(cfg), allow_changes, changes)
     base = jax.random.PRNGKey(pc.seed)
     seps = sharding.replicate(seps, mesh)
     train_banks = sharding.replicate(train_banks, mesh)
@@ -152,12 +167,11 @@ def train_policy(
     state = init(jax.random.fold_in(base, 0), seps, train_banks)
     hist_path = run_dir / "history.json"
     history: list[dict] = []
-    resuming = resume and ckpts.latest_step() is not None
     source = warm_start_source(cfg.nav, task, learner)
     if source is not None and not resuming:  # a resumed run continues its own weights
         state = warm_start(state, source)
     if resuming:
-        state = ckpts.restore(state)
+        state, _ = loop.restore_intact(ckpts, state, set_aside=True)
         if hist_path.is_file():
             history = [h for h in json.loads(hist_path.read_text())
                        if h["update"] <= int(state.update)]  # fmt: skip
@@ -172,7 +186,7 @@ def train_policy(
     evaluate = ev.make_evaluator(val_spec, agent, n_eval)
     n_eval_batches = max(1, cfg.policy_eval.episodes // n_eval)
     eval_key = jax.random.PRNGKey(cfg.policy_eval.seed)
-    writer = tensorboard(run_dir / "tb")
+    writer = loop.ScalarLog(run_dir / "tb")
     steps_per_update = spec.rollout * spec.num_envs
     label = {"quality": "pi_Q", "nav": "pi_N"}.get(spec.kind, learner)
 
@@ -184,6 +198,7 @@ def train_policy(
                    wall_s=time.perf_counter() - t0)  # fmt: skip
         for k, v in rec.items():
             writer.add_scalar(f"val/{k}", v, rec["env_steps"])
+        writer.flush()
         history.append(rec)
         atomic_write_json(hist_path, history)
         return rec
@@ -224,7 +239,8 @@ def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks,
             return None
         spec = learners.spec_from_config(cfg, task, cfg.nets, learner)
         like = cyclic.init_train_state(jax.random.PRNGKey(0), spec, seps, train_banks)
-        return ck.restore(like), spec
+        state, step = loop.restore_intact(ck, like)
+        return (state, spec) if step == cfg.ppo.updates else None
     finally:
         ck.close()
 
@@ -275,6 +291,7 @@ def run_policy(
     max_chunks: int | None = None,
     learner: str = "move2hear",
     with_table: bool = True,
+    allow_changes: tuple[str, ...] = (),
 ) -> dict:
     """`--env near|far`: separators (pretrained if needed), policy training, final table.
     A learned baseline (`learner` novelty / avnav) trains alone; `python -m m2h_jax.eval`
@@ -290,7 +307,7 @@ def run_policy(
     with run_lock(run_dir):
         state, spec, history = train_policy(
             cfg, task, run_dir, resume, seps, train_banks, val_banks, progress, devices,
-            max_chunks, learner,
+            max_chunks, learner, allow_changes,
         )  # fmt: skip
     finished = int(state.update) == cfg.ppo.updates
     if task == "far" and learner == "move2hear" and finished and with_table:

@@ -14,22 +14,40 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from m2h_jax.acoustics.bake import acoustics_hash
 from m2h_jax.config import Config, ConfigError
 from m2h_jax.data import load_env_banks
 from m2h_jax.env.types import EnvParams
 from m2h_jax.rl import pretrain as pt
-from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock, tensorboard
-from m2h_jax.runs import separator_run_dir
+from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
+from m2h_jax.runs import check_resume, record_run, run_config, separator_run_dir
+from m2h_jax.sounds.build import bank_hash
 from m2h_jax.training import loop
 from m2h_jax.viz import save_separation_samples
+from m2h_jax.world.scene import world_hash
 
 
-def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True) -> dict:
-    """Passive pretraining loop around jitted chunks; returns the final validation metrics."""
+def bank_hashes(cfg: Config) -> dict[str, str]:
+    """The cache keys of the banks a run reads (recorded in its run.json)."""
+    out = {"sounds": cfg.sounds.bank or bank_hash(cfg.sounds)}
+    if cfg.soundspaces.root:
+        return {**out, "soundspaces": cfg.soundspaces.root}
+    return {**out, "world": world_hash(cfg), "acoustics": acoustics_hash(cfg)}
+
+
+def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True,
+                 allow_changes: tuple[str, ...] = ()) -> dict:  # fmt: skip
+    """Passive pretraining loop around jitted chunks; returns the final validation metrics.
+    The run directory records its config and each session (runs.record_run); a resume under
+    another config is refused unless `allow_changes` names the keys."""
     pc = cfg.pretrain
     net_cfg = cfg.nets
     ckpts = Checkpoints(run_dir / "ckpt")
     loop.refuse_existing(ckpts, run_dir, resume, "step")
+    resuming = resume and ckpts.latest_step() is not None
+    current = run_config(cfg)
+    changes = check_resume(run_dir, current, allow_changes) if resuming else {}
+    record_run(run_dir, current, bank_hashes(cfg), allow_changes, changes)
     train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
     val_banks = jax.device_put(load_env_banks(cfg, "val", progress))
     rules = dict(num_sources=pc.num_sources, min_source_separation=cfg.world.min_source_separation,
@@ -39,8 +57,8 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     opt = pt.make_optimizer(pc.lr, pc.adam_eps)
     base = jax.random.PRNGKey(pc.seed)
     state = pt.init_separators(jax.random.fold_in(base, 1), net_cfg, opt)
-    if resume and ckpts.latest_step() is not None:
-        state = ckpts.restore(state)
+    if resuming:
+        state, _ = loop.restore_intact(ckpts, state, set_aside=True)
         print(f"resumed from step {int(state.step)} in {ckpts.folder}")
     chunk = pt.make_pretrain_chunk(net_cfg, opt, env_train, pc.batch_size, pc.chunk,
                                    pc.near_fraction)  # fmt: skip
@@ -49,8 +67,9 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     evaluate_near = pt.make_evaluator(net_cfg, env_val.replace(task="near"), pc.batch_size)
     data_key = jax.random.fold_in(base, 2)
     eval_keys = [jax.random.fold_in(base, 1000 + i) for i in range(pc.eval_batches)]
-    writer = tensorboard(run_dir / "tb")
+    writer = loop.ScalarLog(run_dir / "tb")
     val: dict = {}
+
     def validate(step: int, st, write=print) -> None:
         m = {}
         for prefix, ev in (("", evaluate), ("near_", evaluate_near)):
@@ -58,6 +77,7 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
             m.update({prefix + k: float(np.mean([x[k] for x in ms])) for k in ms[0]})
         for k, v in m.items():
             writer.add_scalar(f"val/{k}", v, step)
+        writer.flush()
         val.clear()
         val.update(m)
         write(f"step {step}: val SI-SDR {m['si_sdr']:.2f} dB (mixture "
@@ -111,7 +131,12 @@ def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None):
             )
         net = cfg.nets
         like = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
-        state = ckpts.restore(like)
+        state, step = loop.restore_intact(ckpts, like)
+        if step < cfg.pretrain.steps:
+            raise ConfigError(f"{sep_dir}: the finished separator checkpoint is damaged (the "
+                              f"newest intact one is step {step}); resume its pretraining: "
+                              f"python -m m2h_jax.train --stage pretrain --resume "
+                              f"--run-dir {sep_dir}")  # fmt: skip
     finally:
         ckpts.close()
     print(f"separators f_B, f_M: step {int(state.step)} from {sep_dir}")

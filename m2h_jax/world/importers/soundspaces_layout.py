@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from m2h_jax.constants import NUM_HEADINGS, SAMPLE_RATE
+from m2h_jax.errors import M2HError
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,7 @@ class DatasetSpec:
 DATASETS = {"mp3d": DatasetSpec(sample_rate=SAMPLE_RATE, height_offset=1.5)}
 
 
-class SoundSpacesError(ValueError):
+class SoundSpacesError(M2HError, ValueError):
     """Bad or missing SoundSpaces data; the message names the file or folder."""
 
 
