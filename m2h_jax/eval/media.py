@@ -10,7 +10,9 @@
 * ``<prefix>_trajectory.png``: top-down plan with the sources (target starred), the path with
   heading arrows, and each pose coloured by that step's SI-SDR;
 * ``<prefix>_views.gif`` (when the record has views): the egocentric RGB per step, captioned
-  with the step and SI-SDR.
+  with the step and SI-SDR;
+* ``<prefix>_views_strip.png`` (when the record has views): the same frames as one static
+  contact sheet (rows of up to 7), for the episode viewer (:mod:`m2h_jax.eval.viewer`).
 
 WAV scaling: one gain per *pair* (start/end mixtures share one, prediction/target share one),
 ``0.9 / peak`` over both files and channels, so loudness differences inside a pair (moving
@@ -112,6 +114,7 @@ class EpisodeMedia:
     views_gif: Path | None
     mix_gain: float
     target_gain: float
+    views_strip: Path | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {k: (str(v) if isinstance(v, Path) else v) for k, v in self.__dict__.items()}
@@ -200,9 +203,13 @@ def _draw_path(ax, xy: np.ndarray, heads: np.ndarray, sdr: np.ndarray):
         color="0.2",
         zorder=5,
     )
+    lo, hi = float(np.min(sdr)), float(np.max(sdr))
+    if hi - lo < 1.0:  # a (nearly) constant SI-SDR gets a 1-dB colour range, not a 1e-3 one
+        lo, hi = (lo + hi) / 2 - 0.5, (lo + hi) / 2 + 0.5
     pts = ax.scatter(
-        xy[:, 0], xy[:, 1], c=sdr, cmap="viridis", s=45, edgecolors="k", linewidths=0.5, zorder=6
-    )
+        xy[:, 0], xy[:, 1], c=sdr, cmap="viridis", vmin=lo, vmax=hi, s=45, edgecolors="k",
+        linewidths=0.5, zorder=6,
+    )  # fmt: skip
     ax.annotate("start", xy[0], xytext=(-8, -12), textcoords="offset points", fontsize=8)
     ax.annotate("end", xy[-1], xytext=(-8, 8), textcoords="offset points", fontsize=8)
     return pts
@@ -278,6 +285,38 @@ def save_views_gif(
     return path
 
 
+def save_views_strip(
+    path: str | Path,
+    views: np.ndarray,
+    si_sdr_per_step: np.ndarray,
+    per_row: int = 7,
+    frame_width: int = 96,
+) -> Path:
+    """The egocentric views [T+1, H, W, 3] as one PNG: rows of ``per_row`` frames, each
+    upscaled (nearest) to at least ``frame_width`` pixels and captioned "t: x dB"."""
+    v = np.asarray(views)
+    if v.ndim != 4 or v.shape[-1] != 3:
+        raise ValueError(f"save_views_strip: views must be [T+1, H, W, 3], got {v.shape}")
+    sdr = np.asarray(si_sdr_per_step, np.float64)
+    scale = max(1, -(-frame_width // v.shape[2]))
+    w, h, bar, gap = v.shape[2] * scale, v.shape[1] * scale, 14, 2
+    cols = min(per_row, len(v))
+    rows = -(-len(v) // cols)
+    sheet = Image.new("RGB", (cols * (w + gap) - gap, rows * (h + bar + gap) - gap), "white")
+    draw = ImageDraw.Draw(sheet)
+    for t, img in enumerate(v.astype(np.uint8)):
+        x, y = (t % cols) * (w + gap), (t // cols) * (h + bar + gap)
+        sheet.paste(Image.fromarray(img).resize((w, h), Image.NEAREST), (x, y))
+        draw.rectangle((x, y + h, x + w - 1, y + h + bar - 1), fill="black")
+        draw.text((x + 3, y + h + 1), f"{t}: {sdr[t]:.1f} dB", fill="white")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.png")
+    sheet.save(tmp, format="PNG")
+    os.replace(tmp, path)
+    return path
+
+
 def save_episode_media(
     folder: str | Path,
     record: EpisodeRecord,
@@ -287,7 +326,8 @@ def save_episode_media(
     gif: bool = True,
     room_kinds: Sequence[Sequence[str]] | None = None,
 ) -> EpisodeMedia:
-    """Write the WAVs, trajectory PNG and (with views) GIF of one episode (module docstring).
+    """Write the WAVs, trajectory PNG and (with views and ``gif``) the views' GIF and contact
+    sheet of one episode (module docstring).
 
     ``scenes`` is a :class:`~m2h_jax.banks.SceneBank` (NumPy or device arrays); ``room_kinds``
     its metadata's per-scene room labels. The target waveforms need :mod:`m2h_jax.dsp` (JAX)
@@ -299,10 +339,13 @@ def save_episode_media(
     pred = wave_from_magnitude(np.asarray(record.pred_mag, np.float32), phase)
     true = wave_from_magnitude(np.asarray(record.target_mag, np.float32), phase)
     target_gain = pair_gain(pred, true)
-    gif_path = None
+    gif_path, strip_path = None, None
     if gif and record.views is not None:
         gif_path = save_views_gif(
             folder / f"{prefix}_views.gif", record.views, record.si_sdr_per_step
+        )
+        strip_path = save_views_strip(
+            folder / f"{prefix}_views_strip.png", record.views, record.si_sdr_per_step
         )
     return EpisodeMedia(
         mix_start_wav=write_wav(folder / f"{prefix}_mix_start.wav", record.mix_start, mix_gain),
@@ -310,10 +353,14 @@ def save_episode_media(
         pred_wav=write_wav(folder / f"{prefix}_pred.wav", pred, target_gain),
         target_wav=write_wav(folder / f"{prefix}_target.wav", true, target_gain),
         trajectory_png=save_trajectory_png(
-            folder / f"{prefix}_trajectory.png", record, scenes, class_names,
+            folder / f"{prefix}_trajectory.png",
+            record,
+            scenes,
+            class_names,
             room_kinds=None if room_kinds is None else room_kinds[int(record.scene)],
         ),
         views_gif=gif_path,
         mix_gain=mix_gain,
         target_gain=target_gain,
+        views_strip=strip_path,
     )

@@ -21,6 +21,7 @@ from m2h_jax.data import load_env_banks, scene_room_kinds
 from m2h_jax.eval import breakdowns, plots, report
 from m2h_jax.eval import suite as S
 from m2h_jax.eval.media import EpisodeRecord, save_episode_media
+from m2h_jax.eval.viewer import write_viewer
 from m2h_jax.runs import PRESETS, policy_run_dir, task_config_path
 from m2h_jax.training.separators import load_separators
 
@@ -389,21 +390,30 @@ def switch_suite(ev: Evaluation) -> None:
 
 
 def media_suite(ev: Evaluation) -> None:
-    """WAVs, trajectory PNGs and view GIFs of the first --media-episodes of every method."""
+    """WAVs, trajectory PNGs and view GIFs of the first --media-episodes of every method, and
+    the page that shows them side by side (media/index.html, m2h_jax.eval.viewer)."""
     t0 = time.perf_counter()
     n = ev.args.media_episodes
     scenes = jax.device_get(ev.banks.scenes)
     kinds = scene_room_kinds(ev.cfg, ev.args.split)
-    for m in ev.methods:
+    episodes = {}
+    for m in sorted(ev.methods, key=lambda m: m.name != S.MAIN):  # Move2Hear's column first
         rec = ev.runner.record(S.method_variant(m.ready(), sound_split=0), n)
         folder = ev.out / "media" / m.name.replace(" ", "_").replace("/", "-")
+        episodes[m.name] = []
         for i in range(n):
-            save_episode_media(folder, EpisodeRecord(
+            r = EpisodeRecord(
                 scene=int(rec["scene"][i]), nodes=rec["node"][:, i],
                 headings=rec["heading"][:, i], src_nodes=rec["src_nodes"][i],
                 src_classes=rec["src_classes"][i], si_sdr_per_step=rec["si_sdr_step"][:, i],
                 mix_start=rec["mix_start"][i], mix_end=rec["mix_end"][i],
                 pred_mag=rec["pred_mag"][i], target_mag=rec["target_mag"][i],
                 target_phase=rec["target_phase"][i], views=rec["rgb"][:, i],
-            ), scenes, prefix=f"ep{i}", room_kinds=kinds)  # fmt: skip
+            )  # fmt: skip
+            episodes[m.name].append(
+                (r, save_episode_media(folder, r, scenes, prefix=f"ep{i}", room_kinds=kinds))
+            )
+    a = ev.args
+    title = f"{a.env}-target episodes, {a.split} scenes, heard sounds ({a.preset} preset)"
+    write_viewer(ev.out / "media", episodes, title=title)
     ev.timed("media", t0)
