@@ -22,7 +22,9 @@ import dataclasses
 import json
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,8 +32,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))
 from benchmarks.flops import matmul_flops  # noqa: E402
 
 
@@ -149,6 +152,79 @@ def bench(preset_name: str, n_chunks: int, peak: float, split: bool = False) -> 
     }
 
 
+def _run_side(tree: Path, presets: str, chunks: int) -> dict:
+    """One run of benchmarks/throughput_side.py on `tree`, in a fresh process whose path holds
+    that tree alone (its cwd, no PYTHONPATH)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "throughput_side.py"), "--tree", str(tree),
+           "--presets", presets, "--chunks", str(chunks)]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+    if proc.returncode:
+        sys.stderr.write(proc.stderr[-4000:])
+        raise SystemExit(f"train_throughput: the benchmark of {tree} failed "
+                         f"(exit {proc.returncode})")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def worktree(rev: str) -> Path:
+    """A detached git worktree of `rev` (reused when it is already there)."""
+    sha = subprocess.run(["git", "rev-parse", "--verify", f"{rev}^{{commit}}"], cwd=ROOT,
+                         capture_output=True, text=True)  # fmt: skip
+    if sha.returncode:
+        raise SystemExit(f"train_throughput: --against {rev!r} is not a commit of {ROOT}")
+    path = Path(tempfile.gettempdir()) / f"m2h_against_{sha.stdout.strip()[:12]}"
+    if not (path / "m2h_jax").is_dir():
+        subprocess.run(["git", "worktree", "add", "--detach", "--force", str(path),
+                        sha.stdout.strip()], cwd=ROOT, check=True, capture_output=True)  # fmt: skip
+    return path
+
+
+def against(rev: str, presets: str, chunks: int, rounds: int) -> dict:
+    """The working tree and REV's worktree, each benchmarked by its own code, alternating
+    (`rounds` runs each, the order flipped every round); medians per preset."""
+    sides = {"tree": ROOT, "against": worktree(rev)}
+    runs: dict[str, list[dict]] = {"tree": [], "against": []}
+    for r in range(rounds):
+        for side in ("tree", "against") if r % 2 == 0 else ("against", "tree"):
+            print(f"round {r + 1}/{rounds}: {side} ({sides[side]})", file=sys.stderr, flush=True)
+            runs[side].append(_run_side(sides[side], presets, chunks))
+    out = []
+    for i, name in enumerate(presets.split(",")):
+        per = {side: [run["results"][i] for run in runs[side]] for side in runs}
+        hashes = {side: {r["spec_hash"] for r in per[side]} for side in per}
+        if len(hashes["tree"] | hashes["against"]) != 1:
+            raise SystemExit(f"train_throughput: preset {name}: the two sides resolve different "
+                             f"specs ({hashes}); refusing to compare them")  # fmt: skip
+        def med(side: str, key: str, per=per) -> float:
+            return float(np.median([r[key] for r in per[side]]))
+
+        out.append({
+            "preset": name,
+            "spec_hash": hashes["tree"].pop(),
+            "env_steps_per_s": med("tree", "env_steps_per_s"),
+            "against_env_steps_per_s": med("against", "env_steps_per_s"),
+            "speedup_vs_against": med("tree", "env_steps_per_s")
+            / med("against", "env_steps_per_s"),
+            "fraction_of_matmul_peak": med("tree", "fraction_of_matmul_peak"),
+            "pretrain_samples_per_s": med("tree", "pretrain_samples_per_s"),
+            "against_pretrain_samples_per_s": med("against", "pretrain_samples_per_s"),
+            "pretrain_overhead": med("tree", "pretrain_overhead"),
+            "compile_s": med("tree", "compile_s"),
+            "against_compile_s": med("against", "compile_s"),
+            "rounds": {side: [round(r["env_steps_per_s"], 2) for r in per[side]] for side in per},
+        })  # fmt: skip
+    return {
+        "against": rev,
+        "against_tree": str(sides["against"]),
+        "m2h_jax_files": {side: sorted({r["m2h_jax_file"] for r in runs[side]}) for side in runs},
+        "load_average": {side: [r["load_before"] + r["load_after"] for r in runs[side]]
+                         for side in runs},  # fmt: skip
+        "matmul_peak_gflops": {side: [r["matmul_peak_gflops"] for r in runs[side]]
+                               for side in runs},  # fmt: skip
+        "results": out,
+    }
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description="Env-steps/s and fraction of matmul peak of the "
                                 "jitted Move2Hear training chunk (synthetic 2-scene world).")
@@ -156,21 +232,38 @@ def main() -> int:
     p.add_argument("--chunks", type=int, default=2, help="timed chunks per preset")
     p.add_argument("--breakdown", action="store_true",
                    help="also time one update's rollout, PPO update and refiner update")
+    p.add_argument("--against", metavar="REV",
+                   help="also benchmark git revision REV with its own code (a worktree, a "
+                   "subprocess each), alternating with the working tree; prints medians and "
+                   "speedup_vs_against")  # fmt: skip
+    p.add_argument("--rounds", type=int, default=3, help="runs of each side with --against")
     args = p.parse_args()
-    peak = matmul_peak()
-    out = {
-        "benchmark": "train_throughput",
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(),
-            "cpus": os.cpu_count(),
-            "jax_backend": jax.default_backend(),
-            "devices": [str(d) for d in jax.devices()],
-        },
-        "matmul_peak_gflops": peak / 1e9,
-        "results": [bench(name, args.chunks, peak, args.breakdown)
-                    for name in args.presets.split(",")],  # fmt: skip
+    machine = {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "jax_backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
     }
+    if args.against:
+        if args.rounds < 1:
+            p.error("--rounds must be >= 1")
+        out = {"benchmark": "train_throughput", "machine": machine,
+               **against(args.against, args.presets, args.chunks, args.rounds)}  # fmt: skip
+        print(json.dumps(out))
+        return 0
+    from benchmarks.throughput_side import pretrain_bench, spec_hash
+
+    peak = matmul_peak()
+    here = sys.modules[__name__]
+    results = []
+    for name in args.presets.split(","):
+        r = {"spec_hash": spec_hash(here, name), **bench(name, args.chunks, peak, args.breakdown)}
+        r.update(pretrain_bench(here, name))
+        results.append(r)
+    out = {"benchmark": "train_throughput", "machine": machine,
+           "load_average": os.getloadavg(), "matmul_peak_gflops": peak / 1e9,
+           "results": results}  # fmt: skip
     print(json.dumps(out))
     return 0
 

@@ -340,3 +340,13 @@ def test_visual_encoder_refuses_too_small_views_clearly():
         nets.VisualEncoder(nets.preset("smoke")).init(
             jax.random.key(0, impl="rbg"), jnp.zeros((1, 32, 32, 3), jnp.uint8)
         )
+
+
+def test_impl_choice_is_made_by_the_backend_and_overridable() -> None:
+    from m2h_jax.config import hash_view
+
+    assert layers.choose_impl("auto") == ("fast" if jax.default_backend() == "cpu" else "plain")
+    assert layers.choose_impl("plain") == "plain" and layers.choose_impl("fast") == "fast"
+    # auto is hashed as fast (the default before it existed): run folders stay where they were
+    assert hash_view(nets.NetConfig())["impl"] == "fast"
+    assert hash_view(nets.NetConfig(impl="plain"))["impl"] == "plain"

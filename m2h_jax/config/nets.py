@@ -12,7 +12,7 @@ from m2h_jax.constants import NUM_ACTIONS, NUM_CLASSES
 
 ClassInput = Literal["orig", "one_hot"]
 InitGains = Literal["orig", "he"]
-Impl = Literal["fast", "plain"]
+Impl = Literal["auto", "fast", "plain"]
 Preset = Literal["paper", "cpu", "smoke"]
 
 
@@ -48,9 +48,9 @@ class NetConfig:
     section and the static argument of every network (one class for both).
 
     `preset` names a row of WIDTHS (paper, cpu, smoke); the width fields left unset (None) at
-    construction take that row's values. A run's hash holds the preset, impl and
-    refiner_residual, and only those other fields that differ from the preset's values (so
-    existing run folders keep their names).
+    construction take that row's values. A run's hash holds the preset, impl (``auto`` hashed
+    as ``fast``) and refiner_residual, and only those other fields that differ from the
+    preset's values (so existing run folders keep their names).
 
     Attributes:
       unet_widths: encoder conv widths of the f_B / f_M U-Nets (paper: 64..512); the decoder
@@ -68,13 +68,16 @@ class NetConfig:
       init_gains: ``"orig"``: the effective Kaiming-normal gains of the original code (it passes
         ``calculate_gain(...)`` as torch's negative-slope argument: ~0.83 / ~0.82); ``"he"``:
         textbook He gains (sqrt(2 / (1 + a^2))).
-      impl: ``"fast"`` (matmul formulation, the default on every backend) or ``"plain"``
-        (XLA convolutions); both share one parameter tree.
+      impl: the convolution formulation: ``"fast"`` (matmuls and shifted sums, tuned for
+        XLA:CPU), ``"plain"`` (XLA's own convolutions: cuDNN on GPU, the TPU's conv units) or
+        ``"auto"`` (the default: decided by the backend, m2h_jax.nets.layers.choose_impl).
+        All compute the same function and share one parameter tree. ``auto`` is hashed as
+        ``fast`` (the default before it existed), so run folders do not depend on the device.
       bn_momentum / bn_eps: BatchNorm (torch momentum 0.1 == flax 0.9; paper eps 1e-5).
     """
 
     preset: Preset = "cpu"  # the config's default; the command lines' presets set it
-    impl: Impl = "fast"
+    impl: Impl = field(default="auto", metadata={"hash": "as", "values": {"auto": "fast"}})
     refiner_residual: bool = False
     unet_widths: tuple[int, ...] | None = field(default=None, metadata=_FROM_PRESET)
     refiner_width: int | None = field(default=None, metadata=_FROM_PRESET)

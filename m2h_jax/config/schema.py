@@ -220,7 +220,8 @@ def hash_view(obj: Any) -> Any:
     default: a field added later then leaves the hashes of existing runs and banks as they were.
     A section marked ``{"hash": "fold", "into": s, "prefix": p}`` is hashed as its non-default
     fields, named p + field, inside the sibling section s (Config.nav in ppo); a field marked
-    ``{"hash": "omit_preset"}`` is left out while it holds its preset's value (NetConfig)."""
+    ``{"hash": "omit_preset"}`` is left out while it holds its preset's value (NetConfig); one
+    marked ``{"hash": "as", "values": {v: w}}`` is hashed as w while it holds v (nets.impl)."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         out, folds = {}, []
         for f in dataclasses.fields(obj):
@@ -232,6 +233,8 @@ def hash_view(obj: Any) -> Any:
             if f.metadata.get("hash") == "fold":
                 folds.append(f)
                 continue
+            if f.metadata.get("hash") == "as":  # hashed as another value (an alias of it)
+                v = f.metadata["values"].get(v, v)
             out[f.name] = hash_view(v)
         for f in folds:  # a section hashed as non-default fields of a sibling, prefixed
             sub = getattr(obj, f.name)

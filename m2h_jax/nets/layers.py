@@ -71,6 +71,20 @@ TAPS_VJP_MAX_IN_PIXELS = 4
 CROP_MAX_IN_PIXELS = 16
 
 
+# ----------------------------------------------------------------------------- the choice
+
+
+def choose_impl(impl: Impl) -> Literal["fast", "plain"]:
+    """The convolution formulation to run: `impl` itself unless it is ``"auto"``, which picks
+    by the backend: ``fast`` on XLA:CPU (where strided and transposed convolutions take a slow
+    generic loop and matmuls reach most of the peak: benchmarks/nets.py), ``plain`` elsewhere
+    (GPU and TPU run XLA's own convolutions on their conv libraries and units). The one place
+    the choice is made; ``nets.impl`` overrides it."""
+    if impl != "auto":
+        return impl
+    return "fast" if jax.default_backend() == "cpu" else "plain"
+
+
 # ----------------------------------------------------------------------------- initializers
 
 
@@ -137,7 +151,13 @@ def _taps_conv(x: chex.Array, k: chex.Array, ho: int, wo: int, mode: TapMode) ->
         return (jnp.concatenate(cols, -1).reshape(-1, th * tw * c) @ k.reshape(-1, o)).reshape(
             b, ho, wo, o
         )
-    # scatter: one wide matmul on the unshifted input, then a fused shifted sum.
+    return _scatter_conv(x, k, ho, wo)
+
+
+def _scatter_forward(x: chex.Array, k: chex.Array, ho: int, wo: int) -> chex.Array:
+    """Scatter form: one wide matmul on the unshifted input, then a fused shifted sum."""
+    b, h, w, c = x.shape
+    th, tw, _, o = k.shape
     kk = k.transpose(2, 0, 1, 3).reshape(c, th * tw * o)
     z = (x.reshape(-1, c) @ kk).reshape(b, h, w, th, tw, o)
     out = z[:, 0:ho, 0:wo, 0, 0]
@@ -146,6 +166,37 @@ def _taps_conv(x: chex.Array, k: chex.Array, ho: int, wo: int, mode: TapMode) ->
             if i or j:
                 out = out + z[:, i : i + ho, j : j + wo, i, j]
     return out
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _scatter_conv(x: chex.Array, k: chex.Array, ho: int, wo: int) -> chex.Array:
+    return _scatter_forward(x, k, ho, wo)
+
+
+def _scatter_conv_fwd(x: chex.Array, k: chex.Array, ho: int, wo: int) -> tuple:
+    return _scatter_forward(x, k, ho, wo), (x, k)
+
+
+def _scatter_conv_bwd(ho: int, wo: int, res: tuple, dy: chex.Array) -> tuple:
+    """Gather-form adjoint: every input pixel's column of the output gradients it fed, one
+    tap-shifted slice of the padded ``dy`` per tap, side by side (``d [M_in, taps * O]``);
+    then ``dx = d @ k^T`` and ``dk = x^T @ d``, two matmuls sharing one operand. The same sums
+    in the same order as jax's own transpose of the forward (bit-identical on XLA:CPU), but
+    without its slow pad-and-add fusion that built ``d`` from nine padded copies (on f_R's
+    32x32 maps it took three quarters of the refiner update)."""
+    x, k = res
+    b, h, w, c = x.shape
+    th, tw, _, o = k.shape
+    dyp = jnp.pad(dy, ((0, 0), (th - 1, h - ho), (tw - 1, w - wo), (0, 0)))
+    taps = [(i, j) for i in range(th) for j in range(tw)]
+    cols = [dyp[:, th - 1 - i : th - 1 - i + h, tw - 1 - j : tw - 1 - j + w] for i, j in taps]
+    d = jnp.concatenate(cols, -1).reshape(-1, th * tw * o)
+    dx = (d @ k.transpose(0, 1, 3, 2).reshape(th * tw * o, c)).reshape(b, h, w, c)
+    dk = (x.reshape(-1, c).T @ d).reshape(c, th, tw, o).transpose(1, 2, 0, 3)
+    return dx, dk
+
+
+_scatter_conv.defvjp(_scatter_conv_fwd, _scatter_conv_bwd)
 
 
 def _conv_im2col(x: chex.Array, k: chex.Array, s: int, p: int) -> chex.Array:
@@ -373,7 +424,7 @@ class Conv(nn.Module):
     padding: int = 0
     use_bias: bool = True
     gain: float = ORIG_GAIN_RELU
-    impl: Impl = "fast"
+    impl: Impl = "auto"
     mode: TapMode = "auto"
 
     @nn.compact
@@ -382,7 +433,7 @@ class Conv(nn.Module):
         c = x.shape[-1]
         init = kaiming_normal(self.gain)
         ks = self.kernel_size
-        if self.impl == "plain":
+        if choose_impl(self.impl) == "plain":
             p = self.padding
             return nn.Conv(
                 self.features, (ks, ks), (self.stride, self.stride), ((p, p), (p, p)),
@@ -399,14 +450,14 @@ class ConvTranspose4x4s2(nn.Module):
     features: int
     use_bias: bool = False
     gain: float = ORIG_GAIN_RELU
-    impl: Impl = "fast"
+    impl: Impl = "auto"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         chex.assert_rank(x, 4)
         c = x.shape[-1]
         init = kaiming_normal(self.gain, transposed=True)
-        if self.impl == "plain":
+        if choose_impl(self.impl) == "plain":
             return nn.ConvTranspose(
                 self.features, (4, 4), (2, 2), ((2, 2), (2, 2)),
                 use_bias=self.use_bias, kernel_init=init, name="conv",
@@ -505,7 +556,7 @@ def batch_norm_act(
     """``act(BatchNorm(x))`` (ReLU for ``slope=0``, else LeakyReLU): flax's BatchNorm and
     activation for ``impl="plain"``, the fused :class:`BatchNormAct` for ``"fast"``; both keep
     their variables under ``name``."""
-    if impl == "plain":
+    if choose_impl(impl) == "plain":
         bn = batch_norm(train, momentum, eps, name=name)
         return lambda x: _act(bn(x), slope)
     return BatchNormAct(train, momentum, eps, slope, name=name)

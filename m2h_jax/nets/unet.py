@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from m2h_jax import dsp
 from m2h_jax.config.nets import NetConfig
-from m2h_jax.nets.layers import Conv, ConvTranspose4x4s2, batch_norm, batch_norm_act
+from m2h_jax.nets.layers import Conv, ConvTranspose4x4s2, batch_norm_act
 
 
 class UNet(nn.Module):
@@ -138,7 +138,7 @@ class AcousticMemoryRefiner(nn.Module):
         x = dsp.slice_freq(jnp.stack([mono, prev_refined], axis=-1))
         x = Conv(cfg.refiner_width, 3, 1, 1, use_bias=False, gain=cfg.gain_relu, impl=cfg.impl,
                  name="conv0")(x)
-        x = nn.relu(batch_norm(train, cfg.bn_momentum, cfg.bn_eps, name="bn0")(x))
+        x = batch_norm_act(train, cfg.bn_momentum, cfg.bn_eps, 0.0, cfg.impl, "bn0")(x)
         gain = 0.0 if cfg.refiner_residual else cfg.gain_relu  # zero kernel: starts as M~_t
         x = Conv(f // dsp.SLICE, 3, 1, 1, use_bias=False, gain=gain, impl=cfg.impl,
                  name="conv1")(x)
