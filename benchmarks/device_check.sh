@@ -12,7 +12,7 @@
 # 2. Prints the backend, its devices and which conv formulation nets.impl=auto picks there.
 # 3. Smoke training: three chunks of the smoke preset (f_B/f_M frozen, rollout, PPO, f_R) on
 #    the benchmark's synthetic world, with finite parameters asserted.
-# 4. benchmarks/train_throughput.py --presets cpu,paper --chunks 2: env-steps/s, compile time,
+# 4. benchmarks/train_throughput.py, cpu then paper preset: env-steps/s, compile time,
 #    fraction of the device's own matmul peak, and the pretraining step.
 # Everything it prints also lands in ${OUT:-/tmp}/device_check.log.
 set -euo pipefail
@@ -74,6 +74,10 @@ for i in range(3):
 print("device of the parameters:", jax.tree.leaves(state.policy.params)[0].devices())
 EOF
 
-stamp "train_throughput"
-timeout 360 "$PY" benchmarks/train_throughput.py --presets cpu,paper --chunks 2
+# One preset per call, each under its own limit, so the cpu figure prints even if the paper
+# preset's compile runs long.
+stamp "train_throughput, cpu preset"
+timeout 200 "$PY" benchmarks/train_throughput.py --presets cpu --chunks 2 || echo "(cpu: exit $?)"
+stamp "train_throughput, paper preset"
+timeout 150 "$PY" benchmarks/train_throughput.py --presets paper --chunks 1 || echo "(paper: exit $?)"
 stamp "done"
