@@ -350,3 +350,14 @@ def test_impl_choice_is_made_by_the_backend_and_overridable() -> None:
     # auto is hashed as fast (the default before it existed): run folders stay where they were
     assert hash_view(nets.NetConfig())["impl"] == "fast"
     assert hash_view(nets.NetConfig(impl="plain"))["impl"] == "plain"
+
+
+def test_scatter_conv_backward_in_batch_chunks_equals_plain(monkeypatch) -> None:
+    """A gradient matrix over D_MAX_BYTES is built per batch chunk (memory-bounded), with the
+    same gradients; 6 padded 8x8 examples, 9 taps of 5 outputs: 11.5 KB each, 3 chunks of 2."""
+    monkeypatch.setattr(layers, "D_MAX_BYTES", 25_000)
+    assert layers._batch_chunks(6, 8 * 8 * 9 * 5 * 4) == 3
+    x, w = _normal((6, 6, 6, 4)), _normal((3, 3, 4, 5), 1 / 6)
+    fast = lambda x, w: layers.conv2d_fast(x, w, 1, 1, "scatter")
+    plain = lambda x, w: layers.conv2d_plain(x, w, 1, 1)
+    _check_fast_vs_plain(fast, plain, x, w)

@@ -63,6 +63,8 @@ Initializer = Callable[..., jax.Array]
 SCATTER_MIN_OUT_PIXELS = 64
 # Output maps at most this many pixels use the im2col form (no kernel relayout, dead taps cut).
 IM2COL_MAX_OUT_PIXELS = 16
+# The scatter conv's backward runs over batch chunks when its gradient matrix would pass this.
+D_MAX_BYTES = 1 << 30
 # Transposed convs on at most this many input pixels take the per-tap backward; larger ones
 # the space-to-depth backward.
 TAPS_VJP_MAX_IN_PIXELS = 4
@@ -178,13 +180,42 @@ def _scatter_conv_fwd(x: chex.Array, k: chex.Array, ho: int, wo: int) -> tuple:
 
 
 def _scatter_conv_bwd(ho: int, wo: int, res: tuple, dy: chex.Array) -> tuple:
+    """The adjoint below, over batch chunks (a scan, ``dk`` summed) when its gradient matrix
+    ``d`` would pass ``D_MAX_BYTES``: the paper preset's refiner update (8064 examples) would
+    otherwise hold 10.7 GB for ``d`` and as much again in the slices it is built from."""
+    x, k = res
+    b, h, w, c = x.shape
+    th, tw, _, o = k.shape
+    n = _batch_chunks(b, h * w * th * tw * o * dy.dtype.itemsize)
+    if n == 1:
+        return _scatter_bwd_block(ho, wo, x, k, dy)
+
+    def body(dk: chex.Array, xd: tuple) -> tuple:
+        dx_i, dk_i = _scatter_bwd_block(ho, wo, xd[0], k, xd[1])
+        return dk + dk_i, dx_i
+
+    parts = (x.reshape(n, b // n, h, w, c), dy.reshape(n, b // n, *dy.shape[1:]))
+    dk, dx = lax.scan(body, jnp.zeros_like(k), parts)
+    return dx.reshape(x.shape), dk
+
+
+def _batch_chunks(b: int, bytes_per_example: int) -> int:
+    """The fewest batch chunks (a divisor of ``b``) that keep each under ``D_MAX_BYTES``."""
+    n = 1
+    while b * bytes_per_example > D_MAX_BYTES * n and n < b:
+        n += 1
+        while b % n:
+            n += 1
+    return n
+
+
+def _scatter_bwd_block(ho: int, wo: int, x: chex.Array, k: chex.Array, dy: chex.Array) -> tuple:
     """Gather-form adjoint: every input pixel's column of the output gradients it fed, one
     tap-shifted slice of the padded ``dy`` per tap, side by side (``d [M_in, taps * O]``);
     then ``dx = d @ k^T`` and ``dk = x^T @ d``, two matmuls sharing one operand. The same sums
     in the same order as jax's own transpose of the forward (bit-identical on XLA:CPU), but
     without its slow pad-and-add fusion that built ``d`` from nine padded copies (on f_R's
     32x32 maps it took three quarters of the refiner update)."""
-    x, k = res
     b, h, w, c = x.shape
     th, tw, _, o = k.shape
     dyp = jnp.pad(dy, ((0, 0), (th - 1, h - ho), (tw - 1, w - wo), (0, 0)))
