@@ -361,3 +361,18 @@ def test_scatter_conv_backward_in_batch_chunks_equals_plain(monkeypatch) -> None
     fast = lambda x, w: layers.conv2d_fast(x, w, 1, 1, "scatter")
     plain = lambda x, w: layers.conv2d_plain(x, w, 1, 1)
     _check_fast_vs_plain(fast, plain, x, w)
+
+
+def test_mono_mask_output_scales_the_magnitude_output() -> None:
+    """nets.mono_output="mask": the same U-Net's output times B~'s ear-mean magnitude, so a
+    mask of ones passes the ear-mean through."""
+    bin_sep = jnp.abs(_spec((2, 512, 32, 2)))
+    cfg_mask = CFG.replace(mono_output="mask", impl="plain")
+    f_mag, f_mask = nets.MonauralPredictor(CFG.replace(impl="plain")), nets.MonauralPredictor(
+        cfg_mask)
+    v = f_mag.init(KEY, bin_sep, train=False)
+    raw = f_mag.apply(v, bin_sep, train=False)
+    masked = f_mask.apply(v, bin_sep, train=False)
+    want = raw * jnp.mean(bin_sep, axis=-1)
+    np.testing.assert_allclose(np.asarray(masked), np.asarray(want), rtol=1e-6, atol=1e-7)
+    assert float(jnp.max(jnp.abs(masked - raw))) > 0.0

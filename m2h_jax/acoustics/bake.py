@@ -33,7 +33,7 @@ from m2h_jax.acoustics.diffraction import (
     door_jambs,
     node_edge_visibility,
 )
-from m2h_jax.acoustics.geometry import Geometry, build_geometry, room_at
+from m2h_jax.acoustics.geometry import Geometry, build_geometry, occlusion, room_at
 from m2h_jax.acoustics.image_sources import (
     Paths,
     Tables,
@@ -203,6 +203,42 @@ def pack_paths(paths: Paths, num_pairs: int, max_paths: int, cfg: AcousticsConfi
     return delay, gain, direc, mask, counts, float(dropped)
 
 
+OFFSET_DIRECTIONS = 16  # candidate azimuths of a source's offset from its node
+OFFSET_CLEARANCE = 0.15  # m of free line beyond the source in its direction (walls, boxes)
+
+
+def source_positions(fp: Floorplan, node_xy: np.ndarray, cfg: AcousticsConfig,
+                     seed: tuple[int, ...] = (0,)) -> np.ndarray:  # fmt: skip
+    """Source position [n, 3] for each node: `source_offset` m from it at `source_height`, in
+    a direction drawn per node (seeded) among the 16 azimuths whose line from the node, the
+    offset plus OFFSET_CLEARANCE long, crosses no wall and no box at that height; where none
+    is free at the full offset, half of it, else on the node. With source_offset 0 every
+    source is on its node."""
+    n = len(node_xy)
+    xy = np.asarray(node_xy, np.float64)
+    out = np.concatenate([xy, np.full((n, 1), cfg.source_height)], 1)
+    if cfg.source_offset <= 0.0 or n == 0:
+        return out
+    geom = build_geometry(fp)
+    rng = np.random.default_rng([*seed, 0x5013CE])
+    az = (np.argsort(rng.random((n, OFFSET_DIRECTIONS)), axis=1) * (2 * np.pi
+          / OFFSET_DIRECTIONS))  # fmt: skip
+    unit = np.stack([np.cos(az), np.sin(az)], -1)  # [n, D, 2], each row in its own order
+    z = np.full(n * OFFSET_DIRECTIONS, cfg.source_height)
+    tab = default_tables(cfg)
+    placed = np.zeros(n, bool)
+    for radius in (cfg.source_offset, cfg.source_offset / 2):
+        reach = xy[:, None] + (radius + OFFSET_CLEARANCE) * unit
+        blocked, _, _ = occlusion(geom, np.repeat(xy, OFFSET_DIRECTIONS, 0),
+                                  reach.reshape(-1, 2), z, z, tab.transmission)  # fmt: skip
+        free = ~blocked.reshape(n, OFFSET_DIRECTIONS)
+        first = np.argmax(free, axis=1)
+        take = ~placed & free.any(axis=1)
+        out[take, :2] = xy[take] + radius * unit[take, first[take]]
+        placed |= take
+    return out
+
+
 def bake_scene_acoustics(
     fp: Floorplan,
     node_xy: np.ndarray,
@@ -216,15 +252,16 @@ def bake_scene_acoustics(
     n = len(node_xy)
     rooms = room_at(geom, node_xy.astype(np.float64))
     rx = np.concatenate([node_xy, np.full((n, 1), cfg.ear_height)], 1).astype(np.float64)
-    sx = np.concatenate([node_xy, np.full((n, 1), cfg.source_height)], 1).astype(np.float64)
-    paths, stats = compute_pair_paths(geom, rx, sx, rooms, rooms, cfg, tab)
+    sx = source_positions(fp, node_xy, cfg, seed)
+    rooms_s = room_at(geom, sx[:, :2])  # an offset source may stand in a doorway's next room
+    paths, stats = compute_pair_paths(geom, rx, sx, rooms, rooms_s, cfg, tab)
     t0 = time.perf_counter()
     delay, gain, direc, mask, counts, dropped = pack_paths(paths, n * n, cfg.max_paths, cfg)
     rt60, energy, mfp = coupled_model(geom, tab)
     ri, sj = np.divmod(np.arange(n * n), n)
     direct_s = np.linalg.norm(rx[ri] - sx[sj], axis=1) / cfg.speed_of_sound
     onset = direct_s + cfg.max_order * mfp[rooms[ri]] / cfg.speed_of_sound
-    late = late_energy(energy, rt60, rooms[ri], rooms[sj], onset)
+    late = late_energy(energy, rt60, rooms[ri], rooms_s[sj], onset)
     if not cfg.late_tail:
         late = np.zeros_like(late)
     tails = tail_spectra(

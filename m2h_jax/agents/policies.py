@@ -13,7 +13,7 @@ f_A still runs every step.
 
 Adding a kind: list it in AgentKind and `describe`; a learned one names its parameter sets in
 `Agent.policies` (and its step in `_learned_actions`), a heuristic one gets a branch in
-`_heuristic_actions` (and its memory in `init_memory`).
+`heuristic_actions` (and its memory in `init_memory`).
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ def act(
     Heuristic kinds read only `carry.env_state` (and `banks`), so a carry with placeholder
     observation fields serves them."""
     if agent.kind in HEURISTIC_KINDS:
-        return _heuristic_actions(agent, key, memory, carry.env_state, banks)
+        return heuristic_actions(agent, key, memory, carry.env_state, banks)
     action, memory = _learned_actions(agent, key, params, memory, carry, t)
     if agent.kind == "oracle_nav":  # the composite with pi_N's actions replaced
         nav = heuristics.shortest_path(carry.env_state, banks)
@@ -106,9 +106,10 @@ def act(
     return action, memory
 
 
-def _heuristic_actions(
+def heuristic_actions(
     agent: Agent, key: chex.PRNGKey, memory: dict, state: EnvState, banks: Banks
 ) -> tuple[chex.Array, dict]:
+    """Actions [N] of a heuristic agent from the env state alone (and its new memory)."""
     n = state.node.shape[0]
     if agent.kind == "stand":
         return jnp.full((n,), NOOP, jnp.int32), memory

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 from m2h_jax.constants import CLIP_SAMPLES, SAMPLE_RATE
@@ -30,6 +30,9 @@ class AcousticsConfig:
     ear_height: float = 1.5
     source_height: float = 1.5
     min_distance: float = 0.5  # direct distance floor (agent standing on the source's node)
+    # Horizontal distance (m) of each source from its node, in a free direction drawn per node
+    # (acoustics.bake.source_positions); 0 puts it on the node, overhead of an agent there.
+    source_offset: float = field(default=0.0, metadata={"hash": "omit_default"})
     prune_by_room: bool = True  # reflect only off walls bounding the two rooms involved
     transmission: bool = True
     diffraction: bool = True
@@ -56,6 +59,8 @@ class AcousticsConfig:
         _require(0.1 < self.ear_height < 2.6, "ear_height", "must be in (0.1, 2.6) m")
         _require(0.1 < self.source_height < 2.6, "source_height", "must be in (0.1, 2.6) m")
         _require(0.05 <= self.min_distance <= 2.0, "min_distance", "must be in [0.05, 2] m")
+        _require(0.0 <= self.source_offset <= 0.7, "source_offset",
+                 "must be in [0, 0.7] m (inside the node's 1 m grid cell)")  # fmt: skip
         _require(
             self.ceiling in CEILING_CHOICES, "ceiling", f"expected one of {list(CEILING_CHOICES)}"
         )

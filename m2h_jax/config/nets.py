@@ -12,6 +12,7 @@ from m2h_jax.constants import NUM_ACTIONS, NUM_CLASSES
 
 ClassInput = Literal["orig", "one_hot"]
 InitGains = Literal["orig", "he"]
+MonoOutput = Literal["magnitude", "mask"]
 Impl = Literal["auto", "fast", "plain"]
 Preset = Literal["paper", "cpu", "smoke"]
 
@@ -65,6 +66,9 @@ class NetConfig:
       n_classes: target classes (speakers 0-9, music 10, background 11).
       class_input: how f_B sees the target class: ``"orig"`` one plane filled with class + 1
         (**orig**), or ``"one_hot"`` planes.
+      mono_output: what f_M's U-Net outputs: ``"magnitude"``, M~ itself (**orig**), or
+        ``"mask"``, a non-negative ratio mask on the ear-mean of |B~| (M~ = mask * mean-ear |B~|,
+        the masking form f_B already uses): passing B~ through is then a constant mask.
       init_gains: ``"orig"``: the effective Kaiming-normal gains of the original code (it passes
         ``calculate_gain(...)`` as torch's negative-slope argument: ~0.83 / ~0.82); ``"he"``:
         textbook He gains (sqrt(2 / (1 + a^2))).
@@ -88,6 +92,7 @@ class NetConfig:
     n_classes: int = field(default=NUM_CLASSES, metadata=_OMIT)
     class_input: ClassInput = field(default="orig", metadata=_OMIT)
     init_gains: InitGains = field(default="orig", metadata=_OMIT)
+    mono_output: MonoOutput = field(default="magnitude", metadata=_OMIT)
     bn_momentum: float = field(default=0.9, metadata=_OMIT)
     bn_eps: float = field(default=1e-5, metadata=_OMIT)
 

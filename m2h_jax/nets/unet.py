@@ -98,7 +98,8 @@ def apply_mask(mask: jax.Array, mix_log1p: jax.Array) -> jax.Array:
 
 
 class MonauralPredictor(nn.Module):
-    """f_M: M~ = f_M(log1p B~), the target's monaural magnitude (room/spatial effects removed)."""
+    """f_M: M~ = f_M(log1p B~), the target's monaural magnitude (room/spatial effects removed);
+    with ``cfg.mono_output == "mask"`` the U-Net's output is a ratio mask on B~'s ear-mean."""
 
     cfg: NetConfig
 
@@ -110,6 +111,8 @@ class MonauralPredictor(nn.Module):
         x = dsp.slice_freq(jnp.log1p(jnp.maximum(bin_sep, 0.0)))  # **orig** log1p(clamp(., 0))
         y = UNet(self.cfg, out_channels=f // dsp.SLICE, name="unet")(x, train=train)
         mono = dsp.unslice_freq(y, n_slices=f // dsp.SLICE)[..., 0]
+        if self.cfg.mono_output == "mask":  # a ratio mask on B~'s ear-mean magnitude
+            mono = mono * jnp.mean(jnp.maximum(bin_sep, 0.0), axis=-1)
         chex.assert_shape(mono, (b, f, t))
         return mono
 

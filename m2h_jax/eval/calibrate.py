@@ -1,0 +1,460 @@
+"""`python -m m2h_jax.eval.calibrate`: does the world let moving help? Statistics of a world
+config and its separators, measured against the paper's passive baselines (val split, heard
+sounds, fixed episodes), with f_B and f_M alone: no policy and no f_R is trained.
+
+The paper's premise is that where the agent listens matters. Its passive baselines show how
+much it matters in SoundSpaces/Matterport3D (Table 1, heard: near-target Stand In-Place 3.49 dB
+and DoA / Random / Proximity Prior +0.14 / +0.19 / +0.25 dB over it; far-target Stand In-Place
+0.74 dB). Those orderings are mostly properties of the world and the separators, so they are
+what a world is calibrated against. Every score is f_M's estimate M~ (or the raw mixture) at
+one pose, SI-SDR at the GT phase as in the tables:
+
+* `oracle_gain_2m_db`: the best pose (node and heading) within 2 m geodesic of the near-target
+  start minus the start pose, for f_M, for the mixture, and cross-validated for f_M (the pose
+  chosen with one draw of the episode's clips, scored with another draw of the same classes),
+  so that a noisier f_M cannot raise the gain;
+* `moving_minus_stand_db`: DoA, Random and Proximity Prior minus Stand In-Place, near-target,
+  f_M at the last step (T = 20), every agent on the same episodes;
+* `near_stand_db`, `far_stand_db` and `near_minus_far_stand_db`;
+* `far_cue_accuracy_by_distance`: the best-neighbour probe of m2h_jax.eval.diagnostics.
+  cue_probe (linear, on f_B's output; fitted on train scenes, scored on val) per band of the
+  current geodesic distance to the target, against the majority class (`chance`), with the
+  95 % Clopper-Pearson lower bound of its accuracy (`above_chance`: that bound exceeds chance);
+* `separator_minus_mixture_db_by_band`: f_M minus the raw mixture, per band of the unclamped
+  3-D distance from the target source to the ears' centre, on random-walk poses of near- and
+  far-target episodes.
+
+Prints one JSON line (also written to --out, default docs/results/calibration_val.json, with a
+figure beside it) that names the world and acoustics hashes and the separator run measured,
+and says for each of issue 26's targets whether it is met.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import stats as sps
+from tqdm import tqdm
+
+from m2h_jax import dsp
+from m2h_jax.acoustics.bake import acoustics_hash
+from m2h_jax.agents.episodes import score_mixture
+from m2h_jax.agents.policies import Agent, heuristic_actions, init_memory
+from m2h_jax.config import ConfigError, add_config_args
+from m2h_jax.data import load_env_banks
+from m2h_jax.env import core
+from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState
+from m2h_jax.errors import M2HError, report
+from m2h_jax.eval.diagnostics import cue_probe, oracle
+from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
+from m2h_jax.nets import NetConfig
+from m2h_jax.paths import enable_compile_cache
+from m2h_jax.rl.learners import spec_from_config
+from m2h_jax.rl.pretrain import SeparatorState, separate
+from m2h_jax.runlog import atomic_write_json
+from m2h_jax.runs import PRESETS, resolve_config, separator_run_dir
+from m2h_jax.training.separators import ensure_separators, load_separators
+from m2h_jax.world.scene import world_hash
+
+ORACLE_RADIUS = 2.0  # m geodesic around the near-target start
+ORACLE_NODES = 16  # nearest nodes scored: >= the 13 within 2 m of a 1 m grid
+MOVERS = ("doa", "random", "proximity")
+CUE_BANDS = ((4.0, 6.0), (6.0, 8.0), (8.0, 10.0), (10.0, 12.0))
+CUE_MIN_SAMPLES = 200
+DISTANCE_BANDS = ((0.0, 1.0), (1.0, 2.0), (2.0, 4.0), (4.0, 8.0), (8.0, 12.0))
+DEFAULT_OUT = Path("docs/results/calibration_val.json")
+
+# Issue 26's targets on val (the paper's heard Table 1 in brackets).
+TARGETS = {
+    "oracle_gain_2m_db (cross-validated f_M)": ">= 1.0 dB",
+    "near_minus_far_stand_db": "<= 5.5 dB (twice the paper's 3.49 - 0.74 = 2.75)",
+    "far_stand_db": ">= -0.5 dB (paper 0.74)",
+    "far_cue_above_chance": "every band 4-12 m",
+    "separator_minus_mixture_db": ">= 0.5 dB in every band",
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Statistics (numpy; tested against hand computations)
+# --------------------------------------------------------------------------------------------
+
+
+def best_pose(scores: np.ndarray, distance: np.ndarray, valid: np.ndarray,
+              radius: float) -> np.ndarray:  # fmt: skip
+    """Per episode, the flat index (node * 4 + heading) of the best-scoring pose among the
+    valid nodes within `radius` m: scores [E, K, 4], distance and valid [E, K]."""
+    inside = valid & (distance <= radius + 1e-6)
+    s = np.where(inside[:, :, None], scores, -np.inf).reshape(len(scores), -1)
+    return np.argmax(s, axis=1)
+
+
+def oracle_gain(choose: np.ndarray, score: np.ndarray, distance: np.ndarray, valid: np.ndarray,
+                start_heading: np.ndarray, radius: float = ORACLE_RADIUS) -> float:  # fmt: skip
+    """Mean over episodes of `score` at the pose that is best by `choose` within `radius` of
+    the start (node 0 of each row: the nearest node is the start itself) minus `score` at the
+    start pose. With choose = score it is the oracle's gain (>= 0); with choose from another
+    draw of the clips it is cross-validated (can be < 0)."""
+    e = len(score)
+    pick = best_pose(choose, distance, valid, radius)
+    flat = score.reshape(e, -1)
+    return float(np.mean(flat[np.arange(e), pick] - score[np.arange(e), 0, start_heading]))
+
+
+def by_band(distance: np.ndarray, values: np.ndarray, bands) -> list[dict]:
+    """Mean and count of `values` per band [lo, hi) of `distance` (all 1-D, same length)."""
+    rows = []
+    for lo, hi in bands:
+        m = (distance >= lo) & (distance < hi)
+        rows.append({"lo": lo, "hi": hi, "n": int(m.sum()),
+                     "mean_db": float(np.mean(values[m])) if m.any() else None})  # fmt: skip
+    return rows
+
+
+def binomial_lower_bound(successes: int, n: int, level: float = 0.95) -> float:
+    """Two-sided Clopper-Pearson lower bound of a binomial proportion (0 when no success)."""
+    if successes <= 0:
+        return 0.0
+    return float(sps.beta.ppf((1.0 - level) / 2.0, successes, n - successes + 1))
+
+
+def cue_accuracy(train: dict, val: dict, bands=CUE_BANDS) -> list[dict]:
+    """The best-neighbour probe (cue_probe.probe, f_B's output) per band, with `chance` (the
+    majority-class rate of the band's val steps), the 95 % lower bound of the accuracy and
+    whether it clears chance."""
+    rows = []
+    for r in cue_probe.probe(train, val, bands)["b_sep"]:
+        row = {"lo": r["lo"], "hi": r["hi"], "n": r["n"]}
+        if "dir_acc" in r:
+            k = int(round(r["dir_acc"] * r["n"]))
+            low = binomial_lower_bound(k, r["n"])
+            row.update(accuracy=r["dir_acc"], chance=r["dir_majority"], lower_95=low,
+                       above_chance=bool(low > r["dir_majority"]),
+                       enough=r["n"] >= CUE_MIN_SAMPLES)  # fmt: skip
+        rows.append(row)
+    return rows
+
+
+def source_ear_distance(state: EnvState, banks: Banks, source_height: float,
+                        ear_height: float) -> chex.Array:  # fmt: skip
+    """Unclamped 3-D distance [N] from the target source to the ears' centre (m)."""
+    xy = banks.scenes.node_xy
+    d = xy[state.scene, state.src_nodes[:, 0]] - xy[state.scene, state.node]
+    return jnp.sqrt(jnp.sum(d**2, axis=-1) + (source_height - ear_height) ** 2)
+
+
+# --------------------------------------------------------------------------------------------
+# Episodes (jitted)
+# --------------------------------------------------------------------------------------------
+
+
+def redraw_clips(key: chex.PRNGKey, state: EnvState, env: EnvParams, banks: Banks) -> EnvState:
+    """The same episode (scene, sources, classes, pose) with another draw of each class's clip."""
+    idx = core.sample_clips(key, env, banks, state.src_classes)
+    clips = banks.sounds.clips[idx]
+    mag, phase = core.mono_target(clips[0])
+    return state.replace(src_clips=idx.astype(jnp.int32), target_mono_mag=mag,
+                         target_mono_phase=phase,
+                         src_spec=jnp.fft.rfft(clips, axis=-1).astype(jnp.complex64))  # fmt: skip
+
+
+def make_oracle_scorer(net: NetConfig, env: EnvParams, k: int = ORACLE_NODES):
+    """jit: (keys [B, 2], seps, banks) -> the oracle's pose scores (diagnostics.oracle
+    .pose_scores) of B near-target episodes, with `f_M_b`: f_M's scores under a second draw of
+    the episode's clips."""
+
+    def one(key, seps, banks):
+        k_ep, k_clip = jax.random.split(key)
+        _, state, _ = core.reset_with_info(k_ep, env, banks)
+        a = oracle.pose_scores(net, seps, state, banks, k)
+        b = oracle.pose_scores(net, seps, redraw_clips(k_clip, state, env, banks), banks, k)
+        return {**a, "f_M_b": b["f_M"]}
+
+    return jax.jit(jax.vmap(one, in_axes=(0, None, None)))
+
+
+def final_scores(net: NetConfig, seps: SeparatorState, obs, state: EnvState) -> dict:
+    """SI-SDR [N] of f_M's M~ and of the raw mixture at the current poses (GT phase)."""
+    _, mono, _ = separate(net, seps.params, seps.batch_stats, obs.mix_mag, obs.target_class,
+                          False)  # fmt: skip
+    tm, tp = state.target_mono_mag, state.target_mono_phase
+    return {"f_M": dsp.separation_metrics(mono, tm, tp, stft_kind="orig")["si_sdr"]}
+
+
+def make_agent_runner(net: NetConfig, env: EnvParams, kinds: tuple[str, ...], n_envs: int):
+    """jit: (key, seps, banks) -> {kind: f_M's SI-SDR [n_envs] at the last step} for heuristic
+    agents on the same `n_envs` episodes (the reset key is shared; each agent acts with its
+    own key stream)."""
+    agents = {kd: Agent(kind=kd, net=net) for kd in kinds}
+
+    def last_step(agent, key, obs, state, seps, banks):
+        def body(c, k):
+            obs, state, memory = c
+            k_act, k_env = jax.random.split(k)
+            action, memory = heuristic_actions(agent, k_act, memory, state, banks)
+            obs, state, _, _, _ = jax.vmap(core.step, in_axes=(0, 0, 0, None, None))(
+                jax.random.split(k_env, n_envs), state, action, env, banks)  # fmt: skip
+            return (obs, state, memory), None
+
+        keys = jax.random.split(key, env.max_steps)
+        (obs, state, _), _ = jax.lax.scan(body, (obs, state, init_memory(agent, n_envs)), keys)
+        return final_scores(net, seps, obs, state)["f_M"]
+
+    def run(key, seps, banks):
+        k_reset, k_run = jax.random.split(key)
+        obs, state = jax.vmap(core.reset, in_axes=(0, None, None))(
+            jax.random.split(k_reset, n_envs), env, banks)  # fmt: skip
+        return {name: last_step(agent, k_run, obs, state, seps, banks)
+                for name, agent in agents.items()}  # fmt: skip
+
+    return jax.jit(run)
+
+
+def make_walk_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int,
+                        heights: tuple[float, float]):  # fmt: skip
+    """jit: (key, seps, banks) -> per-step records [steps, n_envs] of uniformly random walks:
+    cue_probe's features and labels, the 3-D source-ear distance and the SI-SDR of f_M and of
+    the raw mixture at each pose."""
+
+    def observe(obs, state, seps, banks):
+        bin_sep, mono, _ = separate(net, seps.params, seps.batch_stats, obs.mix_mag,
+                                    obs.target_class, False)  # fmt: skip
+        tm, tp = state.target_mono_mag, state.target_mono_phase
+        mixture = jax.vmap(lambda s: jnp.mean(core.binaural_sources(s, banks), axis=0))(state)
+        return {"b_sep": cue_probe.band_log_power(bin_sep),
+                "mixture": cue_probe.band_log_power(jnp.expm1(obs.mix_mag)),
+                "f_M_db": dsp.separation_metrics(mono, tm, tp, stft_kind="orig")["si_sdr"],
+                "mixture_db": score_mixture(dsp.stft(mixture), tm, tp)["si_sdr"],
+                "distance_3d": source_ear_distance(state, banks, *heights),
+                "onset_share_db": cue_probe.target_onset_share_db(state, banks),
+                **core.direction_labels(state, banks)}  # fmt: skip
+
+    def collect(key, seps, banks):
+        k0, k1 = jax.random.split(key)
+        obs, state = jax.vmap(core.reset, in_axes=(0, None, None))(
+            jax.random.split(k0, n_envs), env, banks)  # fmt: skip
+
+        def body(c, k):
+            obs, state = c
+            rec = observe(obs, state, seps, banks)
+            ka, ks = jax.random.split(k)
+            action = jax.random.randint(ka, (n_envs,), 0, NUM_ACTIONS)
+            obs, state, _, _, _ = jax.vmap(core.step, in_axes=(0, 0, 0, None, None))(
+                jax.random.split(ks, n_envs), state, action, env, banks)  # fmt: skip
+            return (obs, state), rec
+
+        return jax.lax.scan(body, (obs, state), jax.random.split(k1, steps))[1]
+
+    return jax.jit(collect)
+
+
+# --------------------------------------------------------------------------------------------
+# The measurement
+# --------------------------------------------------------------------------------------------
+
+
+def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> dict:
+    """All statistics of the module docstring, on val scenes and heard (train-split) clips."""
+    near = spec_from_config(cfg, "near", net).env.replace(sound_split=0)
+    far = spec_from_config(cfg, "far", net).env.replace(sound_split=0)
+    heights = (cfg.acoustics.source_height, cfg.acoustics.ear_height)
+    banks = {s: jax.device_put(load_env_banks(cfg, s, progress)) for s in ("train", "val")}
+    base = jax.random.PRNGKey(args.seed)
+    bar = tqdm(total=5, desc="calibrate", unit="part", disable=not progress, file=sys.stderr)
+
+    # 1. The near-target listening-pose oracle, with a second clip draw for cross-validation.
+    scorer = make_oracle_scorer(net, near)
+    keys = jax.random.split(jax.random.fold_in(base, 1), args.episodes)
+    parts = [jax.device_get(scorer(keys[i : i + args.batch], seps, banks["val"]))
+             for i in range(0, args.episodes, args.batch)]  # fmt: skip
+    r = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    covered = bool(np.all(~r["valid"][:, -1] | (r["distance"][:, -1] > ORACLE_RADIUS)))
+    o = {"mixture": oracle_gain(r["mixture"], r["mixture"], r["distance"], r["valid"],
+                                r["start_heading"]),
+         "f_M": oracle_gain(r["f_M"], r["f_M"], r["distance"], r["valid"], r["start_heading"]),
+         "f_M_cross_validated": 0.5 * (
+             oracle_gain(r["f_M"], r["f_M_b"], r["distance"], r["valid"], r["start_heading"])
+             + oracle_gain(r["f_M_b"], r["f_M"], r["distance"], r["valid"],
+                           r["start_heading"])),
+         "nodes_within_2m_all_scored": covered}  # fmt: skip
+    bar.update()
+
+    # 2. Heuristic agents on the same near-target episodes; Stand In-Place far-target.
+    def agents(env, kinds, fold):
+        run = make_agent_runner(net, env, kinds, args.batch_agents)
+        n = -(-args.episodes // args.batch_agents)
+        outs = [jax.device_get(run(jax.random.fold_in(jax.random.fold_in(base, fold), i), seps,
+                                   banks["val"])) for i in range(n)]  # fmt: skip
+        return {k: np.concatenate([o[k] for o in outs]) for k in kinds}
+
+    near_scores = agents(near, ("stand", *MOVERS), 2)
+    bar.update()
+    far_scores = agents(far, ("stand",), 3)
+    bar.update()
+
+    # 3. Random walks: the far cue probe (fitted on train, scored on val) and f_M vs mixture.
+    walk_far = make_walk_collector(net, far, args.walk_episodes, far.max_steps, heights)
+    walk_near = make_walk_collector(net, near, 2 * args.walk_episodes, near.max_steps, heights)
+    flat = lambda recs: {k: np.asarray(v).reshape(-1, *v.shape[2:]) for k, v in recs.items()}
+    far_train = flat(jax.device_get(walk_far(jax.random.fold_in(base, 4), seps, banks["train"])))
+    far_val = flat(jax.device_get(walk_far(jax.random.fold_in(base, 5), seps, banks["val"])))
+    near_val = flat(jax.device_get(walk_near(jax.random.fold_in(base, 6), seps, banks["val"])))
+    bar.update()
+    cue = cue_accuracy(far_train, far_val)
+    pooled = {k: np.concatenate([far_val[k], near_val[k]]) for k in
+              ("distance_3d", "f_M_db", "mixture_db")}  # fmt: skip
+    bands = by_band(pooled["distance_3d"], pooled["f_M_db"] - pooled["mixture_db"],
+                    DISTANCE_BANDS)  # fmt: skip
+    for row, mix in zip(bands, by_band(pooled["distance_3d"], pooled["mixture_db"],
+                                       DISTANCE_BANDS)):  # fmt: skip
+        row["mixture_db"] = mix["mean_db"]
+    bar.update()
+    bar.close()
+
+    stand_near = float(np.mean(near_scores["stand"]))
+    stand_far = float(np.mean(far_scores["stand"]))
+    return {
+        "oracle_gain_2m_db": o,
+        "moving_minus_stand_db": {k: float(np.mean(near_scores[k] - near_scores["stand"]))
+                                  for k in MOVERS},  # fmt: skip
+        "near_stand_db": stand_near,
+        "far_stand_db": stand_far,
+        "near_minus_far_stand_db": stand_near - stand_far,
+        "far_cue_accuracy_by_distance": cue,
+        "separator_minus_mixture_db_by_band": bands,
+        "episodes": {"near": len(near_scores["stand"]), "far": len(far_scores["stand"]),
+                     "oracle": int(len(r["distance"])),
+                     "walk_steps": {"far_train": len(far_train["distance"]),
+                                    "far_val": len(far_val["distance"]),
+                                    "near_val": len(near_val["distance"])}},  # fmt: skip
+    }
+
+
+def check_targets(s: dict) -> dict:
+    """Issue 26's targets: {name: {"value", "target", "met"}}."""
+    cue = s["far_cue_accuracy_by_distance"]
+    bands = s["separator_minus_mixture_db_by_band"]
+    worst_band = min((b["mean_db"] for b in bands if b["mean_db"] is not None), default=None)
+    values = {
+        "oracle_gain_2m_db (cross-validated f_M)": s["oracle_gain_2m_db"]["f_M_cross_validated"],
+        "near_minus_far_stand_db": s["near_minus_far_stand_db"],
+        "far_stand_db": s["far_stand_db"],
+        "far_cue_above_chance": [bool(b.get("above_chance", False)) for b in cue],
+        "separator_minus_mixture_db": worst_band,
+    }
+    met = {
+        "oracle_gain_2m_db (cross-validated f_M)": values[
+            "oracle_gain_2m_db (cross-validated f_M)"] >= 1.0,
+        "near_minus_far_stand_db": values["near_minus_far_stand_db"] <= 5.5,
+        "far_stand_db": values["far_stand_db"] >= -0.5,
+        "far_cue_above_chance": all(values["far_cue_above_chance"])
+        and all(b.get("enough", False) for b in cue),
+        "separator_minus_mixture_db": worst_band is not None and worst_band >= 0.5
+        and all(b["mean_db"] is not None for b in bands),
+    }
+    return {k: {"value": values[k], "target": TARGETS[k], "met": bool(met[k])} for k in TARGETS}
+
+
+def plot(path: Path, s: dict) -> Path:
+    """f_M minus the mixture per distance band, and the far cue accuracy against chance."""
+    fig = new_figure((10.0, 3.8))
+    ax = fig.add_subplot(1, 2, 1)
+    rows = [b for b in s["separator_minus_mixture_db_by_band"] if b["mean_db"] is not None]
+    labels = [f"{b['lo']:g}-{b['hi']:g}" for b in rows]
+    ax.bar(labels, [b["mean_db"] for b in rows], color="tab:blue")
+    ax.axhline(0.5, color="k", ls="--", lw=0.8, label="target +0.5 dB")
+    ax.axhline(0.0, color="k", lw=0.8)
+    finish_axes(ax, "3-D source-ear distance (m)", "f_M minus mixture (dB)",
+                "separator gain over the raw mixture")  # fmt: skip
+    ax = fig.add_subplot(1, 2, 2)
+    cue = [b for b in s["far_cue_accuracy_by_distance"] if "accuracy" in b]
+    x = [f"{b['lo']:g}-{b['hi']:g}" for b in cue]
+    ax.plot(x, [b["accuracy"] for b in cue], "o-", label="probe accuracy")
+    ax.plot(x, [b["lower_95"] for b in cue], "v--", label="95 % lower bound")
+    ax.plot(x, [b["chance"] for b in cue], "s:", color="k", label="chance (majority)")
+    finish_axes(ax, "geodesic distance to the target (m)", "best-direction accuracy",
+                "far-target direction cue (f_B output)")  # fmt: skip
+    return save_figure(fig, path)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m m2h_jax.eval.calibrate",
+        description="Calibration statistics of a world and its separators on val scenes with "
+        "heard sounds (issue 26): the near-target pose oracle, the passive baselines' "
+        "ordering, near vs far Stand In-Place, the far direction cue by distance and f_M "
+        "against the raw mixture by distance. Bakes and pretrains what it needs on first use. "
+        "Prints one JSON line.",
+    )
+    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
+                   help="the preset of the world and separators (as given to train)")
+    add_config_args(p, "YAML config over the preset (default: built-in defaults)",
+                    "acoustics.min_distance=1.0")  # fmt: skip
+    p.add_argument("--separators", type=Path, default=None,
+                   help="a finished separator run folder (default: the one this config names, "
+                   "pretrained first if missing)")  # fmt: skip
+    p.add_argument("--episodes", type=int, default=256,
+                   help="near- and far-target episodes per statistic (fixed by --seed)")
+    p.add_argument("--walk-episodes", type=int, default=64,
+                   help="far-target random walks per split (near-target: twice as many)")
+    p.add_argument("--batch", type=int, default=8, help="oracle episodes per jitted call")
+    p.add_argument("--batch-agents", type=int, default=32,
+                   help="episodes per jitted call of the baseline agents")
+    p.add_argument("--seed", type=int, default=0, help="episode seed")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                   help=f"JSON file to write (default {DEFAULT_OUT}; a PNG goes beside it)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def run(args) -> dict:
+    for name in ("episodes", "walk_episodes", "batch", "batch_agents"):
+        if getattr(args, name) < 1:
+            raise ConfigError(f"--{name.replace('_', '-')}: must be >= 1, got "
+                              f"{getattr(args, name)}")  # fmt: skip
+    t0 = time.perf_counter()
+    progress = not args.no_progress
+    cfg = resolve_config(args.preset, None, args.config, args.overrides)
+    if cfg.soundspaces.root:
+        raise ConfigError("soundspaces.root: calibration measures a baked world; unset it")
+    if args.separators is not None:
+        seps, sep_dir = load_separators(cfg, args.preset, args.separators), args.separators
+    else:
+        seps, sep_dir = ensure_separators(cfg, args.preset, progress), separator_run_dir(
+            cfg, args.preset)
+    s = measure(cfg, cfg.nets, seps, args, progress)
+    s["targets"] = check_targets(s)
+    s.update(
+        split="val", sounds="heard", preset=args.preset, overrides=list(args.overrides),
+        world_hash=world_hash(cfg), acoustics_hash=acoustics_hash(cfg),
+        separators={"run": str(sep_dir), "step": int(seps.step)},
+        seed=args.seed, wall_s=round(time.perf_counter() - t0, 1),
+    )  # fmt: skip
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(args.out, s)
+    plot(args.out.with_suffix(".png"), s)
+    return s
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):  # stdout holds the JSON line alone
+            s = run(args)
+    except M2HError as e:
+        return report(e)
+    print(json.dumps(s, separators=(",", ":")))
+    return 0
+
+
+if __name__ == "__main__":
+    enable_compile_cache()
+    sys.exit(main())

@@ -1,0 +1,134 @@
+"""Calibration statistics (m2h_jax.eval.calibrate): the oracle gain, its cross-validated form,
+the distance bands and the binomial bound by hand and against scipy; on the tiny world, the
+jitted collectors against the env's own observation scored by the evaluation code."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import stats as sps
+from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
+
+from m2h_jax import dsp
+from m2h_jax.agents import episodes as ev
+from m2h_jax.config import load_config
+from m2h_jax.env import core
+from m2h_jax.env.types import EnvParams
+from m2h_jax.eval import calibrate as cal
+from m2h_jax.rl import learners
+from m2h_jax.rl import pretrain as pt
+
+jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+
+def _oracle_case():
+    # One episode, three nodes at 0, 1.5 and 2.5 m; the agent starts facing heading 2.
+    s = np.zeros((1, 3, 4))
+    s[0, 0] = [1.0, 2.0, 3.0, 0.5]  # start node; start pose (heading 2) scores 3 dB
+    s[0, 1, 3] = 5.0  # the best pose within 2 m: node 1, heading 3
+    s[0, 2, 0] = 9.0  # better still, but 2.5 m away
+    dist = np.array([[0.0, 1.5, 2.5]])
+    valid = np.ones((1, 3), bool)
+    return s, dist, valid, np.array([2])
+
+
+def test_oracle_gain_one_pose_by_hand():
+    s, dist, valid, head = _oracle_case()
+    assert cal.best_pose(s, dist, valid, 2.0)[0] == 1 * 4 + 3
+    assert cal.oracle_gain(s, s, dist, valid, head, 2.0) == 5.0 - 3.0
+    assert cal.oracle_gain(s, s, dist, valid, head, 3.0) == 9.0 - 3.0
+    # An invalid node is never chosen, however well it scores.
+    assert cal.oracle_gain(s, s, dist, np.array([[True, False, True]]), head, 2.0) == 0.0
+    # Cross-validated: the pose chosen on draw a, scored on draw b (start 2, chosen pose 1).
+    b = np.zeros_like(s)
+    b[0, 0, 2], b[0, 1, 3] = 2.0, 1.0
+    assert cal.oracle_gain(s, b, dist, valid, head, 2.0) == 1.0 - 2.0
+
+
+def test_bands_and_binomial_bound():
+    d = np.array([0.0, 0.5, 0.99, 1.0, 3.9, 11.0, 12.0])
+    v = np.array([1.0, 2.0, 3.0, -1.0, 4.0, 6.0, 100.0])
+    rows = cal.by_band(d, v, cal.DISTANCE_BANDS)
+    assert [r["n"] for r in rows] == [3, 1, 1, 0, 1]  # 12.0 is outside [8, 12)
+    assert rows[0]["mean_db"] == 2.0 and rows[1]["mean_db"] == -1.0
+    assert rows[3]["mean_db"] is None
+    for k, n in ((0, 10), (7, 20), (120, 200), (200, 200)):
+        ref = sps.binomtest(k, n).proportion_ci(0.95, method="exact").low
+        assert abs(cal.binomial_lower_bound(k, n) - ref) < 1e-9
+
+
+def _fm_at(states, banks, seps, net):
+    """f_M's SI-SDR at each state's pose from the env's own observation (predict_batch)."""
+    keys = jax.random.split(jax.random.PRNGKey(0), states.node.shape[0])
+    obs, info = jax.vmap(core.observe, in_axes=(0, 0, None, None))(
+        keys, states, EnvParams(), banks)  # fmt: skip
+    batch = pt.PassiveBatch(mix_log1p=obs.mix_mag, target_class=obs.target_class,
+                            target_bin_mag=info["target_bin_mag"],
+                            target_mono_mag=info["target_mono_mag"],
+                            target_mono_phase=info["target_mono_phase"],
+                            mix_bin_mag=info["mix_bin_mag"])  # fmt: skip
+    _, mono = pt.predict_batch(net, seps, batch)
+    return np.asarray(dsp.separation_metrics(mono, info["target_mono_mag"],
+                                             info["target_mono_phase"], stft_kind="orig")
+                      ["si_sdr"])  # fmt: skip
+
+
+def test_oracle_pose_and_clip_redraw_on_the_tiny_world(world):  # noqa: F811
+    banks, seps = world
+    env = learners.spec_from_config(load_config(None, SMOKE), "near", NET).env
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    k = 6
+    res = jax.device_get(cal.make_oracle_scorer(NET, env, k)(keys, seps, banks))
+    assert res["f_M_b"].shape == (2, k, 4)
+    pick = cal.best_pose(res["f_M"], res["distance"], res["valid"], 2.0)
+    # Rebuild each episode and score the chosen pose through the env's observation.
+    k_ep = jax.vmap(lambda kk: jax.random.split(kk)[0])(keys)
+    _, states, _ = jax.vmap(core.reset_with_info, in_axes=(0, None, None))(k_ep, env, banks)
+    nodes = jax.vmap(lambda st: cal.oracle.nearest_nodes(banks, st.scene, st.node, k)[0])(states)
+    chosen = states.replace(node=nodes[jnp.arange(2), pick // 4].astype(jnp.int32),
+                            heading=jnp.asarray(pick % 4, jnp.int32))  # fmt: skip
+    want = _fm_at(chosen, banks, seps, NET)
+    got = res["f_M"].reshape(2, -1)[np.arange(2), pick]
+    np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-2)
+    # The second draw keeps scene, sources, classes and pose and changes the clips.
+    k_clip = jax.vmap(lambda kk: jax.random.split(kk)[1])(keys)
+    redrawn = jax.vmap(cal.redraw_clips, in_axes=(0, 0, None, None))(k_clip, states, env, banks)
+    np.testing.assert_array_equal(redrawn.src_classes, states.src_classes)
+    np.testing.assert_array_equal(redrawn.src_nodes, states.src_nodes)
+    assert np.any(np.asarray(redrawn.src_clips) != np.asarray(states.src_clips))
+    labels = np.asarray(banks.sounds.label)[np.asarray(redrawn.src_clips)]
+    np.testing.assert_array_equal(labels, states.src_classes)
+
+
+def test_stand_and_walk_records_on_the_tiny_world(world):  # noqa: F811
+    banks, seps = world
+    env = learners.spec_from_config(load_config(None, SMOKE), "far", NET).env.replace(
+        max_steps=3)  # fmt: skip
+    n = 2
+    key = jax.random.PRNGKey(5)
+    out = jax.device_get(cal.make_agent_runner(NET, env, ("stand", "random"), n)(key, seps, banks))
+    k_reset = jax.random.split(key)[0]
+    _, states = jax.vmap(core.reset, in_axes=(0, None, None))(
+        jax.random.split(k_reset, n), env, banks)  # fmt: skip
+    # Stand In-Place ends where it started: f_M at the last step is f_M at the start pose.
+    np.testing.assert_allclose(out["stand"], _fm_at(states, banks, seps, NET), rtol=1e-3,
+                               atol=1e-2)  # fmt: skip
+    assert out["random"].shape == (n,)
+
+    heights = (1.2, 1.5)
+    recs = jax.device_get(cal.make_walk_collector(NET, env, n, 2, heights)(key, seps, banks))
+    assert recs["f_M_db"].shape == (2, n)
+    k0 = jax.random.split(key)[0]
+    _, states = jax.vmap(core.reset, in_axes=(0, None, None))(
+        jax.random.split(k0, n), env, banks)  # fmt: skip
+    xy = np.asarray(banks.scenes.node_xy)
+    for i in range(n):  # step 0 by hand: the 3-D distance from the target source to the ears
+        sc, node, src = int(states.scene[i]), int(states.node[i]), int(states.src_nodes[i, 0])
+        d = np.hypot(np.linalg.norm(xy[sc, src] - xy[sc, node]), 1.2 - 1.5)
+        assert abs(recs["distance_3d"][0, i] - d) < 1e-5
+    np.testing.assert_allclose(recs["f_M_db"][0], _fm_at(states, banks, seps, NET), rtol=1e-3,
+                               atol=1e-2)  # fmt: skip
+    mix = jax.device_get(ev.mixture_metrics(states, banks))["si_sdr"]
+    np.testing.assert_allclose(recs["mixture_db"][0], mix, rtol=1e-4, atol=1e-3)
