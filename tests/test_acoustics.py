@@ -3,6 +3,8 @@ run-time synth contract (DESIGN §3). Small rooms only: the whole file runs in w
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,9 +12,15 @@ import pytest
 import scipy.signal as sps
 
 from m2h_jax.acoustics import hrtf, synth
-from m2h_jax.acoustics.bake import assemble_acoustic_bank, bake_scene_acoustics, default_tables
+from m2h_jax.acoustics.bake import (
+    OFFSET_CLEARANCE,
+    assemble_acoustic_bank,
+    bake_scene_acoustics,
+    default_tables,
+    source_positions,
+)
 from m2h_jax.acoustics.diffraction import kurze_anderson_il
-from m2h_jax.acoustics.geometry import build_geometry
+from m2h_jax.acoustics.geometry import build_geometry, occlusion
 from m2h_jax.acoustics.image_sources import (
     Paths,
     Tables,
@@ -167,6 +175,137 @@ def test_rt60_matches_pyroomacoustics_and_eyring():
         assert t_ours == pytest.approx(eyr, rel=0.15), (fc, t_ours, eyr)
         if fc >= 250:  # 125 Hz: bandwidth x decay ~ 30, the T30 estimate itself scatters +-10 %
             assert t_ours == pytest.approx(t_pra, rel=0.15), (fc, t_ours, t_pra)
+
+
+# --------------------------------------------------------------------------------------------
+# The default AcousticsConfig itself: its materials, heights and source placement
+# --------------------------------------------------------------------------------------------
+
+DEFAULT = AcousticsConfig()
+WALL, FLOOR = MID["wall_gypsum"], MID["floor_carpet"]  # the world's interior wall, a carpet
+
+
+def default_shoebox() -> Floorplan:
+    """The 6 x 4 x 3 m shoebox with the world's gypsum walls and a carpeted floor."""
+    pieces = tuple(WallPiece(*p[:6], 0.0, WALL) for p in (
+        (0, 0, 0, D, 0, H), (W, 0, W, D, 0, H), (0, 0, W, 0, 0, H), (0, D, W, D, 0, H)))
+    return Floorplan(W, D, H, (Room(0, 0, W, D, floor_material=FLOOR),), pieces, ())
+
+
+def default_pra_room(max_order: int, rx, sx, ray_tracing: bool = False):
+    """pyroomacoustics' shoebox with the default tables' band absorptions (walls, floor,
+    ceiling) and air absorption."""
+    tab = default_tables(DEFAULT)
+
+    def mat(alpha):
+        return pra.Material(energy_absorption={"coeffs": list(alpha),
+                                               "center_freqs": BAND_CENTERS.tolist()},
+                            scattering=0.3 if ray_tracing else None)  # fmt: skip
+
+    walls = {k: mat(tab.absorption[WALL]) for k in ("east", "west", "north", "south")}
+    room = pra.ShoeBox([W, D, H], fs=FS, max_order=max_order, air_absorption=True,
+                       materials={**walls, "floor": mat(tab.absorption[FLOOR]),
+                                  "ceiling": mat(tab.ceiling)},
+                       ray_tracing=ray_tracing)  # fmt: skip
+    room.set_air_absorption(list(tab.air))
+    room.add_source(sx)
+    room.add_microphone(rx)
+    return room, tab
+
+
+def test_default_config_image_sources_match_pyroomacoustics():
+    """Order <= 2 images with the default materials, heights and source placement (the
+    source where the bake puts it beside its node): delays equal, amplitudes within 0.01 dB."""
+    node_xy = np.array([[1.5, 1.5], [4.5, 2.5]])
+    fp = default_shoebox()
+    sx = source_positions(fp, node_xy, DEFAULT)[1]
+    rx = np.array([*node_xy[0], DEFAULT.ear_height])
+    room, tab = default_pra_room(2, rx, sx)
+    ours = our_paths(fp, rx, sx, tab)
+    room.image_source_model()
+    src = room.sources[0]
+    images = src.images.T
+    assert len(images) == len(ours.dist) == 25
+    # Floor and ceiling images lie at equal distances here (ears and source at mid-height),
+    # so pair our paths with pra's images by arrival direction and distance, not distance.
+    ce = np.cos(ours.el)
+    pos = rx + ours.dist[:, None] * np.stack(
+        [ce * np.cos(ours.az), ce * np.sin(ours.az), np.sin(ours.el)], 1)  # fmt: skip
+    match = np.argmin(np.linalg.norm(pos[:, None] - images[None], axis=-1), axis=1)
+    assert len(set(match.tolist())) == 25
+    np.testing.assert_allclose(pos, images[match], atol=1e-6)
+    dist = np.linalg.norm(images[match] - rx, axis=1)
+    amp = src.damping.T[match] / dist[:, None] * np.exp(-0.5 * tab.air[None] * dist[:, None])
+    np.testing.assert_allclose(20 * np.log10(ours.gain / amp), 0.0, atol=0.01)
+
+
+def test_default_config_rt60_matches_eyring_and_pyroomacoustics():
+    """The default materials' room: the bake's RT60 is Eyring's (area-weighted absorption, air
+    term) and the T30 of the synthesized RIR (default config, omni ears) is within 15 % of it
+    from 250 Hz to 4 kHz; pyroomacoustics' ray-traced RIR (mean of 4) decays slower, by the
+    bounded factor a non-diffuse field gives (below)."""
+    cfg = dataclasses.replace(DEFAULT, hrtf="omni")
+    xy = np.array([[1.5, 1.5], [4.5, 2.5]])
+    fp = default_shoebox()
+    arr, bank = omni_bank(fp, xy, cfg)
+    ours = np.asarray(synth.binaural_rir(bank, 0, 0, 0, 1))[0]
+    sx = source_positions(fp, xy, cfg)[1]
+    tab = default_tables(cfg)
+    vol = W * D * H
+    s_wall, s_fc = 2 * (W + D) * H, W * D
+    alpha = (s_wall * tab.absorption[WALL] + s_fc * tab.absorption[FLOOR]
+             + s_fc * tab.ceiling) / (s_wall + 2 * s_fc)  # fmt: skip
+
+    def pra_rir() -> np.ndarray:
+        room, _ = default_pra_room(3, [1.5, 1.5, cfg.ear_height], sx, ray_tracing=True)
+        room.set_ray_tracing(n_rays=40000, receiver_radius=0.5, energy_thres=1e-9)
+        room.compute_rir()
+        return room.rir[0][0]
+
+    refs = [pra_rir() for _ in range(4)]
+    for b, fc in enumerate(BAND_CENTERS[:6]):
+        eyr = float(eyring_rt60(vol, s_wall + 2 * s_fc, alpha[b], tab.air[b]))
+        assert arr["room_rt60"][0, b] == pytest.approx(eyr, rel=1e-3)
+        if fc < 250 or fc > 4000:
+            continue
+        t_ours = schroeder_t30(octave(ours, fc), FS)
+        t_pra = float(np.mean([schroeder_t30(octave(r, fc), FS) for r in refs]))
+        assert t_ours == pytest.approx(eyr, rel=0.15), (fc, t_ours, eyr)
+        # Known gap of a diffuse-field tail: with the absorption on the ceiling and floor
+        # (tile 0.53-0.99, walls 0.04-0.10) grazing paths between the walls decay slowly, and
+        # pra's ray tracer measures 1.2-1.8x Eyring (2026-12-17: 0.55/0.58/0.55/0.50/0.45 s
+        # against 0.46/0.47/0.37/0.30/0.25 s at 250 Hz-4 kHz); docs/calibration.md.
+        assert 1.0 <= t_pra / t_ours <= 2.0, (fc, t_ours, t_pra)
+
+
+def test_source_offset_places_sources_beside_their_nodes():
+    """acoustics.source_offset: each source that far from its node (half that where the
+    full offset has no free line, on the node where neither has), the line from the node to
+    it plus the clearance crossing nothing; 0 keeps every source on its node; the agent on
+    the source's node hears the direct sound from the source's side, not overhead."""
+    fp = two_rooms()
+    cfg = dataclasses.replace(DEFAULT, source_offset=0.5)
+    sx = source_positions(fp, GRID, cfg, (3,))
+    d = np.linalg.norm(sx[:, :2] - GRID, axis=1)
+    assert np.all(np.isclose(d, 0.5) | np.isclose(d, 0.25) | np.isclose(d, 0.0))
+    assert np.mean(np.isclose(d, 0.5)) > 0.5
+    assert np.all(sx[:, 2] == cfg.source_height)
+    g = build_geometry(fp)
+    ahead = GRID + (d + OFFSET_CLEARANCE)[:, None] * (sx[:, :2] - GRID) / np.maximum(
+        d[:, None], 1e-9)  # fmt: skip
+    z = np.full(len(GRID), cfg.source_height)
+    blocked, _, _ = occlusion(g, GRID, ahead, z, z, default_tables(cfg).transmission)
+    assert not blocked[d > 0].any()
+    # Offset 0: exactly the nodes.
+    np.testing.assert_array_equal(source_positions(fp, GRID, DEFAULT)[:, :2], GRID)
+    # The same-node pair's direct path: horizontal, from the source's azimuth, 0.5 m long.
+    i = int(np.flatnonzero(np.isclose(d, 0.5))[0])
+    rx = np.array([[*GRID[i], cfg.ear_height]])
+    paths, _, _ = direct_paths(g, rx, sx[i : i + 1], default_tables(cfg), cfg.min_distance)
+    v = sx[i, :2] - GRID[i]
+    assert paths.dist[0] == pytest.approx(0.5)
+    assert paths.el[0] == pytest.approx(0.0, abs=1e-9)
+    assert paths.az[0] == pytest.approx(np.arctan2(v[1], v[0]))
 
 
 # --------------------------------------------------------------------------------------------
