@@ -191,6 +191,21 @@ def free_keys(obj: Any = None, prefix: str = "") -> set[str]:
     return out
 
 
+def later_defaults(obj: Any = None, prefix: str = "") -> dict[str, Any]:
+    """{dotted key: default} of the fields added after runs were recorded: those hashed only
+    when they leave their default (metadata ``{"hash": "omit_default"}``), so a run that
+    recorded no value for one ran with its default."""
+    obj = Config() if obj is None else obj
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if f.metadata.get("hash") == "omit_default":
+            out[prefix + f.name] = to_dict({"v": f.default})["v"]
+        elif dataclasses.is_dataclass(v):
+            out.update(later_defaults(v, f"{prefix}{f.name}."))
+    return out
+
+
 def _is_free(key: str, free: set[str]) -> bool:
     return any(key == k or key.startswith(k + ".") for k in free)
 
@@ -211,7 +226,9 @@ def check_resume(run_dir: Path, current: dict, allow: tuple[str, ...] = ()) -> d
     recorded = recorded_config(run_dir)
     if recorded is None:
         return {}
-    changes = config_changes(recorded, current)
+    later = later_defaults()
+    changes = {k: c for k, c in config_changes(recorded, current).items()
+               if not (k not in recorded and k in later and c[1] == later[k])}  # fmt: skip
     free = free_keys()
     refused = [k for k in changes if not _is_free(k, free) and k not in allow]
     if refused:

@@ -98,6 +98,22 @@ def test_run_dir_records_config_and_a_changed_resume_is_refused(tmp_path, capsys
         runs.check_resume(run_dir, new, ("ppo.nope",))
 
 
+def test_resume_of_a_run_recorded_before_a_field_was_added(tmp_path):
+    """A field added later (hashed only off its default) that the run's config.yaml lacks ran
+    at its default: resuming at the default passes, at another value is refused."""
+    cfg = runs.resolve_config("smoke", None, None, [])
+    current = runs.run_config(cfg, None)
+    assert "acoustics.source_offset" in current and "nets.mono_output" in current
+    old = {k: v for k, v in current.items()
+           if k not in ("acoustics.source_offset", "nets.mono_output")}  # fmt: skip
+    runs.record_run(tmp_path, old, {})
+    assert runs.check_resume(tmp_path, current) == {}
+    moved = runs.run_config(runs.resolve_config("smoke", None, None,
+                                                ["acoustics.source_offset=0.5"]), None)  # fmt: skip
+    with pytest.raises(ConfigError, match=r"acoustics.source_offset \(None -> 0.5\)"):
+        runs.check_resume(tmp_path, moved)
+
+
 # --------------------------------------------------------------------------------------------
 # A damaged latest checkpoint: fall back to the newest intact one
 # --------------------------------------------------------------------------------------------
