@@ -44,7 +44,11 @@ def _plain(x: Any) -> Any:
 def run_lock(run_dir: Path, wait: bool = False) -> Iterator[None]:
     """Hold ``run_dir/.lock`` (an OS file lock, freed when the process dies) so that two
     processes never train one run. Busy: ``ConfigError`` naming the run, or with ``wait``
-    block until the other process is done."""
+    block until the other process is done. In a multi-process run (m2h_jax.distributed) only
+    process 0 locks: the others never touch the run directory."""
+    if jax.process_index() != 0:  # several processes: the run directory is process 0's
+        yield
+        return
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     with open(run_dir / ".lock", "w") as f:
@@ -64,7 +68,11 @@ def run_lock(run_dir: Path, wait: bool = False) -> Iterator[None]:
 
 
 class Checkpoints:
-    """Numbered checkpoints of one pytree under `folder` (orbax)."""
+    """Numbered checkpoints of one pytree under `folder` (orbax).
+
+    In a multi-process run only process 0 creates one: orbax is told that process 0 is its
+    only active process, so its barriers wait for no other; the trees it saves are host
+    arrays gathered from every process (m2h_jax.rl.sharding.to_host)."""
 
     def __init__(self, folder: Path, max_to_keep: int = 3):
         import orbax.checkpoint as ocp
@@ -72,10 +80,15 @@ class Checkpoints:
         self._ocp = ocp
         self.folder = Path(folder).absolute()
         self.folder.mkdir(parents=True, exist_ok=True)
+        extra = {}
+        if jax.process_count() > 1:
+            extra["multiprocessing_options"] = ocp.options.MultiprocessingOptions(
+                primary_host=jax.process_index(), active_processes={jax.process_index()}
+            )
         self.mngr = ocp.CheckpointManager(
             self.folder,
             options=ocp.CheckpointManagerOptions(
-                max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
+                max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False, **extra
             ),
         )
 
@@ -115,7 +128,8 @@ class Checkpoints:
                     f"{self.folder}: checkpoint {step} has {jax.tree_util.keystr(path)} of shape "
                     f"{got.shape}, expected {np.shape(want)}"
                 )
-            leaves.append(got.astype(np.asarray(want).dtype, copy=False))
+            dtype = want.dtype if hasattr(want, "dtype") else np.asarray(want).dtype
+            leaves.append(got.astype(dtype, copy=False))
         return jax.tree_util.tree_unflatten(treedef, leaves)
 
     def close(self) -> None:

@@ -12,9 +12,13 @@ run directory holds orbax checkpoints (`ckpt/`, `--resume`), TensorBoard scalars
 `history.json` and `curve.png` (val separation over training) and `final_eval.json`, whose
 table against Stand In-Place and Random is printed at the end.
 
-Multi-device: the env batch is sharded over all local devices (`--devices N` to use fewer);
-for several hosts call `jax.distributed.initialize()` first (set M2H_DISTRIBUTED=1): the mesh
-then spans every process's devices and each process feeds its share of the envs.
+Multi-device: the env batch (and each pretraining batch) is sharded over all local devices
+(`--devices N` to use fewer). Several hosts (m2h_jax.distributed, docs/multihost.md): start
+the same command on every host with `--coordinator HOST:PORT --num-processes N --process-id I`
+(or `--distributed`, or M2H_DISTRIBUTED=1, for the cluster auto-detection of
+`jax.distributed.initialize()`, e.g. under SLURM); the mesh then spans every process's
+devices, each process steps its share of the envs, and process 0 alone writes the run
+directory.
 
 Stage `pretrain` trains the separators f_B and f_M passively (paper supplement) on data the
 jitted env samples from the train scenes, validates on the val scenes, and writes into the run
@@ -35,6 +39,7 @@ from pathlib import Path
 
 import jax
 
+from m2h_jax import distributed
 from m2h_jax.config import Config, ConfigError, add_config_args
 from m2h_jax.errors import M2HError, one_line, report
 from m2h_jax.paths import enable_compile_cache
@@ -82,8 +87,31 @@ def build_parser() -> argparse.ArgumentParser:
         "novision (Move2Hear with blank views: Table 3's w/o vision ablation)",
     )
     p.add_argument(
-        "--devices", type=int, default=None, help="shard the env batch over this many devices"
+        "--devices", type=int, default=None,
+        help="shard the env batch (and pretraining batches) over this many devices (default "
+        "all; with several processes: of all processes together, a multiple of their count)",
+    )  # fmt: skip
+    dist = p.add_argument_group(
+        "several processes (hosts), on jax.distributed; see docs/multihost.md"
     )
+    dist.add_argument(
+        "--coordinator", metavar="HOST:PORT", default=None,
+        help="address of process 0's coordinator (the same on every host; process 0 listens "
+        "on PORT). With --num-processes and --process-id: one run over N processes",
+    )  # fmt: skip
+    dist.add_argument(
+        "--num-processes", type=int, default=None, metavar="N",
+        help="how many processes take part (one per host, typically)",
+    )  # fmt: skip
+    dist.add_argument(
+        "--process-id", type=int, default=None, metavar="I",
+        help="this process's index in [0, N); process 0 writes the run directory",
+    )  # fmt: skip
+    dist.add_argument(
+        "--distributed", action="store_true",
+        help="start jax.distributed from the cluster's own environment (SLURM, ...: "
+        "jax.distributed.initialize() auto-detection; also M2H_DISTRIBUTED=1)",
+    )  # fmt: skip
     p.add_argument(
         "--preset",
         choices=sorted(PRESETS),
@@ -140,14 +168,20 @@ def resolve(args: argparse.Namespace) -> tuple[str, Config]:
 def preflight(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) -> None:
     """What can be refused before any bake, compile or run-directory creation: the device
     count, files the config names, the warm-start source, a resume under another config."""
-    n = jax.device_count()
+    n, procs = jax.device_count(), jax.process_count()
+    where = "this machine has" if procs == 1 else f"the {procs} processes have"
     if args.devices is not None and not 1 <= args.devices <= n:
-        raise ConfigError(f"--devices: {args.devices} requested, this machine has {n} device(s)")
+        raise ConfigError(f"--devices: {args.devices} requested, {where} {n} device(s)")
+    if args.devices is not None and args.devices % procs:
+        raise ConfigError(f"--devices: {args.devices} is not a multiple of the {procs} processes")
     devices = args.devices or n
     if stage != "pretrain" and cfg.ppo.num_envs % devices:
         raise ConfigError(
             f"ppo.num_envs: {cfg.ppo.num_envs} is not divisible by {devices} devices (--devices)"
         )
+    if stage == "pretrain" and cfg.pretrain.batch_size % devices:
+        raise ConfigError(f"pretrain.batch_size: {cfg.pretrain.batch_size} is not divisible by "
+                          f"{devices} devices (--devices)")  # fmt: skip
     if cfg.sounds.bank and not Path(cfg.sounds.bank).is_file():
         raise ConfigError(f"sounds.bank: {cfg.sounds.bank} is not a file")
     if cfg.soundspaces.root and not Path(cfg.soundspaces.root).is_dir():
@@ -175,17 +209,40 @@ def discard_if_empty(run_dir: Path) -> None:
     shutil.rmtree(run_dir, ignore_errors=True)
 
 
+def start_processes(args: argparse.Namespace) -> None:
+    """jax.distributed for a multi-process run (before any other JAX call): explicit with
+    --coordinator / --num-processes / --process-id, auto-detected with --distributed or
+    M2H_DISTRIBUTED=1; nothing otherwise."""
+    explicit = (args.coordinator, args.num_processes, args.process_id)
+    flags = dict(zip(("--coordinator", "--num-processes", "--process-id"), explicit))
+    auto = args.distributed or os.environ.get("M2H_DISTRIBUTED") == "1"
+    given = [f for f, v in flags.items() if v is not None]
+    if not given and not auto:
+        return
+    if given and len(given) < 3 and not auto:
+        missing = next(f for f, v in flags.items() if v is None)
+        raise ConfigError(f"{missing}: needed with {given[0]} (or add --distributed to take "
+                          "the rest from the cluster's environment)")  # fmt: skip
+    distributed.initialize(*explicit)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     run_dir, created = None, False
     try:
-        stage, cfg = resolve(args)
-        if stage != "pretrain":
-            run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env, args.learner)
-        else:
-            run_dir = args.run_dir or separator_run_dir(cfg, args.preset)
-        preflight(args, stage, cfg, run_dir)
-        created = not run_dir.exists()
+        start_processes(args)
+        try:
+            stage, cfg = resolve(args)
+            if stage != "pretrain":
+                run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env, args.learner)
+            else:
+                run_dir = args.run_dir or separator_run_dir(cfg, args.preset)
+            preflight(args, stage, cfg, run_dir)
+            refused = None
+        except M2HError as e:
+            refused = e
+        distributed.agree(refused)  # one process refuses: every process stops with its line
+        created = distributed.is_primary() and not run_dir.exists()
         if stage != "pretrain":
             out = run_policy(
                 cfg, args.preset, args.env, run_dir, args.resume,
@@ -197,7 +254,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         with run_lock(run_dir):  # not beside a policy run's own pretraining of the same dir
             out = run_pretrain(cfg, run_dir, args.resume, progress=not args.no_progress,
-                               allow_changes=tuple(args.allow_changes))  # fmt: skip
+                               allow_changes=tuple(args.allow_changes),
+                               devices=args.devices)  # fmt: skip
     except M2HError as e:
         if created:
             discard_if_empty(run_dir)
@@ -218,6 +276,4 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     enable_compile_cache()  # the command line only: tests that call main() leave JAX as it is
-    if os.environ.get("M2H_DISTRIBUTED") == "1":
-        jax.distributed.initialize()
     sys.exit(main())

@@ -190,7 +190,7 @@ def test_gymnax_wrapper_autoresets_under_log_wrapper(banks):
     for t in range(7):
         action = env.action_space(params).sample(jax.random.PRNGKey(t))
         obs, state, r, term, trunc, info = step(jax.random.PRNGKey(100 + t), state, action, params)
-        t_seen.append(int(state.env_state.t))
+        t_seen.append(int(state.env_state.time))
         assert not bool(term)
         assert bool(trunc) == ((t + 1) % 3 == 0)
     assert t_seen == [1, 2, 0, 1, 2, 0, 1]  # auto-reset after T = 3 steps

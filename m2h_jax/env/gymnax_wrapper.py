@@ -1,14 +1,28 @@
-"""A gymnax-compatible face of the environment (gymnax >= 1.0 API, duck-typed).
+"""The environment as a real gymnax environment: a subclass of gymnax's `Environment` with
+gymnax's own spaces, so third-party JAX RL code (PureJaxRL loops, gymnax's wrappers, rejax,
+which checks `isinstance(space, gymnax.environments.spaces.Discrete)`) trains on it as is.
 
-Off-the-shelf gymnax-style code (PureJaxRL loops, gymnax's `LogWrapper`, ...) calls
-
+    env = Move2HearGymnax(near_params(), banks, net=cfg.nets)   # net: f_B / f_M widths
+    params = env.default_params.replace(seps=seps)                # frozen f_B, f_M: optional
     obs, state = env.reset(key, params)
     obs, state, reward, terminated, truncated, info = env.step(key, state, action, params)
 
-with auto-reset on episode end. Gymnax has no banks argument, so the banks travel inside
-`params` (a pytree argument of every jitted call, never a closed-over constant).
-Move2Hear episodes have no terminal state: they end by the time limit, i.e. `truncated`.
-gymnax itself is not needed at run time; this module only mirrors its interface.
+gymnax has no banks argument, so the banks (and the frozen separators) travel inside `params`:
+pass `params` to every call (a pytree argument of the jitted functions; with `params=None`
+gymnax falls back to `default_params`, whose arrays then become compile-time constants).
+Episodes have no terminal state: they end by the time limit T (`truncated`), and gymnax's
+`step` resets them automatically.
+
+Rewards. Without separators, the env's own: 0 for every near-target step (the paper's quality
+reward needs f_R, which lives in the learner) and, with `EnvParams(reward="nav")`, the
+navigation reward of pi_N (+1 per metre gained toward the target). With frozen separators in
+`params.seps`, near-target episodes get a self-contained quality reward: the paper's
+r_t = L_t - L_{t+1} (and -10 L_T after the last action) with f_M's own estimate M~_t in
+place of f_R's M''_t (the "w/o f_R" variant): L_t is the L1 distance (or `loss="nmse"`, the
+original's normalised MSE) between M~_t and the target's monaural magnitude M^G. Far-target
+episodes keep the navigation reward.
+
+gymnax is an optional extra: `pip install -e ".[gymnax]"` (part of `dev`).
 """
 
 from __future__ import annotations
@@ -20,61 +34,58 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+try:
+    from gymnax.environments import environment, spaces
+except ImportError as e:  # pragma: no cover - the extra is part of dev
+    raise ImportError(
+        "m2h_jax.env.gymnax_wrapper needs gymnax: pip install -e \".[gymnax]\""
+    ) from e
+
 from m2h_jax.constants import N_BINS, N_FRAMES, NUM_ACTIONS, NUM_CLASSES
-from m2h_jax.env import core
-from m2h_jax.env.types import Banks, EnvParams, EnvState
+from m2h_jax.env import core, rewards
+from m2h_jax.env.types import Banks, EnvParams, EnvState, Observation
+
+QUALITY_TERMINAL_COEF = 10.0  # paper: -10 L_T after the episode's last action
 
 
 @struct.dataclass
 class GymnaxParams:
+    """gymnax's params: the episode definition, the banks and, optionally, frozen f_B, f_M
+    (a SeparatorState: `params` and `batch_stats` are read)."""
+
     env: EnvParams
     banks: Banks
+    seps: Any = None
+
+    @property
+    def max_steps_in_episode(self) -> int:  # gymnax's name for T
+        return self.env.max_steps
 
 
-class Discrete:
-    """Actions 0..n-1 (gymnax.spaces.Discrete interface)."""
+@struct.dataclass
+class GymnaxState(environment.EnvState):
+    """gymnax's state (`time`: steps taken in the episode) around the env's, with L_t: the
+    quality loss of f_M's current estimate (0 without separators)."""
 
-    def __init__(self, n: int):
-        self.n, self.shape, self.dtype = n, (), jnp.int32
-
-    def sample(self, key: chex.PRNGKey) -> chex.Array:
-        return jax.random.randint(key, (), 0, self.n).astype(self.dtype)
-
-    def contains(self, x: chex.Array) -> chex.Array:
-        return jnp.logical_and(x >= 0, x < self.n)
+    env: EnvState
+    loss: chex.Array
 
 
-class Box:
-    """A bounded array (gymnax.spaces.Box interface)."""
+class Move2HearGymnax(environment.Environment):
+    """Active audio-visual source separation (Move2Hear) as a gymnax environment.
 
-    def __init__(self, low, high, shape: tuple[int, ...], dtype):
-        self.low, self.high, self.shape, self.dtype = low, high, shape, dtype
+    `net` (a NetConfig) is needed only with separators in `params.seps` (it fixes f_B's and
+    f_M's architecture); `loss` is "l1" (paper) or "nmse" (orig) for the quality reward."""
 
-    def sample(self, key: chex.PRNGKey) -> chex.Array:
-        return jax.random.uniform(key, self.shape, minval=self.low, maxval=self.high).astype(
-            self.dtype
-        )
-
-    def contains(self, x: chex.Array) -> chex.Array:
-        return jnp.logical_and(jnp.all(x >= self.low), jnp.all(x <= self.high))
-
-
-class Dict:
-    """A dict of spaces (gymnax.spaces.Dict interface)."""
-
-    def __init__(self, spaces: dict[str, Any]):
-        self.spaces = spaces
-
-    def sample(self, key: chex.PRNGKey) -> dict[str, chex.Array]:
-        keys = jax.random.split(key, len(self.spaces))
-        return {k: s.sample(kk) for (k, s), kk in zip(self.spaces.items(), keys)}
-
-
-class Move2HearGymnax:
-    """Active audio-visual source separation as a gymnax environment."""
-
-    def __init__(self, env_params: EnvParams, banks: Banks):
-        self._default = GymnaxParams(env=env_params, banks=banks)
+    def __init__(self, env_params: EnvParams, banks: Banks, seps: Any = None, net: Any = None,
+                 loss: str = "l1"):  # fmt: skip
+        super().__init__()
+        if loss not in ("l1", "nmse"):
+            raise ValueError(f"loss: expected 'l1' or 'nmse', got {loss!r}")
+        if seps is not None and net is None:
+            raise ValueError("net: the separators' NetConfig is needed with seps")
+        self._default = GymnaxParams(env=env_params, banks=banks, seps=seps)
+        self.net, self.loss = net, loss
 
     @property
     def name(self) -> str:
@@ -88,46 +99,63 @@ class Move2HearGymnax:
     def default_params(self) -> GymnaxParams:
         return self._default
 
-    def action_space(self, params: GymnaxParams | None = None) -> Discrete:
-        return Discrete(NUM_ACTIONS)
+    def action_space(self, params: GymnaxParams | None = None) -> spaces.Discrete:
+        """MoveForward, TurnLeft, TurnRight (int32)."""
+        return spaces.Discrete(NUM_ACTIONS)
 
-    def observation_space(self, params: GymnaxParams | None = None) -> Dict:
+    def observation_space(self, params: GymnaxParams | None = None) -> spaces.Dict:
+        """`rgb` [H, W, 3] uint8 view, `mix_mag` [512, 32, 2] float32 log1p |STFT| of the
+        binaural mixture (>= 0), `target_class` int32 in [0, 12) (m2h_jax.env.Observation)."""
         p = params or self._default
         h, w = p.banks.scenes.rgb.shape[-3:-1]
-        return Dict(
-            {
-                "rgb": Box(0, 255, (h, w, 3), jnp.uint8),
-                "mix_mag": Box(0.0, jnp.inf, (N_BINS, N_FRAMES, 2), jnp.float32),
-                "target_class": Discrete(NUM_CLASSES),
-            }
-        )
+        return spaces.Dict({
+            "rgb": spaces.Box(0, 255, (h, w, 3), jnp.uint8),
+            "mix_mag": spaces.Box(0.0, jnp.inf, (N_BINS, N_FRAMES, 2), jnp.float32),
+            "target_class": spaces.Discrete(NUM_CLASSES),
+        })  # fmt: skip
+
+    def quality_reward(self, params: GymnaxParams) -> bool:
+        """Whether steps earn the self-contained quality reward (separators given, not far)."""
+        return params.seps is not None and params.env.task != "far"
+
+    def separation_loss(self, obs: Observation, state: EnvState, params: GymnaxParams):
+        """L_t: f_M's estimate M~_t of this observation against M^G (0 without separators)."""
+        if params.seps is None:
+            return jnp.float32(0.0)
+        from m2h_jax.nets import BinauralSeparator, MonauralPredictor, apply_mask
+
+        p, stats = params.seps.params, params.seps.batch_stats
+        mix = obs.mix_mag[None]
+        # f_B then f_M in eval mode, as m2h_jax.rl.pretrain.separate (env does not import rl)
+        mask = BinauralSeparator(self.net).apply(
+            {"params": p["f_B"], "batch_stats": stats["f_B"]}, mix, obs.target_class[None],
+            train=False,
+        )  # fmt: skip
+        mono = MonauralPredictor(self.net).apply(
+            {"params": p["f_M"], "batch_stats": stats["f_M"]}, apply_mask(mask, mix), train=False
+        )[0]
+        mono, target = jax.lax.stop_gradient(mono), state.target_mono_mag
+        if self.loss == "l1":  # as m2h_jax.rl.refiner.refiner_loss: paper L1, or orig NMSE
+            return jnp.mean(jnp.abs(mono - target))
+        return jnp.mean((mono - target) ** 2) / jnp.maximum(jnp.mean(target**2), 1e-8)
 
     def reset_env(self, key: chex.PRNGKey, params: GymnaxParams):
-        return core.reset(key, params.env, params.banks)
+        obs, st = core.reset(key, params.env, params.banks)
+        loss = self.separation_loss(obs, st, params)
+        return obs, GymnaxState(time=st.t, env=st, loss=loss)
 
-    def step_env(self, key, state: EnvState, action, params: GymnaxParams):
-        obs, state, reward, _, info = core.step(key, state, action, params.env, params.banks)
-        return obs, state, reward, jnp.bool_(False), info
+    def step_env(self, key: chex.PRNGKey, state: GymnaxState, action, params: GymnaxParams):
+        obs, st, reward, _, info = core.step(key, state.env, action, params.env, params.banks)
+        loss = self.separation_loss(obs, st, params)
+        if self.quality_reward(params):
+            last = st.t >= params.env.max_steps
+            reward = rewards.quality(state.loss, loss, last, QUALITY_TERMINAL_COEF)
+        info = {**info, "separation_loss": loss}
+        new = GymnaxState(time=st.t, env=st, loss=loss)
+        return obs, new, jnp.asarray(reward, jnp.float32), jnp.bool_(False), info
 
-    def is_truncated(self, state: EnvState, params: GymnaxParams) -> chex.Array:
-        return state.t >= params.env.max_steps
+    def is_truncated(self, state: GymnaxState, params: GymnaxParams) -> chex.Array:
+        return state.time >= params.env.max_steps
 
-    def reset(self, key: chex.PRNGKey, params: GymnaxParams | None = None):
-        return self.reset_env(key, params or self._default)
-
-    def step(self, key: chex.PRNGKey, state: EnvState, action, params: GymnaxParams | None = None):
-        params = params or self._default
-        key_step, key_reset = jax.random.split(key)
-        obs_st, state_st, reward, terminated, info = self.step_env(key_step, state, action, params)
-        truncated = self.is_truncated(state_st, params)
-        done = jnp.logical_or(terminated, truncated)
-        obs_re, state_re = self.reset_env(key_reset, params)
-        state = jax.tree.map(lambda r, s: jax.lax.select(done, r, s), state_re, state_st)
-        obs = jax.tree.map(lambda r, s: jax.lax.select(done, r, s), obs_re, obs_st)
-        info = {
-            **info,
-            "terminated": terminated,
-            "truncated": truncated,
-            "final_observation": obs_st,
-        }
-        return obs, state, reward, terminated, truncated, info
+    def is_terminated(self, state: GymnaxState, params: GymnaxParams) -> chex.Array:
+        return jnp.bool_(False)  # episodes end by the time limit only

@@ -165,18 +165,22 @@ def make_pretrain_chunk(
     batch: int,
     n_updates: int,
     near_fraction: float = 0.0,
+    constrain: Any = None,
 ):
     """`chunk(state, key, banks) -> (state, metrics)`: `n_updates` updates, each on fresh data
     (:func:`pretrain_batch`).
 
     The key of update i is fold_in(key, state.step), so a resumed run draws the same data as
-    an uninterrupted one.
+    an uninterrupted one. `constrain(tree, axis)` (m2h_jax.rl.sharding.make_constrain) pins
+    each batch's axis 0 to the device mesh: data parallelism over devices and processes.
     """
 
     def chunk(state: SeparatorState, key: chex.PRNGKey, banks: Banks):
         def one(state: SeparatorState, _):
             k = jax.random.fold_in(key, state.step)
             b = pretrain_batch(k, env_params, banks, batch, near_fraction)
+            if constrain is not None:
+                b = constrain(b, 0)
             return update(cfg, opt, state, b)
 
         state, metrics = jax.lax.scan(one, state, None, length=n_updates)

@@ -2,6 +2,10 @@
 alike), with a progress bar, TensorBoard scalars, a non-finite check that keeps the last good
 checkpoint, validation every `eval_every` updates and checkpoints every `ckpt_every`.
 
+With several processes (m2h_jax.distributed) every process runs this loop over the same
+global state; process 0 alone owns the run directory, so the others get `ckpts=None` and a
+`NullLog` writer (checkpoints are still gathered on every process: that is a collective).
+
 The chunk's own update counter (`step_of(state)`) drives the loop, so a resumed run continues
 where its checkpoint stopped and, since chunks draw their randomness from that counter,
 repeats the uninterrupted run exactly.
@@ -17,11 +21,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import jax
 from tqdm import tqdm
 
 from m2h_jax.errors import ConfigError
+from m2h_jax.rl.sharding import to_host
 from m2h_jax.runlog import Checkpoints
+from m2h_jax.runs import check_resume, record_run
 
 
 @dataclass
@@ -31,7 +36,8 @@ class Loop:
     chunk(state) -> (state, metrics); `step_of(state)` its update counter; `x_of(step)` the
     TensorBoard x axis (env steps for policies); `postfix(metrics, rate)` the progress bar's
     fields (`rate` in x units per second); `validate(step, state, write)` runs every
-    `eval_every` and at the end; `label` names the run in messages."""
+    `eval_every` and at the end; `label` names the run in messages. `ckpts` is None on the
+    processes other than process 0 of a multi-process run (they write nothing)."""
 
     chunk: Callable[[Any], tuple[Any, Any]]
     step_of: Callable[[Any], int]
@@ -40,7 +46,7 @@ class Loop:
     ckpt_every: int
     label: str
     desc: str
-    ckpts: Checkpoints
+    ckpts: Checkpoints | None
     writer: Any
     validate: Callable[[int, Any, Callable[[str], None]], None]  # (step, state, write a line)
     postfix: Callable[[dict, float], dict]
@@ -73,6 +79,36 @@ class ScalarLog:
 
     def close(self) -> None:
         self._events.close()
+
+
+class NullLog:
+    """The ScalarLog of a process that writes no logs (not process 0 of a multi-process run)."""
+
+    def add_scalar(self, tag: str, value: float, step: int) -> None:
+        pass
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def scalar_log(folder: Path, primary: bool = True) -> ScalarLog | NullLog:
+    """TensorBoard scalars under `folder` on the process that writes them, else a NullLog."""
+    return ScalarLog(folder) if primary else NullLog()
+
+
+def open_run(ckpts: Checkpoints, run_dir: Path, resume: bool, unit: str, current: dict,
+             banks: dict, allow_changes: tuple[str, ...]) -> bool:  # fmt: skip
+    """Refuse or record a run (process 0's job in a multi-process run): an existing run only
+    with --resume, a resume under a changed config only for `allow_changes`; records this
+    session (runs.record_run). Returns whether it resumes from a checkpoint."""
+    refuse_existing(ckpts, run_dir, resume, unit)
+    resuming = resume and ckpts.latest_step() is not None
+    changes = check_resume(run_dir, current, allow_changes) if resuming else {}
+    record_run(run_dir, current, banks, allow_changes, changes)
+    return resuming
 
 
 def refuse_existing(ckpts: Checkpoints, run_dir: Path, resume: bool, unit: str) -> None:
@@ -120,7 +156,7 @@ def restore_intact(ckpts: Checkpoints, like: Any, set_aside: bool = False,
 
 
 def host_metrics(metrics) -> dict[str, float]:
-    return {k: float(v) for k, v in jax.device_get(metrics).items()}
+    return {k: float(v) for k, v in to_host(metrics).items()}
 
 
 def run(loop: Loop, state):
@@ -136,10 +172,12 @@ def run(loop: Loop, state):
         finite = m.pop("all_finite", 1.0) >= 1.0 and all(math.isfinite(v) for v in m.values())
         if not finite:
             bar.close()
+            kept = ("by process 0" if loop.ckpts is None else
+                    f"in {loop.ckpts.folder} (latest update {loop.ckpts.latest_step()})")
             raise FloatingPointError(
                 f"non-finite {loop.label} at update {step} ({m}); the last good checkpoint is "
-                f"kept in {loop.ckpts.folder} (latest update {loop.ckpts.latest_step()})"
-            )
+                f"kept {kept}"
+            )  # fmt: skip
         state, step = new_state, loop.step_of(new_state)
         chunks += 1
         for k, v in m.items():
@@ -151,7 +189,9 @@ def run(loop: Loop, state):
         if step % loop.eval_every == 0 or step == loop.total:
             loop.validate(step, state, bar.write)
         if step % loop.ckpt_every == 0 or step == loop.total:
-            loop.ckpts.save(step, jax.device_get(state))
+            host = to_host(state)  # jax.device_get; with several processes, a collective
+            if loop.ckpts is not None:
+                loop.ckpts.save(step, host)
         if loop.max_chunks is not None and chunks >= loop.max_chunks:
             break
     bar.close()

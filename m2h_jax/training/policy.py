@@ -18,13 +18,14 @@ import jax
 import numpy as np
 from matplotlib.figure import Figure
 
+from m2h_jax import distributed
 from m2h_jax.agents import episodes as ev
 from m2h_jax.agents.policies import Agent, describe
 from m2h_jax.config import Config, ConfigError, key_name
 from m2h_jax.data import load_env_banks
 from m2h_jax.rl import cyclic, learners, sharding
 from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
-from m2h_jax.runs import check_resume, policy_run_dir, record_run, run_config
+from m2h_jax.runs import policy_run_dir, run_config
 from m2h_jax.training import loop
 from m2h_jax.training.separators import bank_hashes, ensure_separators
 from m2h_jax.world.navgraph import count_far_episodes
@@ -143,7 +144,12 @@ def train_policy(
 
     The run directory records its config (a resume under another one is refused unless
     `allow_changes` names the keys) and each session's versions and banks (runs.record_run).
-    `max_chunks` stops early (tests: a run "killed" after a checkpoint)."""
+    `max_chunks` stops early (tests: a run "killed" after a checkpoint).
+
+    Several processes (m2h_jax.distributed): every process calls this with the same
+    arguments; the env batch is sharded over all their devices, process 0 alone reads and
+    writes `run_dir` (what it restores is broadcast), and the returned state is global
+    (its carry sharded: `sharding.to_host` gathers it)."""
     pc = cfg.ppo
     net = cfg.nets
     spec = learners.spec_from_config(cfg, task, net, learner)
@@ -154,28 +160,35 @@ def train_policy(
     mesh = sharding.make_mesh(devices)
     if spec.num_envs % mesh.size:
         raise ConfigError(f"ppo.num_envs: {spec.num_envs} is not divisible by {mesh.size} devices")
-    ckpts = Checkpoints(run_dir / "ckpt")
-    loop.refuse_existing(ckpts, run_dir, resume, "update")
-    resuming = resume and ckpts.latest_step() is not None
+    # Several processes: process 0 alone reads and writes the run directory (m2h_jax.distributed).
+    primary = distributed.is_primary()
+    ckpts = Checkpoints(run_dir / "ckpt") if primary else None
     current = run_config(cfg, task, learner)
-    changes = check_resume(run_dir, current, allow_changes) if resuming else {}
-    record_run(run_dir, current, bank_hashes(cfg), allow_changes, changes)
+
+    resuming = distributed.on_primary_flag(lambda: loop.open_run(
+        ckpts, run_dir, resume, "update", current, bank_hashes(cfg), allow_changes))  # fmt: skip
     base = jax.random.PRNGKey(pc.seed)
     seps = sharding.replicate(seps, mesh)
     train_banks = sharding.replicate(train_banks, mesh)
+    val_banks = sharding.replicate(val_banks, mesh)
     init, chunk = cyclic.make_train(train_spec, sharding.make_constrain(mesh))
     state = init(jax.random.fold_in(base, 0), seps, train_banks)
     hist_path = run_dir / "history.json"
     history: list[dict] = []
     source = warm_start_source(cfg.nav, task, learner)
     if source is not None and not resuming:  # a resumed run continues its own weights
-        state = warm_start(state, source)
+        fresh = state
+        state = distributed.on_primary(lambda: warm_start(fresh, source), like=fresh)
     if resuming:
-        state, _ = loop.restore_intact(ckpts, state, set_aside=True)
-        if hist_path.is_file():
+        fresh = state
+        state = distributed.on_primary(
+            lambda: loop.restore_intact(ckpts, fresh, set_aside=True)[0], like=fresh
+        )
+        if primary and hist_path.is_file():
             history = [h for h in json.loads(hist_path.read_text())
                        if h["update"] <= int(state.update)]  # fmt: skip
-        print(f"resumed {task} policy from update {int(state.update)} in {ckpts.folder}")
+        where = ckpts.folder if primary else "process 0's run directory"
+        print(f"resumed {task} policy from update {int(state.update)} in {where}")
     state = sharding.place_train_state(state, mesh)
     run_key = jax.random.fold_in(base, 1)
 
@@ -186,7 +199,7 @@ def train_policy(
     evaluate = ev.make_evaluator(val_spec, agent, n_eval)
     n_eval_batches = max(1, cfg.policy_eval.episodes // n_eval)
     eval_key = jax.random.PRNGKey(cfg.policy_eval.seed)
-    writer = loop.ScalarLog(run_dir / "tb")
+    writer = loop.scalar_log(run_dir / "tb", primary)
     steps_per_update = spec.rollout * spec.num_envs
     label = {"quality": "pi_Q", "nav": "pi_N"}.get(spec.kind, learner)
 
@@ -200,7 +213,8 @@ def train_policy(
             writer.add_scalar(f"val/{k}", v, rec["env_steps"])
         writer.flush()
         history.append(rec)
-        atomic_write_json(hist_path, history)
+        if primary:
+            atomic_write_json(hist_path, history)
         return rec
 
     def validate(update: int, st, write) -> None:
@@ -223,26 +237,37 @@ def train_policy(
         total=pc.updates,
         eval_every=pc.eval_every, ckpt_every=pc.ckpt_every, label=f"{label} training",
         desc=f"train {label}", ckpts=ckpts, writer=writer, validate=validate, postfix=postfix,
-        x_of=lambda update: update * steps_per_update, progress=progress, max_chunks=max_chunks,
+        x_of=lambda update: update * steps_per_update, progress=progress and primary,
+        max_chunks=max_chunks,
     ), state)  # fmt: skip
     writer.close()
-    ckpts.close()
+    if ckpts is not None:
+        ckpts.close()
     return state, spec, history
 
 
 def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks,
                   learner: str = "move2hear"):  # fmt: skip
-    """(final state, spec) of a finished policy run, or None."""
-    ck = Checkpoints(run_dir / "ckpt")
+    """(final state, spec) of a finished policy run, or None (read by process 0 of a
+    multi-process run and broadcast)."""
+    ck = Checkpoints(run_dir / "ckpt") if distributed.is_primary() else None
     try:
-        if ck.latest_step() != cfg.ppo.updates:
+        if not distributed.on_primary_flag(lambda: ck.latest_step() == cfg.ppo.updates):
             return None
         spec = learners.spec_from_config(cfg, task, cfg.nets, learner)
-        like = cyclic.init_train_state(jax.random.PRNGKey(0), spec, seps, train_banks)
-        state, step = loop.restore_intact(ck, like)
-        return (state, spec) if step == cfg.ppo.updates else None
+
+        def like():
+            return cyclic.init_train_state(jax.random.PRNGKey(0), spec, seps, train_banks)
+
+        def read():
+            state, step = loop.restore_intact(ck, like())
+            return np.bool_(step == cfg.ppo.updates), state
+
+        done, state = distributed.on_primary(read, like=lambda: (np.bool_(False), like()))
+        return (state, spec) if done else None
     finally:
-        ck.close()
+        if ck is not None:
+            ck.close()
 
 
 def final_table(cfg: Config, task: str, states: dict, spec, seps, train_banks, val_banks,
@@ -298,7 +323,7 @@ def run_policy(
     compares it with the others. `with_table=False` (`--no-final-table`) ends a finished run
     without the table, and a far run without waiting for pi_Q: for a budget whose weights only
     seed a warm start (`nav.init_from`)."""
-    seps = ensure_separators(cfg, preset_name, progress)
+    seps = ensure_separators(cfg, preset_name, progress, devices)
     train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
     val_banks = jax.device_put(load_env_banks(cfg, "val", progress))
     run_dir = Path(run_dir)
@@ -338,9 +363,11 @@ def run_policy(
         out["table"] = (f"{learner} ({task}): final val SI-SDR {sdr:.2f} dB{skipped} "
                         "(see m2h_jax.eval)")  # fmt: skip
         out["env_steps"] = int(state.update) * spec.rollout * spec.num_envs
-        if history and learner == "move2hear":
-            _plot_curve(run_dir / "curve.png", history, {}, f"{task}-target, {preset_name} preset")
-        atomic_write_json(run_dir / "final_eval.json", out)
+        if distributed.is_primary():
+            if history and learner == "move2hear":
+                _plot_curve(run_dir / "curve.png", history, {},
+                            f"{task}-target, {preset_name} preset")  # fmt: skip
+            atomic_write_json(run_dir / "final_eval.json", out)
         return out
     rows, table = final_table(cfg, task, states, spec, seps, train_banks, val_banks, progress)
     out.update(
@@ -349,6 +376,8 @@ def run_policy(
         env_steps=int(state.update) * spec.rollout * spec.num_envs,
         wall_seconds_this_session=time.perf_counter() - t0,
     )
+    if not distributed.is_primary():  # the run directory is process 0's
+        return out
     if history:
         base = {k: v["si_sdr"] for k, v in rows.items() if not k.startswith("Move2Hear")}
         _plot_curve(run_dir / "curve.png", history, base, f"{task}-target, {preset_name} preset")

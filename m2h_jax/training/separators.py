@@ -14,13 +14,15 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from m2h_jax import distributed
 from m2h_jax.acoustics.bake import acoustics_hash
 from m2h_jax.config import Config, ConfigError
 from m2h_jax.data import load_env_banks
 from m2h_jax.env.types import EnvParams
 from m2h_jax.rl import pretrain as pt
+from m2h_jax.rl import sharding
 from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
-from m2h_jax.runs import check_resume, record_run, run_config, separator_run_dir
+from m2h_jax.runs import run_config, separator_run_dir
 from m2h_jax.sounds.build import bank_hash
 from m2h_jax.training import loop
 from m2h_jax.viz import save_separation_samples
@@ -36,20 +38,31 @@ def bank_hashes(cfg: Config) -> dict[str, str]:
 
 
 def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True,
-                 allow_changes: tuple[str, ...] = ()) -> dict:  # fmt: skip
+                 allow_changes: tuple[str, ...] = (), devices: int | None = None,
+                 banks: tuple | None = None) -> dict:  # fmt: skip
     """Passive pretraining loop around jitted chunks; returns the final validation metrics.
     The run directory records its config and each session (runs.record_run); a resume under
-    another config is refused unless `allow_changes` names the keys."""
+    another config is refused unless `allow_changes` names the keys. `banks` (train, val)
+    replaces the baked ones (tests).
+
+    Each batch is sharded over `devices` devices (default all; of every process with
+    several, m2h_jax.distributed), the separators replicated; process 0 alone reads and
+    writes `run_dir`."""
     pc = cfg.pretrain
     net_cfg = cfg.nets
-    ckpts = Checkpoints(run_dir / "ckpt")
-    loop.refuse_existing(ckpts, run_dir, resume, "step")
-    resuming = resume and ckpts.latest_step() is not None
+    mesh = sharding.make_mesh(devices)
+    if pc.batch_size % mesh.size:
+        raise ConfigError(f"pretrain.batch_size: {pc.batch_size} is not divisible by "
+                          f"{mesh.size} devices")  # fmt: skip
+    primary = distributed.is_primary()
+    ckpts = Checkpoints(run_dir / "ckpt") if primary else None
     current = run_config(cfg)
-    changes = check_resume(run_dir, current, allow_changes) if resuming else {}
-    record_run(run_dir, current, bank_hashes(cfg), allow_changes, changes)
-    train_banks = jax.device_put(load_env_banks(cfg, "train", progress))
-    val_banks = jax.device_put(load_env_banks(cfg, "val", progress))
+
+    resuming = distributed.on_primary_flag(lambda: loop.open_run(
+        ckpts, run_dir, resume, "step", current, bank_hashes(cfg), allow_changes))  # fmt: skip
+    if banks is None:
+        banks = (load_env_banks(cfg, "train", progress), load_env_banks(cfg, "val", progress))
+    train_banks, val_banks = (sharding.replicate(b, mesh) for b in banks)
     rules = dict(num_sources=pc.num_sources, min_source_separation=cfg.world.min_source_separation,
                  far_start_range=tuple(cfg.world.far_start_range))  # fmt: skip
     env_train = EnvParams(task="passive", sound_split=0, **rules)
@@ -58,16 +71,21 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     base = jax.random.PRNGKey(pc.seed)
     state = pt.init_separators(jax.random.fold_in(base, 1), net_cfg, opt)
     if resuming:
-        state, _ = loop.restore_intact(ckpts, state, set_aside=True)
-        print(f"resumed from step {int(state.step)} in {ckpts.folder}")
+        fresh = state
+        state = distributed.on_primary(
+            lambda: loop.restore_intact(ckpts, fresh, set_aside=True)[0], like=fresh
+        )
+        where = ckpts.folder if primary else "process 0's run directory"
+        print(f"resumed from step {int(state.step)} in {where}")
+    state = sharding.replicate(state, mesh)
     chunk = pt.make_pretrain_chunk(net_cfg, opt, env_train, pc.batch_size, pc.chunk,
-                                   pc.near_fraction)  # fmt: skip
+                                   pc.near_fraction, sharding.make_constrain(mesh))  # fmt: skip
     evaluate = pt.make_evaluator(net_cfg, env_val, pc.batch_size)
     # Also at the near-target start (agent on the target), where the mixture itself is clean.
     evaluate_near = pt.make_evaluator(net_cfg, env_val.replace(task="near"), pc.batch_size)
     data_key = jax.random.fold_in(base, 2)
     eval_keys = [jax.random.fold_in(base, 1000 + i) for i in range(pc.eval_batches)]
-    writer = loop.ScalarLog(run_dir / "tb")
+    writer = loop.scalar_log(run_dir / "tb", primary)
     val: dict = {}
 
     def validate(step: int, st, write=print) -> None:
@@ -93,11 +111,13 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
         desc="pretrain f_B,f_M", ckpts=ckpts, writer=writer, validate=validate,
         postfix=lambda m, rate: dict(L_B=f"{m['L_B']:.3f}", L_M=f"{m['L_M']:.3f}",
                                      upd_s=f"{rate:.2f}"),
-        progress=progress,
+        progress=progress and primary,
     ), state)  # fmt: skip
     if not val:
         validate(int(state.step), state, write=lambda line: None)
     writer.close()
+    if ckpts is not None:
+        ckpts.close()
     out = {
         "step": int(state.step),
         "val": dict(val),
@@ -110,9 +130,11 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
             eval_keys[0], env_val, val_banks, pc.batch_size
         )
         _, mono = jax.jit(lambda s, bb: pt.predict_batch(net_cfg, s, bb))(state, b)
-        out["samples"] = save_separation_samples(run_dir / "samples", b, mono, pc.samples)
-    atomic_write_json(run_dir / "pretrain_metrics.json", out)
-    ckpts.close()
+        if primary:  # computed on every process (one jitted program), written by process 0
+            b, mono = sharding.to_host((b, mono))
+            out["samples"] = save_separation_samples(run_dir / "samples", b, mono, pc.samples)
+    if primary:
+        atomic_write_json(run_dir / "pretrain_metrics.json", out)
     return out
 
 
@@ -120,38 +142,48 @@ def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None):
     """The frozen f_B, f_M of a finished pretraining run (ConfigError naming the command that
     makes one if there is none)."""
     sep_dir = sep_dir or separator_run_dir(cfg, preset)
-    ckpts = Checkpoints(sep_dir / "ckpt")
-    try:
-        latest = ckpts.latest_step()
-        if latest is None or latest < cfg.pretrain.steps:
-            raise ConfigError(
-                f"{sep_dir}: no finished separator pretraining (pretrain.steps="
-                f"{cfg.pretrain.steps}); run python -m m2h_jax.train --stage pretrain "
-                f"--preset {preset} (or train a policy, which pretrains first)"
-            )
-        net = cfg.nets
-        like = pt.init_separators(jax.random.PRNGKey(0), net, pt.make_optimizer(1e-3, 1e-5))
-        state, step = loop.restore_intact(ckpts, like)
-        if step < cfg.pretrain.steps:
-            raise ConfigError(f"{sep_dir}: the finished separator checkpoint is damaged (the "
-                              f"newest intact one is step {step}); resume its pretraining: "
-                              f"python -m m2h_jax.train --stage pretrain --resume "
-                              f"--run-dir {sep_dir}")  # fmt: skip
-    finally:
-        ckpts.close()
+    like = pt.init_separators(jax.random.PRNGKey(0), cfg.nets, pt.make_optimizer(1e-3, 1e-5))
+
+    def read():
+        ckpts = Checkpoints(sep_dir / "ckpt")
+        try:
+            latest = ckpts.latest_step()
+            if latest is None or latest < cfg.pretrain.steps:
+                raise ConfigError(
+                    f"{sep_dir}: no finished separator pretraining (pretrain.steps="
+                    f"{cfg.pretrain.steps}); run python -m m2h_jax.train --stage pretrain "
+                    f"--preset {preset} (or train a policy, which pretrains first)"
+                )
+            state, step = loop.restore_intact(ckpts, like)
+            if step < cfg.pretrain.steps:
+                raise ConfigError(f"{sep_dir}: the finished separator checkpoint is damaged "
+                                  f"(the newest intact one is step {step}); resume its "
+                                  f"pretraining: python -m m2h_jax.train --stage pretrain "
+                                  f"--resume --run-dir {sep_dir}")  # fmt: skip
+            return state
+        finally:
+            ckpts.close()
+
+    state = distributed.on_primary(read, like=like)  # process 0 reads, the others receive
     print(f"separators f_B, f_M: step {int(state.step)} from {sep_dir}")
     return pt.SeparatorState(params=state.params, batch_stats=state.batch_stats,
                              opt_state=None, step=state.step)  # fmt: skip
 
 
-def ensure_separators(cfg: Config, preset: str, progress: bool):
-    """The frozen f_B, f_M: restored from the default pretraining run, pretrained if needed."""
+def ensure_separators(cfg: Config, preset: str, progress: bool, devices: int | None = None):
+    """The frozen f_B, f_M: restored from the default pretraining run, pretrained if needed
+    (over `devices` devices)."""
     sep_dir = separator_run_dir(cfg, preset)
-    with run_lock(sep_dir, wait=True):  # policy runs started together pretrain once
+
+    def latest() -> np.ndarray:  # -1: no checkpoint
         ckpts = Checkpoints(sep_dir / "ckpt")
-        latest = ckpts.latest_step()
+        step = ckpts.latest_step()
         ckpts.close()
-        if latest is None or latest < cfg.pretrain.steps:
+        return np.int32(-1 if step is None else step)
+
+    with run_lock(sep_dir, wait=True):  # policy runs started together pretrain once
+        step = int(distributed.on_primary(latest, like=np.int32(0)))
+        if step < cfg.pretrain.steps:
             print(f"pretraining separators f_B, f_M -> {sep_dir}")
-            run_pretrain(cfg, sep_dir, resume=latest is not None, progress=progress)
+            run_pretrain(cfg, sep_dir, resume=step >= 0, progress=progress, devices=devices)
     return load_separators(cfg, preset, sep_dir)
