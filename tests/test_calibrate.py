@@ -117,16 +117,18 @@ def test_stand_and_walk_records_on_the_tiny_world(world):  # noqa: F811
                                atol=1e-2)  # fmt: skip
     assert out["random"].shape == (n,)
 
-    heights = (1.2, 1.5)
-    recs = jax.device_get(cal.make_walk_collector(NET, env, n, 2, heights)(key, seps, banks))
+    # Sources 0.3 m east of their nodes, at 1.2 m: the distance is from there, not the node.
+    xy = np.asarray(banks.scenes.node_xy)
+    src_xyz = np.concatenate([xy + [0.3, 0.0], np.full(xy.shape[:2] + (1,), 1.2)], -1)
+    recs = jax.device_get(cal.make_walk_collector(NET, env, n, 2, 1.5)(
+        key, seps, banks, jnp.asarray(src_xyz, jnp.float32)))  # fmt: skip
     assert recs["f_M_db"].shape == (2, n)
     k0 = jax.random.split(key)[0]
     _, states = jax.vmap(core.reset, in_axes=(0, None, None))(
         jax.random.split(k0, n), env, banks)  # fmt: skip
-    xy = np.asarray(banks.scenes.node_xy)
     for i in range(n):  # step 0 by hand: the 3-D distance from the target source to the ears
         sc, node, src = int(states.scene[i]), int(states.node[i]), int(states.src_nodes[i, 0])
-        d = np.hypot(np.linalg.norm(xy[sc, src] - xy[sc, node]), 1.2 - 1.5)
+        d = np.hypot(np.linalg.norm(xy[sc, src] + [0.3, 0.0] - xy[sc, node]), 1.2 - 1.5)
         assert abs(recs["distance_3d"][0, i] - d) < 1e-5
     np.testing.assert_allclose(recs["f_M_db"][0], _fm_at(states, banks, seps, NET), rtol=1e-3,
                                atol=1e-2)  # fmt: skip

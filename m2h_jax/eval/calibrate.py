@@ -46,7 +46,7 @@ from scipy import stats as sps
 from tqdm import tqdm
 
 from m2h_jax import dsp
-from m2h_jax.acoustics.bake import acoustics_hash
+from m2h_jax.acoustics.bake import acoustics_hash, scene_inputs, source_positions
 from m2h_jax.agents.episodes import score_mixture
 from m2h_jax.agents.policies import Agent, heuristic_actions, init_memory
 from m2h_jax.config import ConfigError, add_config_args
@@ -57,13 +57,13 @@ from m2h_jax.errors import M2HError, report
 from m2h_jax.eval.diagnostics import cue_probe, oracle
 from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
-from m2h_jax.paths import enable_compile_cache
+from m2h_jax.paths import data_dir, enable_compile_cache
 from m2h_jax.rl.learners import spec_from_config
 from m2h_jax.rl.pretrain import SeparatorState, separate
 from m2h_jax.runlog import atomic_write_json
 from m2h_jax.runs import PRESETS, resolve_config, separator_run_dir
 from m2h_jax.training.separators import ensure_separators, load_separators
-from m2h_jax.world.scene import world_hash
+from m2h_jax.world.scene import ensure_world, world_hash
 
 ORACLE_RADIUS = 2.0  # m geodesic around the near-target start
 ORACLE_NODES = 16  # nearest nodes scored: >= the 13 within 2 m of a 1 m grid
@@ -143,12 +143,25 @@ def cue_accuracy(train: dict, val: dict, bands=CUE_BANDS) -> list[dict]:
     return rows
 
 
-def source_ear_distance(state: EnvState, banks: Banks, source_height: float,
+def source_ear_distance(state: EnvState, banks: Banks, source_xyz: chex.Array,
                         ear_height: float) -> chex.Array:  # fmt: skip
-    """Unclamped 3-D distance [N] from the target source to the ears' centre (m)."""
-    xy = banks.scenes.node_xy
-    d = xy[state.scene, state.src_nodes[:, 0]] - xy[state.scene, state.node]
-    return jnp.sqrt(jnp.sum(d**2, axis=-1) + (source_height - ear_height) ** 2)
+    """Unclamped 3-D distance [N] from the target source (its baked position, `source_xyz`
+    [S, Nn, 3]: beside its node with acoustics.source_offset) to the ears' centre (m)."""
+    src = source_xyz[state.scene, state.src_nodes[:, 0]]
+    ear = banks.scenes.node_xy[state.scene, state.node]
+    d = src[:, :2] - ear
+    return jnp.sqrt(jnp.sum(d**2, axis=-1) + (src[:, 2] - ear_height) ** 2)
+
+
+def source_table(cfg, split: str, num_nodes: int, progress: bool) -> np.ndarray:
+    """Every node's source position [S, num_nodes, 3] as the acoustics bake placed it
+    (acoustics.bake.source_positions on the split's floorplans; padded nodes 0)."""
+    world = ensure_world(cfg, data_dir(), (split,), progress=progress)[split]
+    scenes = scene_inputs(world)
+    out = np.zeros((len(scenes), num_nodes, 3), np.float32)
+    for i, (fp, xy, seed) in enumerate(scenes):
+        out[i, : len(xy)] = source_positions(fp, xy, cfg.acoustics, seed)
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -219,12 +232,13 @@ def make_agent_runner(net: NetConfig, env: EnvParams, kinds: tuple[str, ...], n_
 
 
 def make_walk_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int,
-                        heights: tuple[float, float]):  # fmt: skip
-    """jit: (key, seps, banks) -> per-step records [steps, n_envs] of uniformly random walks:
-    cue_probe's features and labels, the 3-D source-ear distance and the SI-SDR of f_M and of
-    the raw mixture at each pose."""
+                        ear_height: float):  # fmt: skip
+    """jit: (key, seps, banks, source_xyz [S, Nn, 3]) -> per-step records [steps, n_envs] of
+    uniformly random walks: cue_probe's features and labels, the 3-D distance from the
+    target's baked position (source_table) to the ears and the SI-SDR of f_M and of the raw
+    mixture at each pose."""
 
-    def observe(obs, state, seps, banks):
+    def observe(obs, state, seps, banks, source_xyz):
         bin_sep, mono, _ = separate(net, seps.params, seps.batch_stats, obs.mix_mag,
                                     obs.target_class, False)  # fmt: skip
         tm, tp = state.target_mono_mag, state.target_mono_phase
@@ -233,18 +247,18 @@ def make_walk_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int,
                 "mixture": cue_probe.band_log_power(jnp.expm1(obs.mix_mag)),
                 "f_M_db": dsp.separation_metrics(mono, tm, tp, stft_kind="orig")["si_sdr"],
                 "mixture_db": score_mixture(dsp.stft(mixture), tm, tp)["si_sdr"],
-                "distance_3d": source_ear_distance(state, banks, *heights),
+                "distance_3d": source_ear_distance(state, banks, source_xyz, ear_height),
                 "onset_share_db": cue_probe.target_onset_share_db(state, banks),
                 **core.direction_labels(state, banks)}  # fmt: skip
 
-    def collect(key, seps, banks):
+    def collect(key, seps, banks, source_xyz):
         k0, k1 = jax.random.split(key)
         obs, state = jax.vmap(core.reset, in_axes=(0, None, None))(
             jax.random.split(k0, n_envs), env, banks)  # fmt: skip
 
         def body(c, k):
             obs, state = c
-            rec = observe(obs, state, seps, banks)
+            rec = observe(obs, state, seps, banks, source_xyz)
             ka, ks = jax.random.split(k)
             action = jax.random.randint(ka, (n_envs,), 0, NUM_ACTIONS)
             obs, state, _, _, _ = jax.vmap(core.step, in_axes=(0, 0, 0, None, None))(
@@ -265,7 +279,6 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
     """All statistics of the module docstring, on val scenes and heard (train-split) clips."""
     near = spec_from_config(cfg, "near", net).env.replace(sound_split=0)
     far = spec_from_config(cfg, "far", net).env.replace(sound_split=0)
-    heights = (cfg.acoustics.source_height, cfg.acoustics.ear_height)
     banks = {s: jax.device_put(load_env_banks(cfg, s, progress)) for s in ("train", "val")}
     base = jax.random.PRNGKey(args.seed)
     bar = tqdm(total=5, desc="calibrate", unit="part", disable=not progress, file=sys.stderr)
@@ -301,12 +314,18 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
     bar.update()
 
     # 3. Random walks: the far cue probe (fitted on train, scored on val) and f_M vs mixture.
-    walk_far = make_walk_collector(net, far, args.walk_episodes, far.max_steps, heights)
-    walk_near = make_walk_collector(net, near, 2 * args.walk_episodes, near.max_steps, heights)
+    ear = cfg.acoustics.ear_height
+    walk_far = make_walk_collector(net, far, args.walk_episodes, far.max_steps, ear)
+    walk_near = make_walk_collector(net, near, 2 * args.walk_episodes, near.max_steps, ear)
+    src = {s: jnp.asarray(source_table(cfg, s, banks[s].scenes.node_xy.shape[1], progress))
+           for s in banks}  # fmt: skip
     flat = lambda recs: {k: np.asarray(v).reshape(-1, *v.shape[2:]) for k, v in recs.items()}
-    far_train = flat(jax.device_get(walk_far(jax.random.fold_in(base, 4), seps, banks["train"])))
-    far_val = flat(jax.device_get(walk_far(jax.random.fold_in(base, 5), seps, banks["val"])))
-    near_val = flat(jax.device_get(walk_near(jax.random.fold_in(base, 6), seps, banks["val"])))
+    far_train = flat(jax.device_get(walk_far(jax.random.fold_in(base, 4), seps, banks["train"],
+                                             src["train"])))  # fmt: skip
+    far_val = flat(jax.device_get(walk_far(jax.random.fold_in(base, 5), seps, banks["val"],
+                                           src["val"])))  # fmt: skip
+    near_val = flat(jax.device_get(walk_near(jax.random.fold_in(base, 6), seps, banks["val"],
+                                             src["val"])))  # fmt: skip
     bar.update()
     cue = cue_accuracy(far_train, far_val)
     pooled = {k: np.concatenate([far_val[k], near_val[k]]) for k in
