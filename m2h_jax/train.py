@@ -265,12 +265,13 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     v = out["val"]
     print(f"pretraining done at step {out['step']} -> {run_dir}")
-    print(
-        f"  val SI-SDR {v['si_sdr']:.2f} dB vs mixture {v['mixture_si_sdr']:.2f} dB; "
-        f"STFT distance {v['stft_distance']:.3f} vs mixture {v['mixture_stft_distance']:.3f}; "
-        f"at the near-target start {v['near_si_sdr']:.2f} dB vs mixture "
-        f"{v['near_mixture_si_sdr']:.2f} dB"
-    )
+    if v:  # (none with pretrain.eval_batches=0)
+        print(
+            f"  val SI-SDR {v['si_sdr']:.2f} dB vs mixture {v['mixture_si_sdr']:.2f} dB; "
+            f"STFT distance {v['stft_distance']:.3f} vs mixture "
+            f"{v['mixture_stft_distance']:.3f}; at the near-target start "
+            f"{v['near_si_sdr']:.2f} dB vs mixture {v['near_mixture_si_sdr']:.2f} dB"
+        )
     return 0
 
 

@@ -9,8 +9,11 @@ two partial results is exact in either order, so the figures agree bit for bit; 
 allows 1e-6 relative (documented in docs/multihost.md) so a gloo build that splits sums
 differently would show as a small, named difference rather than a flaky failure.
 
-The tiny fixture world and the plain conv impl keep it inside CI's budget (<= 2 min from a
-cold compile cache; the three processes share none)."""
+It runs in CI within two minutes from a cold compile cache (the three processes share none;
+115 s on the quiet 2-core machine, docs/multihost.md): the tiny fixture world, the plain conv
+impl, 4-step episodes, no pretraining validation (the policy's validation is compared), LLVM
+at -O1 and single-threaded Eigen in every process (three processes share two cores).
+Each worker prints its phase times into its log."""
 
 from __future__ import annotations
 
@@ -29,7 +32,9 @@ ROOT = TESTS.parent
 
 # The worker: `ref OUT` (one process, two host devices) or `proc OUT PORT ID` (one of two).
 _WORKER = r"""
-import sys
+import sys, time
+T0 = time.perf_counter()
+def phase(name): print(f"phase {{name}}: {{time.perf_counter() - T0:.1f}} s", flush=True)
 sys.path.insert(0, {tests!r})
 mode, out = sys.argv[1], sys.argv[2]
 from pathlib import Path
@@ -48,27 +53,31 @@ if mode == "proc":
     distributed.initialize(f"127.0.0.1:{{sys.argv[3]}}", 2, int(sys.argv[4]))
     assert jax.process_count() == 2 and jax.local_device_count() == 1, jax.devices()
 assert jax.device_count() == 2, jax.devices()
+phase("start")
 
 run = Path(out) / "runs"  # the same folder for both processes: only process 0 writes it
 banks = upscale_rgb(conftest.banks.__wrapped__())
 cfg = load_config(None, SMOKE + {settings!r})
 pre = run_pretrain(cfg, run / "sep", False, progress=False, banks=(banks, banks))
+phase("pretrain")
 seps = load_separators(cfg, "smoke", run / "sep")
 state, spec, _ = train_policy(cfg, "near", run / "near", False, seps, banks, banks,
                               progress=False, max_chunks=1)
 assert int(state.update) == cfg.ppo.cycle
+phase("policy chunk")
 rows = [s.data.shape[0] for s in state.carry.h.addressable_shards]
 assert sum(rows) == spec.num_envs // jax.process_count(), rows  # each process: its share
 assert rows == [spec.num_envs // 2] * jax.local_device_count(), rows
 state, _, hist = train_policy(cfg, "near", run / "near", True, seps, banks, banks,
                               progress=False)
 assert int(state.update) == cfg.ppo.updates
+phase("resumed")
 host = sharding.to_host((seps.params, state.policy.params, state.refiner.params,
                          state.carry.h, state.carry.sep.loss_r))
 leaves = [np.asarray(x) for x in jax.tree.leaves(host)]
-val = [pre["val"][k] for k in sorted(pre["val"])]
+assert pre["val"] == {{}}, pre["val"]
 if distributed.is_primary():
-    np.savez(Path(out) / "result.npz", *leaves, val=np.array(val),
+    np.savez(Path(out) / "result.npz", *leaves,
              hist=np.array([h["si_sdr"] for h in hist]))
 print("OK", jax.process_index())
 """
@@ -80,9 +89,11 @@ SETTINGS = [  # one pretraining step; pi_Q: one update per chunk, two chunks (th
     "pretrain.near_fraction=0.5",
     "pretrain.eval_every=1",
     "pretrain.ckpt_every=1",
-    "pretrain.eval_batches=1",
+    "pretrain.eval_batches=0",  # no pretraining validation (the policy's is compared)
     "pretrain.samples=0",  # (the samples' writer is process 0's like every other file)
     "ppo.num_envs=4",
+    "ppo.rollout=4",  # short episodes: the test checks layouts, not learning
+    "ppo.near_steps=4",
     "ppo.cycle=1",
     "ppo.updates=2",
     "ppo.eval_every=2",
@@ -116,12 +127,11 @@ def _wait(procs: list[subprocess.Popen], out: Path, timeout: float) -> None:
     assert all(p.returncode == 0 for p in procs), logs
 
 
-# slow for now: from a cold compile cache it took 501 s on a loaded machine, over the issue's
-# two-minute CI budget (issue 29 stays open until it fits; docs/multihost.md).
-@pytest.mark.slow
 def test_two_processes_equal_one_process_with_two_devices(tmp_path):
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu"}
-    env.pop("XLA_FLAGS", None)
+    # LLVM at -O1 (all three processes): the programs compile ~1.4x faster and run these few
+    # steps about as fast; the comparison is between the two layouts, not against -O2's floats.
+    fast = "--xla_backend_optimization_level=1 --xla_cpu_multi_thread_eigen=false"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu", "XLA_FLAGS": fast}
     ref, multi = tmp_path / "ref", tmp_path / "multi"
     ref.mkdir()
     multi.mkdir()
@@ -129,8 +139,8 @@ def test_two_processes_equal_one_process_with_two_devices(tmp_path):
     port = str(_free_port())
     two = [_start(["proc", str(multi), port, str(i)], tmp_path / f"log-{i}.txt", env)
            for i in (0, 1)]  # fmt: skip
-    one = _start(["ref", str(ref)], tmp_path / "log-ref.txt",
-                 {**env, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"})  # fmt: skip
+    two_devices = f"{fast} --xla_force_host_platform_device_count=2"
+    one = _start(["ref", str(ref)], tmp_path / "log-ref.txt", {**env, "XLA_FLAGS": two_devices})
     _wait([*two, one], tmp_path, timeout=600)
     wall = time.perf_counter() - t0
     a, b = np.load(ref / "result.npz"), np.load(multi / "result.npz")

@@ -9,6 +9,7 @@ L^R per step (the paper's per-step curves).
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import chex
 import jax
@@ -172,8 +173,10 @@ def agent_episode(
     return m, data
 
 
+@functools.lru_cache(maxsize=16)
 def make_evaluator(spec: LearnerSpec, agent: Agent, n_envs: int):
-    """`evaluate(key, params, refiner, seps, banks) -> metrics` over one batch of episodes."""
+    """`evaluate(key, params, refiner, seps, banks) -> metrics` over one batch of episodes
+    (memoized as cyclic.make_chunk)."""
 
     def evaluate(key, params, refiner, seps, banks):
         m, _ = agent_episode(key, spec, agent, params, refiner, seps, banks, n_envs)

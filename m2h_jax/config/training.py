@@ -25,6 +25,7 @@ class PretrainConfig:
     adam_eps: float = 1e-5
     chunk: int = 25  # updates per jitted call (one progress-bar tick)
     eval_every: int = field(default=250, metadata=FREE)
+    # val batches per validation; 0: no validation (benchmarks, tests), `val` stays empty
     eval_batches: int = field(default=4, metadata=FREE)
     ckpt_every: int = field(default=500, metadata=FREE)
     num_sources: int = 2
@@ -49,7 +50,7 @@ class PretrainConfig:
                 f"must be a multiple of chunk ({self.chunk})",
             )
         _require(self.eval_every >= 1, "eval_every", "must be >= 1")
-        _require(self.eval_batches >= 1, "eval_batches", "must be >= 1")
+        _require(self.eval_batches >= 0, "eval_batches", "must be >= 0 (0: no validation)")
         _require(self.ckpt_every >= 1, "ckpt_every", "must be >= 1")
         _require(self.num_sources in (2, 3), "num_sources", "must be 2 or 3")
         _require(0 <= self.samples <= 16, "samples", "must be in [0, 16]")

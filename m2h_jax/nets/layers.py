@@ -105,7 +105,13 @@ def kaiming_normal(gain: float, transposed: bool = False) -> Initializer:
 
     def init(key: jax.Array, shape: Sequence[int], dtype: jnp.dtype = jnp.float32) -> jax.Array:
         std = gain / math.sqrt(torch_fan_in(shape, transposed))
-        return std * jax.random.normal(key, shape, dtype)
+        # Drawn flat, then reshaped: the same numbers bit for bit (the counters are the
+        # row-major index either way), but XLA:CPU compiles threefry for some small 4-D shapes
+        # 10x slower (3.5 s for [3,3,8,16]), ~20 s of every smoke run's start in all.
+        z = jax.random.normal(key, (math.prod(shape),), dtype).reshape(shape)
+        # (the barrier keeps a jitted init from fusing the scale into the draw, which moves
+        # the last bit: jitted and op-by-op inits agree exactly)
+        return std * jax.lax.optimization_barrier(z)
 
     return init
 

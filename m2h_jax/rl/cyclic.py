@@ -15,6 +15,7 @@ resumed from a checkpoint repeats an uninterrupted one exactly.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import chex
@@ -66,6 +67,7 @@ def init_train_state(
     return TrainState(
         policy=PolicyState(params=params, opt_state=policy_optimizer(spec).init(params)),
         refiner=r,
+        # (op by op: jitted, XLA's fusion would move the last bit of the first observation)
         carry=reset_carry(k_env, spec, seps, r, banks),
         update=jnp.int32(0),
     )
@@ -176,8 +178,11 @@ def _all_finite(state: TrainState) -> chex.Array:
     return jnp.all(jnp.array([jnp.all(jnp.isfinite(x)) for x in leaves])).astype(jnp.float32)
 
 
+@functools.lru_cache(maxsize=8)
 def make_chunk(spec: LearnerSpec, constrain: Constrain = no_constraint, jit: bool = True):
-    """`chunk(state, key, seps, banks) -> (state, metrics)`: `ppo.chunk_cycles` cycles."""
+    """`chunk(state, key, seps, banks) -> (state, metrics)`: `ppo.chunk_cycles` cycles.
+    Memoized: a driver called again in one process (a resume, the next suite) reuses the
+    compiled chunk instead of compiling it again."""
     cycle = make_cycle(spec, constrain)
 
     def chunk(state: TrainState, key, seps: SeparatorState, banks: Banks):

@@ -15,6 +15,7 @@ the target's binaural magnitude B^G and its monaural magnitude M^G. Losses (pape
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import chex
@@ -54,15 +55,23 @@ def make_optimizer(lr: float, eps: float) -> optax.GradientTransformation:
     return optax.adam(lr, eps=eps)
 
 
-def init_separators(
-    key: chex.PRNGKey, cfg: NetConfig, opt: optax.GradientTransformation
-) -> SeparatorState:
+@partial(jax.jit, static_argnums=1)
+def _init_separator_variables(key: chex.PRNGKey, cfg: NetConfig) -> tuple[dict, dict]:
+    # Jitted: op by op, flax's init compiles each of its hundreds of small ops on its own
+    # (~20 s of a smoke run's start); the numbers are the same bit for bit (nets.layers).
     kb, km = jax.random.split(key)
     mix = jnp.zeros((1, dsp.N_BINS, dsp.N_FRAMES, 2))
     vb = BinauralSeparator(cfg).init(kb, mix, jnp.zeros((1,), jnp.int32), train=False)
     vm = MonauralPredictor(cfg).init(km, mix, train=False)
     params = {"f_B": vb["params"], "f_M": vm["params"]}
     stats = {"f_B": vb["batch_stats"], "f_M": vm["batch_stats"]}
+    return params, stats
+
+
+def init_separators(
+    key: chex.PRNGKey, cfg: NetConfig, opt: optax.GradientTransformation
+) -> SeparatorState:
+    params, stats = _init_separator_variables(key, cfg)
     return SeparatorState(
         params=params, batch_stats=stats, opt_state=opt.init(params), step=jnp.int32(0)
     )

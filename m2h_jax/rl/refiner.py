@@ -8,6 +8,7 @@ all steps of all stored rollouts are independent examples and train in parallel.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import chex
@@ -55,9 +56,14 @@ def apply_refiner(net: NetConfig, params, batch_stats, mono, prev_refined) -> ch
     )
 
 
+@partial(jax.jit, static_argnums=1)
+def _init_refiner_variables(key: chex.PRNGKey, net: NetConfig) -> dict:
+    x = jnp.zeros((2, dsp.N_BINS, dsp.N_FRAMES))  # (jitted as pretrain._init_separator_variables)
+    return AcousticMemoryRefiner(net).init(key, x, x, train=False)
+
+
 def init_refiner(key: chex.PRNGKey, net: NetConfig, opt: optax.GradientTransformation):
-    x = jnp.zeros((2, dsp.N_BINS, dsp.N_FRAMES))
-    v = AcousticMemoryRefiner(net).init(key, x, x, train=False)
+    v = _init_refiner_variables(key, net)
     return RefinerState(
         params=v["params"], batch_stats=v["batch_stats"], opt_state=opt.init(v["params"])
     )

@@ -12,6 +12,7 @@ banks are arguments, never closed over.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import chex
@@ -143,8 +144,9 @@ def initial_gru_state(net: NetConfig, n: int) -> chex.Array:
     return jnp.zeros((n, net.gru_hidden), jnp.float32)
 
 
+@partial(jax.jit, static_argnums=(1, 2, 3))
 def init_policy(key: chex.PRNGKey, learner: Learner, net: NetConfig, rgb_shape: tuple[int, int]):
-    """The policy's parameters (`net`: LearnerSpec.policy_net)."""
+    """The policy's parameters (`net`: LearnerSpec.policy_net). Jitted as the separators' init."""
     ex = learner.example_inputs(rgb_shape)
     args = [ex[k] for k in learner.input_names]
     h0 = initial_gru_state(net, 1)

@@ -18,6 +18,7 @@ here is what it was before several processes existed (`jax.device_put`, `jax.dev
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -134,6 +135,7 @@ def to_host(tree: Any) -> Any:
     return jax.tree.unflatten(treedef, [host_value(x) for x in leaves])
 
 
+@functools.lru_cache(maxsize=16)  # one function per mesh: the jitted chunks memoize on it
 def make_constrain(mesh: Mesh | None):
     """`constrain(tree, axis)`: pin the env axis of every leaf inside jit (identity without a
     mesh), so scans keep the batch sharded instead of gathering it."""

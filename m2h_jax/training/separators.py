@@ -89,6 +89,8 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     val: dict = {}
 
     def validate(step: int, st, write=print) -> None:
+        if not eval_keys:  # pretrain.eval_batches=0
+            return
         m = {}
         for prefix, ev in (("", evaluate), ("near_", evaluate_near)):
             ms = [jax.device_get(ev(st, k, val_banks)) for k in eval_keys]
@@ -113,7 +115,7 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
                                      upd_s=f"{rate:.2f}"),
         progress=progress and primary,
     ), state)  # fmt: skip
-    if not val:
+    if not val and eval_keys:
         validate(int(state.step), state, write=lambda line: None)
     writer.close()
     if ckpts is not None:
