@@ -10,7 +10,7 @@ allows 1e-6 relative (documented in docs/multihost.md) so a gloo build that spli
 differently would show as a small, named difference rather than a flaky failure.
 
 It runs in CI within two minutes from a cold compile cache (the three processes share none;
-115 s on the quiet 2-core machine, docs/multihost.md): the tiny fixture world, the plain conv
+115-130 s on the quiet 2-core machine, docs/multihost.md): the tiny fixture world, the plain conv
 impl, 4-step episodes, no pretraining validation (the policy's validation is compared), LLVM
 at -O1 and single-threaded Eigen in every process (three processes share two cores).
 Each worker prints its phase times into its log."""
@@ -48,7 +48,9 @@ from m2h_jax.rl import sharding
 from m2h_jax.training.policy import train_policy
 from m2h_jax.training.separators import load_separators, run_pretrain
 jax.config.update("jax_compilation_cache_dir", out + "/xla_cache")  # cold: a fresh folder
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+# (JAX's default again, not the tests' 0: writing each of the first env reset's hundreds of
+# op-by-op programs to the cache costs more than it saves here)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 if mode == "proc":
     distributed.initialize(f"127.0.0.1:{{sys.argv[3]}}", 2, int(sys.argv[4]))
     assert jax.process_count() == 2 and jax.local_device_count() == 1, jax.devices()

@@ -280,6 +280,18 @@ def test_kaiming_init_scale() -> None:
     assert abs(layers.ORIG_GAIN_RELU - 0.8165) < 1e-3
 
 
+def test_kaiming_init_draws_the_same_numbers_flat_and_jitted() -> None:
+    """Drawn flat (fast to compile), the kernel is bit for bit the shaped draw scaled, op by op
+    and inside jit (the parameter inits are jitted: rl/pretrain.py, rl/rollout.py)."""
+    init = layers.kaiming_normal(0.8)
+    for shape in [(3, 3, 8, 16), (4, 4, 33, 8), (7, 3)]:
+        fan_in = float(np.prod(shape[:-1]))
+        shaped = np.float32(0.8 / np.sqrt(fan_in)) * jax.random.normal(KEY, shape)
+        np.testing.assert_array_equal(np.asarray(init(KEY, shape)), np.asarray(shaped))
+        jitted = jax.jit(lambda k, s=shape: init(k, s))(KEY)
+        np.testing.assert_array_equal(np.asarray(jitted), np.asarray(shaped))
+
+
 # ----------------------------------------------------------------------------- controller
 
 
