@@ -9,8 +9,8 @@ two partial results is exact in either order, so the figures agree bit for bit; 
 allows 1e-6 relative (documented in docs/multihost.md) so a gloo build that splits sums
 differently would show as a small, named difference rather than a flaky failure.
 
-It runs in CI within two minutes from a cold compile cache (the three processes share none;
-115-130 s on the quiet 2-core machine, docs/multihost.md): the tiny fixture world, the plain conv
+It runs in CI within about two minutes with no compile cache (the three processes share none;
+113-122 s on the quiet 2-core machine, docs/multihost.md): the tiny fixture world, the plain conv
 impl, 4-step episodes, no pretraining validation (the policy's validation is compared), LLVM
 at -O1 and single-threaded Eigen in every process (three processes share two cores).
 Each worker prints its phase times into its log."""
@@ -47,10 +47,9 @@ from m2h_jax.config import load_config
 from m2h_jax.rl import sharding
 from m2h_jax.training.policy import train_policy
 from m2h_jax.training.separators import load_separators, run_pretrain
-jax.config.update("jax_compilation_cache_dir", out + "/xla_cache")  # cold: a fresh folder
-# (JAX's default again, not the tests' 0: writing each of the first env reset's hundreds of
-# op-by-op programs to the cache costs more than it saves here)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+# No persistent compile cache at all (the tests' shared one is switched off): every process
+# starts cold, and the resumed chunk reuses the in-process compile (cyclic.make_chunk).
+jax.config.update("jax_enable_compilation_cache", False)
 if mode == "proc":
     distributed.initialize(f"127.0.0.1:{{sys.argv[3]}}", 2, int(sys.argv[4]))
     assert jax.process_count() == 2 and jax.local_device_count() == 1, jax.devices()
