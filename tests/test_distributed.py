@@ -10,7 +10,7 @@ allows 1e-6 relative (documented in docs/multihost.md) so a gloo build that spli
 differently would show as a small, named difference rather than a flaky failure.
 
 It runs in CI within about two minutes with no compile cache (the three processes share none;
-113-122 s on the quiet 2-core machine, docs/multihost.md): the tiny fixture world, the plain conv
+113-128 s on the quiet 2-core machine, docs/multihost.md): the tiny fixture world, the plain conv
 impl, 4-step episodes, no pretraining validation (the policy's validation is compared), LLVM
 at -O1 and single-threaded Eigen in every process (three processes share two cores).
 Each worker prints its phase times into its log."""
