@@ -115,7 +115,7 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
                                      upd_s=f"{rate:.2f}"),
         progress=progress and primary,
     ), state)  # fmt: skip
-    if not val and eval_keys:
+    if not val:
         validate(int(state.step), state, write=lambda line: None)
     writer.close()
     if ckpts is not None:
