@@ -9,10 +9,12 @@ two partial results is exact in either order, so the figures agree bit for bit; 
 allows 1e-6 relative (documented in docs/multihost.md) so a gloo build that splits sums
 differently would show as a small, named difference rather than a flaky failure.
 
-It runs in CI within about two minutes with no compile cache (the three processes share none;
-113-128 s on the quiet 2-core machine, docs/multihost.md): the tiny fixture world, the plain conv
-impl, 4-step episodes, no pretraining validation (the policy's validation is compared), LLVM
-at -O1 and single-threaded Eigen in every process (three processes share two cores).
+It runs in CI within two minutes with no compile cache (the three processes share none;
+84-102 s in five runs on the quiet 2-core machine, docs/multihost.md): the tiny fixture world,
+the plain conv impl, 4-step episodes, no pretraining validation (the policy's validation is
+compared), and in every process (three processes share two cores) LLVM at -O1,
+single-threaded Eigen, XLA:CPU's loop emitters instead of its MLIR fusion emitters and one
+LLVM module per program instead of a parallel codegen split.
 Each worker prints its phase times into its log."""
 
 from __future__ import annotations
@@ -129,9 +131,12 @@ def _wait(procs: list[subprocess.Popen], out: Path, timeout: float) -> None:
 
 
 def test_two_processes_equal_one_process_with_two_devices(tmp_path):
-    # LLVM at -O1 (all three processes): the programs compile ~1.4x faster and run these few
-    # steps about as fast; the comparison is between the two layouts, not against -O2's floats.
-    fast = "--xla_backend_optimization_level=1 --xla_cpu_multi_thread_eigen=false"
+    # Compile-time settings, the same in all three processes (the comparison is between the two
+    # layouts, not against the default flags' floats): LLVM at -O1 compiles ~1.4x faster and
+    # runs these few steps about as fast; the legacy loop emitters and an unsplit LLVM module
+    # together take another ~25 % off (docs/multihost.md).
+    fast = ("--xla_backend_optimization_level=1 --xla_cpu_multi_thread_eigen=false"
+            " --xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu", "XLA_FLAGS": fast}
     ref, multi = tmp_path / "ref", tmp_path / "multi"
     ref.mkdir()
