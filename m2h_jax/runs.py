@@ -77,7 +77,10 @@ PRESETS: dict[str, tuple[str, ...]] = {
         "nets.refiner_residual=true",
         # Half of each pretraining batch starts on the target (near-target start): with random
         # placements alone f_M scored ~0 dB there while the raw mixture scores ~9 dB.
-        "pretrain.steps=3000",
+        # 10000 steps (320k samples), near the val plateau: at 3000 f_M was 1.4 dB below the raw
+        # mixture within 1 m of the source; at 10000 it beats the mixture at every distance,
+        # +1.0 to +3.9 dB (docs/calibration.md, E7; val SI-SDR within 0.3 dB over the last 2000).
+        "pretrain.steps=10000",
         "pretrain.batch_size=32",
         "pretrain.near_fraction=0.5",
         "ppo.num_envs=16",

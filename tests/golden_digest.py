@@ -2,7 +2,7 @@
 the complete config `tests/golden/config.yaml`, summarised leaf by leaf so that a refactor can
 prove it changed no number (tests/test_golden.py).
 
-    python tests/golden_digest.py --write     # record tests/golden/digest.json (once)
+    python tests/golden_digest.py --write     # record tests/golden/digest.json (once per ISA)
     python tests/golden_digest.py             # recompute and compare, as the test does
 
 What it covers: a tiny world baked from the config (two scenes, real image-source acoustics
@@ -40,6 +40,14 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 CONFIG = HERE / "golden" / "config.yaml"
 DIGEST = HERE / "golden" / "digest.json"
+# The bake's last bits depend on the CPU's vector ISA, not only on the code: on a CPU with
+# AVX-512 numpy dispatches its X86_V4 kernels (the acoustic path directions change in the last
+# bit) and Embree traces with its AVX-512 kernels (a few view pixels change), and everything
+# downstream follows. So the math is recorded once per ISA: digest.json (AVX2, where it was
+# recorded at f81d6f4) and digest_avx512.json (recorded from the same code on an AVX-512 Intel
+# Xeon, after the AVX2 digest had passed there). The names section is plain data, the same in
+# both, and is compared from digest.json.
+DIGEST_AVX512 = HERE / "golden" / "digest_avx512.json"
 RTOL = 1e-5  # per float leaf, relative to its RMS (sum) or norm (projections)
 N_PROJ = 4
 VERBOSE = __name__ == "__main__"
@@ -297,13 +305,28 @@ def flatten_names(digest: dict) -> dict:
     return out
 
 
+def has_avx512() -> bool:
+    """True where numpy dispatches its AVX-512 (X86_V4) kernels; Embree picks AVX-512 on the
+    same CPUs (both test the same cpuid bits: AVX512F/CD/BW/DQ/VL)."""
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    return bool(__cpu_features__.get("X86_V4") or __cpu_features__.get("AVX512_SKX"))
+
+
+def math_digest_path() -> Path:
+    """The recorded digest whose math this CPU can reproduce bit for bit (see DIGEST_AVX512)."""
+    return DIGEST_AVX512 if has_avx512() else DIGEST
+
+
 def main(argv: list[str]) -> int:
     got = compute()
+    path = math_digest_path()
     if "--write" in argv:
-        DIGEST.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
-        print(f"wrote {DIGEST} ({len(got)} entries)")
+        path.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
+        print(f"wrote {path} ({len(got)} entries)")
         return 0
-    want = json.loads(DIGEST.read_text())
+    print(f"comparing with {path.name}")
+    want = json.loads(path.read_text())
     problems, exact, close = compare(flatten_names(got), flatten_names(want))
     print(f"{exact} leaves bit-identical, {close} within rtol {RTOL}, {len(problems)} differ")
     for p in problems[:50]:

@@ -7,6 +7,7 @@ The math (a tiny world, pretraining, a chunk of every learner kind, an f_R adapt
 evaluation batch) compiles eleven programs, about four minutes on the 2-core machine, so it
 is marked slow: run it with `pytest -m slow tests/test_golden.py` (or `python
 tests/golden_digest.py`) before landing any change to rl/, agents/, nets/, env/ or the drivers.
+On a CPU with AVX-512 it compares with `golden/digest_avx512.json` (gd.DIGEST_AVX512 says why).
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ import golden_digest as gd
 import pytest
 
 
-def _want() -> dict:
-    return gd.flatten_names(json.loads(gd.DIGEST.read_text()))
+def _want(path=gd.DIGEST) -> dict:
+    return gd.flatten_names(json.loads(path.read_text()))
 
 
 def test_run_directories_and_bank_hashes_unchanged():
@@ -47,6 +48,15 @@ def test_compare_catches_a_changed_leaf():
 
 @pytest.mark.slow
 def test_golden_math_unchanged():
-    problems, exact, close = gd.compare(gd.flatten_names(gd.compute()), _want())
+    got = gd.flatten_names(gd.compute())
+    problems, exact, close = gd.compare(got, _want(gd.math_digest_path()))
     assert not problems, f"{len(problems)} leaves differ:\n" + "\n".join(problems[:40])
     assert exact + close > 1000
+
+
+def test_both_isa_digests_record_the_same_names_and_leaves():
+    """The AVX-512 digest is the same run on another ISA: same names, same leaves, same shapes."""
+    a, b = json.loads(gd.DIGEST.read_text()), json.loads(gd.DIGEST_AVX512.read_text())
+    assert a["names"] == b["names"]
+    assert sorted(a) == sorted(b)
+    assert all(a[k].get("shape") == b[k].get("shape") for k in a if k != "names")
