@@ -13,8 +13,9 @@ f81d6f4's, and its tests/golden_digest.py names that revision's functions):
     git worktree add /tmp/ref94 94bf9cd
     python tests/same_math.py --record /tmp/ref94
 
-It is never re-recorded. `python tests/same_math.py` (or `pytest -m slow tests/test_same_math.py`)
-compares the working tree against it.
+It is never re-recorded (once more per vector ISA: `reference()` picks the AVX-512 file on an
+AVX-512 CPU, recorded there from the same worktree). `python tests/same_math.py` (or
+`pytest -m slow tests/test_same_math.py`) compares the working tree against it.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 REFERENCE = HERE / "golden" / "same_math_f81d6f4.npz"
+# Recorded the same way on an AVX-512 CPU (Intel Xeon, 2026-12-20): there numpy's X86_V4
+# kernels and Embree's AVX-512 traversal move the bake's last bits (golden_digest.DIGEST_AVX512).
+REFERENCE_AVX512 = HERE / "golden" / "same_math_f81d6f4_avx512.npz"
 RTOL = 1e-5
 CASES = (("pi_Q", "near"), ("pi_N", "far"))
 IMPLS = ("fast", "plain")
@@ -81,16 +85,26 @@ def compare(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> list[str
     return problems
 
 
+def reference() -> Path:
+    """The recorded reference this CPU's vector ISA can reproduce (the test of
+    golden_digest.has_avx512, not imported: compute() imports the adapter of the tree it runs)."""
+    from numpy._core._multiarray_umath import __cpu_features__ as f
+
+    return REFERENCE_AVX512 if f.get("X86_V4") or f.get("AVX512_SKX") else REFERENCE
+
+
 def main(argv: list[str]) -> int:
+    ref = reference()
     if argv[:1] == ["--record"]:
         got = compute(Path(argv[1]).resolve())
-        tmp = REFERENCE.with_suffix(".tmp.npz")
+        tmp = ref.with_suffix(".tmp.npz")
         np.savez_compressed(tmp, **got)
-        tmp.replace(REFERENCE)
-        print(f"wrote {REFERENCE} ({len(got)} leaves)")
+        tmp.replace(ref)
+        print(f"wrote {ref} ({len(got)} leaves)")
         return 0
     got = compute(HERE.parent)
-    want = dict(np.load(REFERENCE))
+    print(f"comparing with {ref.name}")
+    want = dict(np.load(ref))
     problems = compare(got, want)
     print(f"{len(want)} reference leaves, {len(problems)} problems")
     for p in problems[:40]:

@@ -22,8 +22,9 @@ def test_compare_catches_a_moved_leaf() -> None:
     assert same_math.compare({"a": ref["a"]}, ref) == ["b: missing"]
 
 
-def test_reference_covers_every_case() -> None:
-    want = np.load(same_math.REFERENCE)
+@pytest.mark.parametrize("path", [same_math.REFERENCE, same_math.REFERENCE_AVX512])
+def test_reference_covers_every_case(path) -> None:
+    want = np.load(path)
     for name, _ in same_math.CASES:
         for impl in same_math.IMPLS:
             kinds = {k.split("/")[2] for k in want.files if k.startswith(f"{name}/{impl}/")}
@@ -33,5 +34,5 @@ def test_reference_covers_every_case() -> None:
 @pytest.mark.slow
 def test_one_chunk_equals_f81d6f4() -> None:
     got = same_math.compute(same_math.HERE.parent)
-    problems = same_math.compare(got, dict(np.load(same_math.REFERENCE)))
+    problems = same_math.compare(got, dict(np.load(same_math.reference())))
     assert not problems, "\n".join(problems[:20])
