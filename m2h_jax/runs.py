@@ -79,7 +79,8 @@ PRESETS: dict[str, tuple[str, ...]] = {
         # placements alone f_M scored ~0 dB there while the raw mixture scores ~9 dB.
         # 10000 steps (320k samples), near the val plateau: at 3000 f_M was 1.4 dB below the raw
         # mixture within 1 m of the source; at 10000 it beats the mixture at every distance,
-        # +1.0 to +3.9 dB (docs/calibration.md, E7; val SI-SDR within 0.3 dB over the last 2000).
+        # +0.9 to +3.8 dB (docs/calibration.md, E8; val SI-SDR -2.05 to -2.39 dB over the last
+        # 2000 steps).
         "pretrain.steps=10000",
         "pretrain.batch_size=32",
         "pretrain.near_fraction=0.5",

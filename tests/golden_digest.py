@@ -35,6 +35,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from isa import for_this_cpu
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -42,8 +43,9 @@ CONFIG = HERE / "golden" / "config.yaml"
 DIGEST = HERE / "golden" / "digest.json"
 # The bake's last bits depend on the CPU's vector ISA, not only on the code: on a CPU with
 # AVX-512 numpy dispatches its X86_V4 kernels (the acoustic path directions change in the last
-# bit) and Embree traces with its AVX-512 kernels (a few view pixels change), and everything
-# downstream follows. So the math is recorded once per ISA: digest.json (AVX2, where it was
+# bit: measured, they match again with NPY_DISABLE_CPU_FEATURES=X86_V4) and the baked views
+# differ too (likely Embree's own AVX-512 kernels; not confirmed), and everything downstream
+# follows. So the math is recorded once per ISA: digest.json (AVX2, where it was
 # recorded at f81d6f4) and digest_avx512.json (recorded from the same code on an AVX-512 Intel
 # Xeon, after the AVX2 digest had passed there). The names section is plain data, the same in
 # both, and is compared from digest.json.
@@ -305,17 +307,9 @@ def flatten_names(digest: dict) -> dict:
     return out
 
 
-def has_avx512() -> bool:
-    """True where numpy dispatches its AVX-512 (X86_V4) kernels; Embree picks AVX-512 on the
-    same CPUs (both test the same cpuid bits: AVX512F/CD/BW/DQ/VL)."""
-    from numpy._core._multiarray_umath import __cpu_features__
-
-    return bool(__cpu_features__.get("X86_V4") or __cpu_features__.get("AVX512_SKX"))
-
-
 def math_digest_path() -> Path:
     """The recorded digest whose math this CPU can reproduce bit for bit (see DIGEST_AVX512)."""
-    return DIGEST_AVX512 if has_avx512() else DIGEST
+    return for_this_cpu(DIGEST, DIGEST_AVX512)
 
 
 def main(argv: list[str]) -> int:

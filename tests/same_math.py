@@ -25,11 +25,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from isa import for_this_cpu
 
 HERE = Path(__file__).resolve().parent
 REFERENCE = HERE / "golden" / "same_math_f81d6f4.npz"
-# Recorded the same way on an AVX-512 CPU (Intel Xeon, 2026-12-20): there numpy's X86_V4
-# kernels and Embree's AVX-512 traversal move the bake's last bits (golden_digest.DIGEST_AVX512).
+# Recorded the same way on an AVX-512 CPU (Intel Xeon, 2026-12-20), where the bake's last bits
+# differ (golden_digest.DIGEST_AVX512 says how).
 REFERENCE_AVX512 = HERE / "golden" / "same_math_f81d6f4_avx512.npz"
 RTOL = 1e-5
 CASES = (("pi_Q", "near"), ("pi_N", "far"))
@@ -86,11 +87,8 @@ def compare(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> list[str
 
 
 def reference() -> Path:
-    """The recorded reference this CPU's vector ISA can reproduce (the test of
-    golden_digest.has_avx512, not imported: compute() imports the adapter of the tree it runs)."""
-    from numpy._core._multiarray_umath import __cpu_features__ as f
-
-    return REFERENCE_AVX512 if f.get("X86_V4") or f.get("AVX512_SKX") else REFERENCE
+    """The recorded reference this CPU's vector ISA can reproduce."""
+    return for_this_cpu(REFERENCE, REFERENCE_AVX512)
 
 
 def main(argv: list[str]) -> int:
