@@ -53,17 +53,39 @@ def _api():
         return PRESETS, policy_run_dir, lambda cfg: from_config(cfg.nets)
 
 
-def spec_hash(mod, preset: str) -> str:
-    import jax
-
+def _config(preset: str, overrides: tuple[str, ...] = ()):
+    """The preset's resolved config at this revision, with `--set` overrides (the tree's side)."""
     from m2h_jax.config import load_config
 
-    presets, policy_run_dir, _ = _api()
-    cfg = load_config(None, (), base_overrides=presets[preset])
+    presets, _, _ = _api()
+    return load_config(None, list(overrides), base_overrides=presets[preset])
+
+
+def flat_config(preset: str, overrides: tuple[str, ...] = ()) -> dict[str, str]:
+    """`section.field -> repr(value)` of the resolved config: what a spec mismatch names."""
+    import dataclasses
+
+    def walk(d: dict, pre: str = ""):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                yield from walk(v, f"{pre}{k}.")
+            else:
+                yield f"{pre}{k}", repr(v)
+
+    return dict(walk(dataclasses.asdict(_config(preset, overrides))))
+
+
+def spec_hash(mod, preset: str, overrides: tuple[str, ...] = ()) -> str:
+    import jax
+
+    _, policy_run_dir, _ = _api()
+    cfg = _config(preset, overrides)
     banks = mod.world(cfg.render.width)
     shapes = sorted((jax.tree_util.keystr(p), tuple(x.shape), str(x.dtype))
                     for p, x in jax.tree_util.tree_flatten_with_path(banks)[0])  # fmt: skip
-    text = json.dumps([policy_run_dir(cfg, preset, "near").name, repr(cfg.pretrain), shapes])
+    # The run folder's name hashes every section the chunk and the pretraining step read, with
+    # fields added since at their legacy values left out, so an old revision can compare equal.
+    text = json.dumps([policy_run_dir(cfg, preset, "near").name, shapes])
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -83,18 +105,17 @@ def _timed_scan(step, state, n: int, reps: int = 3) -> float:
     return best / n
 
 
-def pretrain_bench(mod, preset: str, n: int = 10) -> dict:
+def pretrain_bench(mod, preset: str, n: int = 10, overrides: tuple[str, ...] = ()) -> dict:
     """The pretraining step (placements, mixing, STFT, f_B and f_M forward and backward, Adam)
     against f_B + f_M forward and backward alone on one fixed batch: same compiled nets, impl
     and batch, both inside a jitted scan of `n` steps."""
     import jax
 
-    from m2h_jax.config import load_config
     from m2h_jax.env.types import EnvParams
     from m2h_jax.rl import pretrain as pt
 
-    presets, _, net_of = _api()
-    cfg = load_config(None, (), base_overrides=presets[preset])
+    _, _, net_of = _api()
+    cfg = _config(preset, overrides)
     net, pc = net_of(cfg), cfg.pretrain
     banks = mod.world(cfg.render.width)
     env = EnvParams(task="passive", sound_split=0, num_sources=pc.num_sources,
@@ -136,16 +157,22 @@ def main() -> int:
     p.add_argument("--presets", default="cpu", help="comma-separated presets")
     p.add_argument("--chunks", type=int, default=2, help="timed chunks per preset")
     p.add_argument("--no-pretrain", action="store_true", help="skip the pretraining timing")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override for this side (the working tree's side only: an old "
+                   "revision's bench takes none)")  # fmt: skip
     args = p.parse_args()
+    sets = tuple(args.set)
     tree = args.tree.resolve()
     load0 = os.getloadavg()
     mod, where = _load(tree)
     peak = mod.matmul_peak()
     results = []
     for name in args.presets.split(","):
-        r = {"spec_hash": spec_hash(mod, name), **mod.bench(name, args.chunks, peak)}
+        extra = {"overrides": sets} if sets else {}  # an old bench has no such argument
+        r = {"spec_hash": spec_hash(mod, name, sets), "config": flat_config(name, sets),
+             **mod.bench(name, args.chunks, peak, **extra)}  # fmt: skip
         if not args.no_pretrain:
-            r.update(pretrain_bench(mod, name))
+            r.update(pretrain_bench(mod, name, overrides=sets))
         results.append(r)
     print(json.dumps({"tree": str(tree), "m2h_jax_file": where, "load_before": load0,
                       "load_after": os.getloadavg(), "matmul_peak_gflops": peak / 1e9,

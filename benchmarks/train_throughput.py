@@ -9,7 +9,9 @@ trip count (benchmarks/flops.py). XLA's own cost analysis counts each loop body 
 for a chunk (scans over updates, rollout steps, PPO epochs, GRU steps) undercounts about 15x;
 it is printed beside ours for reference. `--breakdown` also times the three phases of one
 update separately (rollout, PPO policy update, one refiner update) with their FLOPs, so the
-time per update can be split among them.
+time per update can be split among them, and the networks alone at the same shapes
+(`nets_alone`: no env, mixing, STFT, losses or Adam), whose sum bounds an update of the same
+math from below on this machine's kernels.
 
 Uses a small synthetic world (2 scenes, dense RIRs as in tests/conftest.py) so it needs no bake;
 the nets, env batch and PPO settings are the preset's.
@@ -96,21 +98,102 @@ def breakdown(spec, state, key, seps, banks, peak: float) -> dict:
 
     t_ref, f_ref, _ = _timed(refiner_update, key, state.refiner, data)
     total = t_roll + t_ppo + t_ref
-    return {
+    out = {
         name: {"s": t, "share": t / total, "gflop": f / 1e9,
                "fraction_of_matmul_peak": f / t / peak}
         for name, t, f in (("rollout", t_roll, f_roll), ("ppo_update", t_ppo, f_ppo),
                            ("refiner_update", t_ref, f_ref))
     }  # fmt: skip
+    out["nets_alone"] = nets_alone(spec, state, seps, carry, trs, data, peak)
+    return out
 
 
-def bench(preset_name: str, n_chunks: int, peak: float, split: bool = False) -> dict:
+def nets_alone(spec, state, seps, carry, trs, data, peak: float) -> dict:
+    """Seconds per update of the networks alone, at the chunk's shapes and with its compiled
+    convolutions: a rollout's f_B + f_M + f_R forwards and policy steps (no env, no mixing, no
+    STFT), the PPO epochs' policy forward + backward (no loss, no Adam), and the refiner
+    update's f_R forward + backward. Their sum bounds the update from below for the same math
+    on this machine's kernels: no rearrangement of the chunk around them runs faster than it."""
+    from m2h_jax.nets import AcousticMemoryRefiner
+    from m2h_jax.rl import rollout
+
+    learner, pnet, p = spec.learner, spec.policy_net, spec.ppo
+    n = spec.num_envs
+    mix = jax.random.uniform(jax.random.PRNGKey(3), (n, *carry.sep.bin_sep.shape[1:]))
+    target = carry.env_state.target_mono_mag
+    target_class = jnp.zeros((n,), jnp.int32)  # the class planes cost the same for any class
+
+    def nudge(tree, x):  # a carried dependency, so XLA cannot hoist the work out of the loop
+        return jax.tree.map(lambda a: a + 1e-30 * x.astype(a.dtype), tree)
+
+    def roll_nets(params, refiner, c0):
+        def one(c, _):
+            sep = rollout.observe_separators(
+                spec.net, seps, refiner, nudge(mix, c.h[0, 0]), target_class,
+                c.sep.refined, target, p.reward,
+            )  # fmt: skip
+            c = c.replace(sep=sep)
+            h, logits, value = rollout.policy_step(learner, pnet, params, c)
+            return c.replace(h=h + 1e-30 * logits.sum()), None
+
+        return jax.lax.scan(one, c0, None, length=spec.rollout)[0].h
+
+    mb = n // p.minibatches
+    mtrs = jax.tree.map(lambda x: x[:, :mb], trs)
+
+    def ppo_nets(params, h0):
+        def loss(q):
+            logits, values = rollout.policy_apply(learner, pnet, q, h0, mtrs.inputs,
+                                                  mtrs.episode_start)[1:]  # fmt: skip
+            return logits.sum() + values.sum()
+
+        def one(q, _):
+            return jax.tree.map(lambda a, g: a - 1e-9 * g, q, jax.grad(loss)(q)), None
+
+        return jax.lax.scan(one, params, None, length=p.epochs * p.minibatches)[0]
+
+    k = min(spec.refiner_pass, data.mono.shape[0]) // p.refiner_minibatches
+    b = jax.tree.map(lambda x: x[:k], data)
+
+    def ref_nets(refiner):
+        def loss(q, stats):
+            pred, new = AcousticMemoryRefiner(spec.net).apply(
+                {"params": q, "batch_stats": stats}, b.mono, b.prev_refined, train=True,
+                mutable=["batch_stats"],
+            )  # fmt: skip
+            return jnp.mean(jnp.abs(pred - b.target)), new["batch_stats"]
+
+        def one(r, _):
+            g, stats = jax.grad(loss, has_aux=True)(*r)
+            return (jax.tree.map(lambda a, d: a - 1e-9 * d, r[0], g), stats), None
+
+        n_steps = p.refiner_epochs * p.refiner_minibatches
+        return jax.lax.scan(one, (refiner.params, refiner.batch_stats), None, length=n_steps)[0]
+
+    pol = state.policy.params
+    parts = {
+        "rollout_nets": _timed(roll_nets, pol, state.refiner, state.carry),
+        "ppo_nets": _timed(ppo_nets, pol, state.carry.h[:mb]),
+        "refiner_nets": _timed(ref_nets, state.refiner),
+    }
+    total = sum(t for t, _, _ in parts.values())
+    steps = spec.rollout * n
+    return {
+        **{name: {"s": t, "gflop": f / 1e9, "fraction_of_matmul_peak": f / t / peak}
+           for name, (t, f, _) in parts.items()},
+        "s": total,
+        "env_steps_per_s": steps / total,
+    }  # fmt: skip
+
+
+def bench(preset_name: str, n_chunks: int, peak: float, split: bool = False,
+          overrides: tuple[str, ...] = ()) -> dict:  # fmt: skip
     from m2h_jax.config import load_config
     from m2h_jax.rl import cyclic, learners
     from m2h_jax.rl import pretrain as pt
     from m2h_jax.runs import PRESETS
 
-    cfg = load_config(None, (), base_overrides=PRESETS[preset_name])
+    cfg = load_config(None, list(overrides), base_overrides=PRESETS[preset_name])
     net = cfg.nets
     spec = learners.spec_from_config(cfg, "near", net)
     spec = dataclasses.replace(spec, ppo=dataclasses.replace(spec.ppo, chunk_cycles=1))
@@ -152,12 +235,13 @@ def bench(preset_name: str, n_chunks: int, peak: float, split: bool = False) -> 
     }
 
 
-def _run_side(tree: Path, presets: str, chunks: int) -> dict:
+def _run_side(tree: Path, presets: str, chunks: int, sets: tuple[str, ...] = ()) -> dict:
     """One run of benchmarks/throughput_side.py on `tree`, in a fresh process whose path holds
     that tree alone (its cwd, no PYTHONPATH)."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     cmd = [sys.executable, str(ROOT / "benchmarks" / "throughput_side.py"), "--tree", str(tree),
-           "--presets", presets, "--chunks", str(chunks)]  # fmt: skip
+           "--presets", presets, "--chunks", str(chunks),
+           *(a for kv in sets for a in ("--set", kv))]  # fmt: skip
     proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     if proc.returncode:
         sys.stderr.write(proc.stderr[-4000:])
@@ -179,22 +263,33 @@ def worktree(rev: str) -> Path:
     return path
 
 
-def against(rev: str, presets: str, chunks: int, rounds: int) -> dict:
+def _spec_mismatch(name: str, per: dict) -> str:
+    """The refusal for unequal specs, naming each config field the two sides resolve apart."""
+    a, b = per["tree"][0]["config"], per["against"][0].get("config", {})
+    diff = [f"{k}: {a.get(k, '<absent>')} here, {b.get(k, '<absent>')} there"
+            for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]  # fmt: skip
+    return (f"train_throughput: preset {name}: the two sides resolve different specs; refusing "
+            f"to compare them. Fields that differ (absent fields may be legacy-equal; pin this "
+            f"tree's side to the other's values with --set KEY=VALUE):\n  " + "\n  ".join(diff))
+
+
+def against(rev: str, presets: str, chunks: int, rounds: int, sets: tuple[str, ...] = ()) -> dict:
     """The working tree and REV's worktree, each benchmarked by its own code, alternating
-    (`rounds` runs each, the order flipped every round); medians per preset."""
+    (`rounds` runs each, the order flipped every round); medians per preset. `sets` are config
+    overrides for the working tree's side (to pin it to REV's defaults where those moved)."""
     sides = {"tree": ROOT, "against": worktree(rev)}
     runs: dict[str, list[dict]] = {"tree": [], "against": []}
     for r in range(rounds):
         for side in ("tree", "against") if r % 2 == 0 else ("against", "tree"):
             print(f"round {r + 1}/{rounds}: {side} ({sides[side]})", file=sys.stderr, flush=True)
-            runs[side].append(_run_side(sides[side], presets, chunks))
+            runs[side].append(_run_side(sides[side], presets, chunks,
+                                        sets if side == "tree" else ()))  # fmt: skip
     out = []
     for i, name in enumerate(presets.split(",")):
         per = {side: [run["results"][i] for run in runs[side]] for side in runs}
         hashes = {side: {r["spec_hash"] for r in per[side]} for side in per}
         if len(hashes["tree"] | hashes["against"]) != 1:
-            raise SystemExit(f"train_throughput: preset {name}: the two sides resolve different "
-                             f"specs ({hashes}); refusing to compare them")  # fmt: skip
+            raise SystemExit(_spec_mismatch(name, per))
         def med(side: str, key: str, per=per) -> float:
             return float(np.median([r[key] for r in per[side]]))
 
@@ -216,6 +311,7 @@ def against(rev: str, presets: str, chunks: int, rounds: int) -> dict:
     return {
         "against": rev,
         "against_tree": str(sides["against"]),
+        "tree_overrides": list(sets),
         "m2h_jax_files": {side: sorted({r["m2h_jax_file"] for r in runs[side]}) for side in runs},
         "load_average": {side: [r["load_before"] + r["load_after"] for r in runs[side]]
                          for side in runs},  # fmt: skip
@@ -231,13 +327,19 @@ def main() -> int:
     p.add_argument("--presets", default="cpu,paper", help="comma-separated presets")
     p.add_argument("--chunks", type=int, default=2, help="timed chunks per preset")
     p.add_argument("--breakdown", action="store_true",
-                   help="also time one update's rollout, PPO update and refiner update")
+                   help="also time one update's rollout, PPO update and refiner update, "
+                   "and the networks alone at the same shapes (nets_alone)")
     p.add_argument("--against", metavar="REV",
                    help="also benchmark git revision REV with its own code (a worktree, a "
                    "subprocess each), alternating with the working tree; prints medians and "
                    "speedup_vs_against")  # fmt: skip
     p.add_argument("--rounds", type=int, default=3, help="runs of each side with --against")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override for this working tree (repeatable); with --against "
+                   "it pins this side to REV's defaults where they have moved since (the "
+                   "refusal on unequal specs names the fields)")  # fmt: skip
     args = p.parse_args()
+    sets = tuple(args.set)
     machine = {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
@@ -249,7 +351,7 @@ def main() -> int:
         if args.rounds < 1:
             p.error("--rounds must be >= 1")
         out = {"benchmark": "train_throughput", "machine": machine,
-               **against(args.against, args.presets, args.chunks, args.rounds)}  # fmt: skip
+               **against(args.against, args.presets, args.chunks, args.rounds, sets)}  # fmt: skip
         print(json.dumps(out))
         return 0
     from benchmarks.throughput_side import pretrain_bench, spec_hash
@@ -258,8 +360,9 @@ def main() -> int:
     here = sys.modules[__name__]
     results = []
     for name in args.presets.split(","):
-        r = {"spec_hash": spec_hash(here, name), **bench(name, args.chunks, peak, args.breakdown)}
-        r.update(pretrain_bench(here, name))
+        r = {"spec_hash": spec_hash(here, name, sets),
+             **bench(name, args.chunks, peak, args.breakdown, sets)}  # fmt: skip
+        r.update(pretrain_bench(here, name, overrides=sets))
         results.append(r)
     out = {"benchmark": "train_throughput", "machine": machine,
            "load_average": os.getloadavg(), "matmul_peak_gflops": peak / 1e9,
