@@ -153,6 +153,17 @@ def test_tables_plan_budgets_and_seeds():
                          | {("far", k) for k in ("stand", "rotate", "random", "proximity")})
 
 
+def test_tables_plan_runs_every_suite_on_the_test_split():
+    """Issue 27's evaluation: every part of the paper's (main tables, ablations, noise, k = 3,
+    the far navigation, T_N on val) and the viewer's media, each after the runs it reads."""
+    from m2h_jax.eval.parts import SUITES
+
+    evals = [_parse(s) for s in R.TABLES if s.module == "m2h_jax.eval"]
+    assert {x for a in evals for x in a.suites} == set(SUITES)
+    assert {a.split for a in evals} == {"test"}
+    assert {a.env for a in evals if {"nav", "switch"} & set(a.suites)} == {"far"}
+
+
 def _write_table(folder, methods: list[str], name: str):
     rng = np.random.default_rng(0)
     res = {m: {"si_sdr": rng.normal(size=(3, 8)), "stft_distance": rng.normal(size=(3, 8))}

@@ -219,6 +219,8 @@ SEED1 = "--set ppo.seed=1"
 _TABLES_FAR = f"{M1} {LR1}"
 _TABLES_EVAL = "--episodes 256 --seeds 3 --batch 64"
 _TABLES_EVAL_FAR = "--episodes 256 --seeds 3 --batch 32"
+_TABLES_EXTRA = ("--methods stand proximity --extra-methods 'Stand In-Place' 'Proximity Prior' "
+                 "Move2Hear --extra-episodes 64 --snrs 20 10 0")
 # The far learned baselines' own flags (they read pi_N's entropy, not its lr or aux head).
 _TABLES_BASE = ("--baseline-set ppo.updates=3126 --baseline-set ppo.eval_every=312 "
                 "--baseline-set ppo.ckpt_every=48 --baseline-set ppo.nav_entropy_coef=0.01")
@@ -276,6 +278,17 @@ TABLES: tuple[Step, ...] = (
           "Table 2 from the target alone, Move2Hear seed 1",
           f"--env far {_TABLES_FAR} {SEED1} {_TABLES_EVAL_FAR} --methods Move2Hear --suites main "
           "--far-start-from target", ("far-m2h-s1", "near-m2h-s1")),
+    # The figures beside the tables, on seed 0's runs: microphone noise (Fig. 4) and k = 3
+    # sources (Fig. 3b) near and far, the far AV-navigation SPL / SR (supp.), and T_N swept on
+    # val (supp.; the tables read policy_eval.switch_step, which this sweep is there to check),
+    # and the media the episode viewer pages show (docs/viewer.md).
+    _eval("eval-near-extra", "eval/near-test/k3.png", "near noise and k = 3",
+          f"--env near {M1} {_TABLES_EVAL} --suites noise k3 media {_TABLES_EXTRA}",
+          ("near-m2h-s0", "near-stand-fr", "near-proximity-fr")),
+    _eval("eval-far-extra", "eval/far-test/switch_time.png",
+          "far noise, k = 3, navigation SPL / SR, T_N on val",
+          f"--env far {_TABLES_FAR} {_TABLES_EVAL_FAR} --suites noise k3 nav switch media "
+          f"{_TABLES_EXTRA}", ("far-m2h-s0", "near-m2h-s0", "far-stand-fr", "far-proximity-fr")),
 )  # fmt: skip
 
 # --plan: round11 holds the commands of RESULTS.md's tables (at today's defaults, which name
