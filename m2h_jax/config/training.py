@@ -157,7 +157,8 @@ HEURISTIC_LEARNERS = HEURISTIC_BASELINES["near"]
 
 @dataclass(frozen=True)
 class NavConfig:
-    """Research options of the far-target learners (not in the paper; RESULTS.md rounds 3-8).
+    """Research options of the far-target learners (not in the paper; docs/results/history.md,
+    rounds 3-8).
 
     One rule says which runs read each option (`scope`): "far" options are read by far-target
     runs only; "learners" options also by the near-target learned baselines (Novelty), never by

@@ -126,7 +126,7 @@ class AcousticMemoryRefiner(nn.Module):
     With ``cfg.refiner_residual`` the two convs predict a correction added to M~_t, and the
     last conv starts at zero, so an untrained f_R returns f_M's own estimate instead of a
     random map (-21 dB SI-SDR): at CPU budgets f_R gets too few updates to catch up with M~
-    from a random start (RESULTS.md, "f_R").
+    from a random start (docs/results/history.md, "f_R").
     """
 
     cfg: NetConfig
