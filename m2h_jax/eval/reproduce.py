@@ -22,7 +22,10 @@ steps, Move2Hear with two seeds): about 48 h one at a time on the 2-core Intel X
 paces measured on 2026-12-20. A Move2Hear policy took 4.1 s per update (81 env-steps/s), 3.0-3.5 h
 per run. A heuristic f_R run took 3.7 s per update beside a policy run, about 1.7 h alone
 (estimated). In all: 4 Move2Hear runs, 3 learned baselines and 2 w/o-vision runs, about 29 h;
-9 heuristic f_R runs, about 16 h; the evaluations, about 4 h.
+9 heuristic f_R runs, about 16 h; the evaluations, about 4 h. On the 2-core AMD EPYC
+(2026-12-22, alone) the default near-target run took about 4 s per update with its
+validations (360 updates in 24 min), the same pace. Run folders must outlive a session for
+this plan: one 1 M-step policy alone is longer than a 3-hour session.
 
 Budget of the default plan (round11), from RESULTS.md's timings on the project's 2-core CPU
 machines (beside other jobs):
