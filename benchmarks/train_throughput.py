@@ -324,7 +324,10 @@ def against(rev: str, presets: str, chunks: int, rounds: int, sets: tuple[str, .
 def main() -> int:
     p = argparse.ArgumentParser(description="Env-steps/s and fraction of matmul peak of the "
                                 "jitted Move2Hear training chunk (synthetic 2-scene world).")
-    p.add_argument("--presets", default="cpu,paper", help="comma-separated presets")
+    p.add_argument("--presets", nargs="+", default=["cpu,paper"],
+                   help="presets to measure, in one run (space- or comma-separated: mini cpu); "
+                   "with both mini and cpu the line also gives mini_over_cpu, the ratio of "
+                   "their env_steps_per_s")  # fmt: skip
     p.add_argument("--chunks", type=int, default=2, help="timed chunks per preset")
     p.add_argument("--breakdown", action="store_true",
                    help="also time one update's rollout, PPO update and refiner update, "
@@ -339,6 +342,7 @@ def main() -> int:
                    "it pins this side to REV's defaults where they have moved since (the "
                    "refusal on unequal specs names the fields)")  # fmt: skip
     args = p.parse_args()
+    args.presets = ",".join(n for a in args.presets for n in a.split(",") if n)
     sets = tuple(args.set)
     machine = {
         "platform": platform.platform(),
@@ -367,6 +371,14 @@ def main() -> int:
     out = {"benchmark": "train_throughput", "machine": machine,
            "load_average": os.getloadavg(), "matmul_peak_gflops": peak / 1e9,
            "results": results}  # fmt: skip
+    rate = {r["preset"]: r["env_steps_per_s"] for r in results}
+    if "mini" in rate and "cpu" in rate:
+        out["mini_over_cpu"] = rate["mini"] / rate["cpu"]
+    for r in results:  # a human line per preset on stderr; the JSON line is stdout's only one
+        print(f"{r['preset']}: {r['env_steps_per_s']:.1f} env-steps/s "
+              f"({r['fraction_of_matmul_peak']:.1%} of the matmul peak), compile "
+              f"{r['compile_s']:.1f} s, 1 M env steps in {1e6 / r['env_steps_per_s'] / 60:.0f} "
+              "min", file=sys.stderr)  # fmt: skip
     print(json.dumps(out))
     return 0
 

@@ -94,6 +94,32 @@ PRESETS: dict[str, tuple[str, ...]] = {
         "policy_eval.final_episodes=128",
         "policy_eval.baseline_refiner_updates=12",
     ),
+    # The task and the models of the paper, scaled to a 2-core CPU so that a policy's 1 M env
+    # steps train in under 30 min (issue 40; MinAtar and Craftax-Classic do the same for their
+    # fields): the cpu preset's world, sounds, rules, PPO coefficients and departures, with
+    # quarter-width U-Nets (16-128), encoders 8/16/8 -> 128, GRU 128, 64 x 64 views and 32
+    # envs. Each choice with its measured effect: docs/training.md, "Presets".
+    "mini": (
+        "nets.preset=mini",
+        "nets.refiner_residual=true",
+        # The encoders' fast convs pick their form by intermediate size too: E_B / E_M's first
+        # conv 4x faster (the same function; the other presets keep their recorded numbers).
+        "nets.conv_taps=smallest",
+        "render.width=64",
+        "render.height=64",
+        "pretrain.steps=10000",
+        "pretrain.batch_size=32",
+        "pretrain.near_fraction=0.5",
+        "ppo.num_envs=32",
+        "ppo.updates=1566",  # 1,002,240 env steps (20 x 32 per update)
+        "ppo.eval_every=174",
+        "ppo.ckpt_every=54",
+        "ppo.refiner_epochs=1",
+        "ppo.refiner_batch=512",
+        "policy_eval.episodes=64",
+        "policy_eval.final_episodes=128",
+        "policy_eval.baseline_refiner_updates=12",
+    ),
     # The paper's widths and scale (24/8/15 scenes, ~23.7k clips); a GPU-sized budget.
     "paper": (
         "nets.preset=paper",
@@ -114,6 +140,10 @@ PRESETS: dict[str, tuple[str, ...]] = {
 }
 
 
+# Net options the separators f_B, f_M do not read (left out of their run's name and record).
+POLICY_NET_KEYS = ("refiner_residual", "conv_taps")
+
+
 def task_config_path(env: str) -> Path | None:
     """configs/<env>.yaml of a source checkout (the task's documented defaults), if present."""
     path = Path(__file__).resolve().parent.parent / "configs" / f"{env}.yaml"
@@ -132,7 +162,8 @@ def resolve_config(
 
 def separator_run_dir(cfg: Config, preset: str) -> Path:
     """The separator pretraining run: hashes only what f_B / f_M depend on."""
-    nets = {k: v for k, v in hash_view(cfg.nets).items() if k != "refiner_residual"}  # not f_R
+    # f_R's and the policy encoders' options are not the separators'
+    nets = {k: v for k, v in hash_view(cfg.nets).items() if k not in POLICY_NET_KEYS}
     h = config_hash(cfg.world, cfg.render, cfg.acoustics, cfg.sounds, nets, cfg.pretrain)
     return Path("runs") / f"separators-{preset}-{h[:8]}"
 
@@ -166,7 +197,8 @@ def run_config(cfg: Config, env: str | None = None, learner: str = "move2hear") 
     if env is None:
         keep = ("world", "render", "acoustics", "sounds", "nets", "pretrain", "soundspaces")
         flat = _flatten({k: v for k, v in to_dict(cfg).items() if k in keep})
-        flat.pop("nets.refiner_residual", None)  # f_R only
+        for k in POLICY_NET_KEYS:  # f_R and the policy encoders only
+            flat.pop(f"nets.{k}", None)
         return flat
     return _flatten(to_dict(dataclasses.replace(cfg, nav=cfg.nav.for_run(env, learner))))
 

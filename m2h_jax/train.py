@@ -39,7 +39,7 @@ from pathlib import Path
 
 import jax
 
-from m2h_jax import distributed
+from m2h_jax import distributed, published
 from m2h_jax.config import Config, ConfigError, add_config_args
 from m2h_jax.config.training import HEURISTIC_LEARNERS
 from m2h_jax.errors import M2HError, one_line, report
@@ -53,9 +53,18 @@ from m2h_jax.runs import (
     run_config,
     separator_run_dir,
 )
-from m2h_jax.training.baseline_refiner import check_baseline, train_baseline_refiner
-from m2h_jax.training.policy import check_warm_start_source, run_policy, warm_start_source
-from m2h_jax.training.separators import run_pretrain
+from m2h_jax.training.baseline_refiner import (
+    check_baseline,
+    publish_baseline,
+    train_baseline_refiner,
+)
+from m2h_jax.training.policy import (
+    check_warm_start_source,
+    publish_policy,
+    run_policy,
+    warm_start_source,
+)
+from m2h_jax.training.separators import publish_separators, run_pretrain
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -155,8 +164,42 @@ def build_parser() -> argparse.ArgumentParser:
         "waiting for or training pi_Q): for a budget that only seeds a warm start "
         "(ppo.nav_init_from); final_eval.json then holds the training history only",
     )
+    p.add_argument(
+        "--publish",
+        action="store_true",
+        help="once the run is finished, copy its final weights (no optimizer state) and its "
+        "record (config.yaml, run.json, history.json, final_eval.json) into "
+        "published/<run-name>/ with a manifest of checksums, to commit to git; a policy run "
+        "publishes the separators it read too. Every command that looks the run up then finds "
+        "it on a fresh clone (m2h_jax.published)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
+
+
+def publish_finished(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path,
+                     out: dict) -> None:  # fmt: skip
+    """--publish: the finished run `run_dir` (and, for a policy, its separators) into
+    published/. An unfinished run is left alone with a note."""
+    if not distributed.is_primary():
+        return
+    if stage == "pretrain":
+        publish_separators(cfg, run_dir)
+        return
+    if "env_steps" not in out and "refiner_env_steps" not in out:
+        print(f"--publish: {run_dir} is not finished ({out.get('table')}); nothing published")
+        return
+    sep_dir = separator_run_dir(cfg, args.preset)
+    if (sep_dir / "ckpt").is_dir():
+        publish_separators(cfg, sep_dir)
+    if args.learner in HEURISTIC_LEARNERS:
+        publish_baseline(cfg, args.env, args.learner, run_dir)
+        return
+    publish_policy(cfg, args.preset, args.env, run_dir, args.learner)
+    near_dir = policy_run_dir(cfg, args.preset, "near")
+    if (args.env == "far" and args.learner == "move2hear" and (near_dir / "ckpt").is_dir()
+            and (near_dir / "final_eval.json").is_file()):  # the pi_Q its table composed with
+        publish_policy(cfg, args.preset, "near", near_dir)
 
 
 def resolve(args: argparse.Namespace) -> tuple[str, Config]:
@@ -215,6 +258,21 @@ def preflight(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) 
         check_resume(run_dir, current, tuple(args.allow_changes))
 
 
+def already_published(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) -> bool:
+    """A run with no checkpoint here whose finished publication (published/<name>) matches
+    this config is done, as a finished local run would be: say so and train nothing."""
+    if (run_dir / "ckpt").is_dir():
+        return False
+    current = run_config(cfg) if stage == "pretrain" else run_config(cfg, args.env, args.learner)
+    pub = published.open_published(run_dir, current)
+    if pub is None:
+        return False
+    print(f"{run_dir}: finished and published in {pub} (weights, record, evaluations); "
+          f"nothing to train. Evaluate it with python -m m2h_jax.eval, or move {pub} away "
+          "to train it again")  # fmt: skip
+    return True
+
+
 def discard_if_empty(run_dir: Path) -> None:
     """Remove a run directory this process created when it holds no checkpoint: a refused
     run leaves nothing behind (its lock, config record, empty log folders)."""
@@ -257,6 +315,8 @@ def main(argv: list[str] | None = None) -> int:
         except M2HError as e:
             refused = e
         distributed.agree(refused)  # one process refuses: every process stops with its line
+        if already_published(args, stage, cfg, run_dir):
+            return 0
         created = distributed.is_primary() and not run_dir.exists()
         if stage != "pretrain" and args.learner in HEURISTIC_LEARNERS:
             out = train_baseline_refiner(
@@ -265,6 +325,8 @@ def main(argv: list[str] | None = None) -> int:
             )  # fmt: skip
             print(out["table"])
             print(f"f_R training done -> {run_dir}")
+            if args.publish:
+                publish_finished(args, stage, cfg, run_dir, out)
             return 0
         if stage != "pretrain":
             out = run_policy(
@@ -274,11 +336,15 @@ def main(argv: list[str] | None = None) -> int:
             )  # fmt: skip
             print(out["table"])
             print(f"policy training done -> {run_dir}")
+            if args.publish:
+                publish_finished(args, stage, cfg, run_dir, out)
             return 0
         with run_lock(run_dir):  # not beside a policy run's own pretraining of the same dir
             out = run_pretrain(cfg, run_dir, args.resume, progress=not args.no_progress,
                                allow_changes=tuple(args.allow_changes),
                                devices=args.devices)  # fmt: skip
+        if args.publish:
+            publish_finished(args, stage, cfg, run_dir, out)
     except M2HError as e:
         if created:
             discard_if_empty(run_dir)

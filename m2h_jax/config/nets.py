@@ -1,5 +1,5 @@
 """Network widths and options (:class:`NetConfig`, the `nets` config section); the width
-presets ``paper``, ``cpu``, ``smoke`` (WIDTHS)."""
+presets ``paper``, ``cpu``, ``mini``, ``smoke`` (WIDTHS)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ ClassInput = Literal["orig", "one_hot"]
 InitGains = Literal["orig", "he"]
 MonoOutput = Literal["magnitude", "mask"]
 Impl = Literal["auto", "fast", "plain"]
-Preset = Literal["paper", "cpu", "smoke"]
+ConvTaps = Literal["auto", "smallest"]
+Preset = Literal["paper", "cpu", "mini", "smoke"]
 
 
 def torch_kaiming_gain(a: float) -> float:
@@ -35,6 +36,11 @@ WIDTHS: dict[str, dict] = {
     # Half-width separators and 256-wide controller: trains on a few CPU cores.
     "cpu": dict(unet_widths=(32, 64, 128, 256, 256), refiner_width=32,
                 enc_channels=(16, 32, 16), embed=256, gru_hidden=256),
+    # The cpu preset's separators with a quarter-width controller and f_R: the mini preset
+    # (1 M env steps in about 30 min on 2 cores; docs/training.md, "Presets"). Quarter-width
+    # U-Nets (16-128) ran 1.1x faster but left f_M below the mixture within 1 m of the target.
+    "mini": dict(unet_widths=(32, 64, 128, 256, 256), refiner_width=16,
+                 enc_channels=(8, 16, 8), embed=128, gru_hidden=128),
     # Tiny widths for tests and smoke runs.
     "smoke": dict(unet_widths=(8, 8, 16, 16, 16), refiner_width=8, enc_channels=(8, 8, 8),
                   embed=16, gru_hidden=16),
@@ -48,7 +54,7 @@ class NetConfig:
     """Widths of every network and the choices the paper leaves open: the config's `nets`
     section and the static argument of every network (one class for both).
 
-    `preset` names a row of WIDTHS (paper, cpu, smoke); the width fields left unset (None) at
+    `preset` names a row of WIDTHS (paper, cpu, mini, smoke); the width fields left unset (None) at
     construction take that row's values. A run's hash holds the preset, impl (``auto`` hashed
     as ``fast``) and refiner_residual, and only those other fields that differ from the
     preset's values (so existing run folders keep their names).
@@ -77,6 +83,12 @@ class NetConfig:
         ``"auto"`` (the default: decided by the backend, m2h_jax.nets.layers.choose_impl).
         All compute the same function and share one parameter tree. ``auto`` is hashed as
         ``fast`` (the default before it existed), so run folders do not depend on the device.
+      conv_taps: how the encoders' (E_V, E_B, E_M) ``fast`` convolutions on mid-sized maps
+        pick their form: ``"auto"`` by output size (m2h_jax.nets.layers.SCATTER_MIN_OUT_PIXELS),
+        ``"smallest"`` also by the size of the intermediate (scatter where its product is
+        smaller than gather's columns: E_B / E_M's first conv, 4x faster on XLA:CPU). The same
+        function in another summation order, so a run's numbers move in their last bits; the
+        mini preset sets it, the other presets keep ``auto`` and their recorded numbers.
       bn_momentum / bn_eps: BatchNorm (torch momentum 0.1 == flax 0.9; paper eps 1e-5).
     """
 
@@ -93,6 +105,7 @@ class NetConfig:
     class_input: ClassInput = field(default="orig", metadata=_OMIT)
     init_gains: InitGains = field(default="orig", metadata=_OMIT)
     mono_output: MonoOutput = field(default="magnitude", metadata=_OMIT)
+    conv_taps: ConvTaps = field(default="auto", metadata=_OMIT)
     bn_momentum: float = field(default=0.9, metadata=_OMIT)
     bn_eps: float = field(default=1e-5, metadata=_OMIT)
 
@@ -118,7 +131,7 @@ class NetConfig:
 
 
 def preset(name: str, **overrides: object) -> NetConfig:
-    """A named preset (``paper``, ``cpu``, ``smoke``) with optional field overrides."""
+    """A named preset (``paper``, ``cpu``, ``mini``, ``smoke``) with optional field overrides."""
     if name not in WIDTHS:
         raise KeyError(f"unknown net preset {name!r}; known: {sorted(WIDTHS)}")
     return NetConfig(preset=name, **overrides)  # type: ignore[arg-type]

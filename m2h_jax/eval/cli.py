@@ -24,11 +24,13 @@ import sys
 import time
 from pathlib import Path
 
+from m2h_jax import published
 from m2h_jax.config import ConfigError, add_config_args
 from m2h_jax.errors import M2HError, report
 from m2h_jax.eval import parts as P
 from m2h_jax.eval.parts import SUITES
 from m2h_jax.runlog import atomic_write_json
+from m2h_jax.runs import PRESETS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,9 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--preset",
-        choices=["smoke", "cpu", "paper"],
+        choices=sorted(PRESETS),
         default="cpu",
-        help="the training preset of the runs to evaluate (as given to train)",
+        help="the training preset of the runs to evaluate (as given to train); a run not "
+        "in runs/ is read from published/ (committed runs, m2h_jax.published)",
     )
     add_config_args(
         p,
@@ -156,6 +159,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="output folder (default <run dir>/eval/<env>-<split>)",
     )
+    p.add_argument(
+        "--publish",
+        action="store_true",
+        help="add this evaluation's outputs (tables, per-episode arrays, summary; no media "
+        "or cache) to the evaluated run's publication, published/<run-name>/eval/ (the run "
+        "must be published: python -m m2h_jax.train ... --publish)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -194,6 +204,15 @@ def evaluate(args) -> dict:
     summary["out"] = str(out)
     atomic_write_json(out / "summary.json", summary)
     print(f"evaluation written to {out} ({summary['wall_s']['total']:.0f} s)")
+    if getattr(args, "publish", False):
+        run_dir = ev.run_dir
+        if not out.resolve().is_relative_to(run_dir.resolve()):
+            raise ConfigError(f"--publish: {out} is not inside the evaluated run {run_dir} "
+                              "(drop --out to publish)")  # fmt: skip
+        if published.open_published(run_dir, None) is None:
+            raise ConfigError(f"--publish: {run_dir} is not published; publish it first "
+                              "(python -m m2h_jax.train ... --publish)")  # fmt: skip
+        print(f"published -> {published.publish_eval(run_dir, out)}")
     return summary
 
 

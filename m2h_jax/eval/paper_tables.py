@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from m2h_jax import published
 from m2h_jax.eval import reproduce, stats
 from m2h_jax.eval.report import Row, format_pvalue, tables_from_json
 from m2h_jax.runlog import atomic_write_json, atomic_write_text
@@ -241,9 +242,10 @@ SEED_ROWS = ("Move2Hear (seed 0)", "Move2Hear (seed 1)")
 
 
 def eval_folder(root: Path, step_name: str) -> Path:
-    """The output folder of one of the tables plan's evaluation steps."""
+    """The output folder of one of the tables plan's evaluation steps (in its run folder, or
+    in that run's publication where the run folder does not hold it)."""
     step = next(s for s in reproduce.TABLES if s.name == step_name)
-    return root / Path(step.done).parent
+    return published.locate(root, Path(step.done).parent)
 
 
 def load_results(path: Path) -> dict[str, dict[str, np.ndarray]]:

@@ -105,6 +105,7 @@ class Evaluation:
     flags: str
     summary: dict
     t_start: float
+    run_dir: Path | None = None  # the evaluated Move2Hear run (runs/<name>, maybe published)
 
     @property
     def conds(self) -> list[str]:
@@ -196,7 +197,7 @@ def load_evaluation(args) -> Evaluation:
                                  for m in methods},
                      "wall_s": {}}  # fmt: skip
     return Evaluation(args, cfg, seps, train_banks, banks, methods, runner, out, flags, summary,
-                      t_start)  # fmt: skip
+                      t_start, run_dir)  # fmt: skip
 
 
 def run_main(ev: Evaluation) -> dict[str, dict]:

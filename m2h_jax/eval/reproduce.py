@@ -44,6 +44,7 @@ import sys
 import time
 from pathlib import Path
 
+from m2h_jax import published
 from m2h_jax.config.training import HEURISTIC_BASELINES
 from m2h_jax.runs import policy_run_dir, resolve_config, separator_run_dir
 
@@ -112,7 +113,9 @@ class Step:
         return text
 
     def is_done(self, root: Path) -> bool:
-        path = root / self.done
+        """Its marker holds what it must, in its run folder or in that run's publication
+        (published/<name>/: a step published from another machine is done)."""
+        path = published.locate(root, self.done)
         if not path.is_file():
             return False
         text = path.read_text(errors="replace") if self.holds else ""
@@ -362,6 +365,13 @@ def build_parser() -> argparse.ArgumentParser:
         "machine use at most 2: each training takes about 6-7 GB and both cores are shared",
     )
     p.add_argument(
+        "--publish",
+        action="store_true",
+        help="run every step with --publish: each finished training run and evaluation is "
+        "copied into published/ (weights without optimizer state, records, per-episode "
+        "arrays; checksummed) to commit, so that the next machine counts it as done",
+    )
+    p.add_argument(
         "--root",
         type=Path,
         default=Path("."),
@@ -381,14 +391,16 @@ def _check_needs(todo: list[Step], root: Path, plan: str = "round11") -> None:
                              f"done: add it to --only (or run without --only)")  # fmt: skip
 
 
-def _launch(step: Step, root: Path, log: Path | None) -> subprocess.Popen:
-    """Start the step; with `log`, its output goes there (appended, without progress bars),
-    else to our stdout."""
+def _launch(step: Step, root: Path, log: Path | None, publish: bool = False) -> subprocess.Popen:
+    """Start the step (with --publish: its finished run or evaluation goes into published/);
+    with `log`, its output goes there (appended, without progress bars), else to our
+    stdout."""
+    argv = [*step.argv, *(["--publish"] if publish else [])]
     if log is None:
-        return subprocess.Popen(step.argv, cwd=root)
+        return subprocess.Popen(argv, cwd=root)
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "ab") as f:  # the child keeps its own handle
-        return subprocess.Popen([*step.argv, "--no-progress"], cwd=root, stdout=f,
+        return subprocess.Popen([*argv, "--no-progress"], cwd=root, stdout=f,
                                 stderr=subprocess.STDOUT)  # fmt: skip
 
 
@@ -410,9 +422,10 @@ def _heartbeat(running: dict, root: Path) -> str:
     return "running: " + "; ".join(parts)
 
 
-def run_steps(todo: list[Step], root: Path, jobs: int) -> int:
-    """Run `todo` (in priority order), at most `jobs` at once, each once its needs are done.
-    A failure starts nothing new, lets the running steps finish and returns its exit code."""
+def run_steps(todo: list[Step], root: Path, jobs: int, publish: bool = False) -> int:
+    """Run `todo` (in priority order), at most `jobs` at once, each once its needs are done
+    (`publish`: each with --publish). A failure starts nothing new, lets the running steps
+    finish and returns its exit code."""
     pending = {s.name for s in todo}  # not finished yet (waiting or running)
     waiting = list(todo)
     running: dict[str, tuple[Step, subprocess.Popen, float, float]] = {}
@@ -429,7 +442,7 @@ def run_steps(todo: list[Step], root: Path, jobs: int) -> int:
                 log = logs / f"{ready.name}.log" if logs is not None else None
                 where = f" (log: {log})" if log is not None else ""
                 _say(f"start {ready.name}{where}: {ready.command}")
-                proc = _launch(ready, root, log)
+                proc = _launch(ready, root, log, publish)
                 running[ready.name] = (ready, proc, time.monotonic(), time.time())
             if not running:
                 break  # a failure left steps waiting
@@ -488,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
         for i, s in enumerate(todo, 1):
             print(f"[{i}/{len(todo)}] {s.name}: {s.command}")
         return 0
-    rc = run_steps(todo, args.root, args.jobs)
+    rc = run_steps(todo, args.root, args.jobs, args.publish)
     if rc == 0:
         print("the tables, beside the paper's: python -m m2h_jax.eval.paper_tables")
     return rc

@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from m2h_jax import published
 from m2h_jax.agents import baseline_refiner as br
 from m2h_jax.agents import episodes as ev
 from m2h_jax.agents.policies import Agent, describe
@@ -94,7 +95,7 @@ def run_env_steps(run_dir: Path) -> int:
     (final_eval.json) plus those of the run its nav.init_from names (config.yaml), and so on."""
     import yaml
 
-    run_dir = Path(run_dir)
+    run_dir = published.record_dir(Path(run_dir))  # a published run's record where not local
     final, hist = run_dir / "final_eval.json", run_dir / "history.json"
     info = json.loads(final.read_text()) if final.is_file() else {}
     if "env_steps" not in info and hist.is_file():  # finished, its final table not written

@@ -38,7 +38,8 @@ class ConvEncoder(nn.Module):
                     f"{self.name}: input {tuple(x.shape[1:3])} too small for conv{i} (kernel {k}, "
                     f"stride {s}); E_V needs views of at least 36 x 36 pixels (render.width/height)"
                 )
-            x = Conv(width, k, s, 0, gain=cfg.gain_relu, impl=cfg.impl, name=f"conv{i}")(x)
+            x = Conv(width, k, s, 0, gain=cfg.gain_relu, impl=cfg.impl, mode=cfg.conv_taps,
+                     name=f"conv{i}")(x)
             if i < 2 or self.relu_last_conv:
                 x = nn.relu(x)
         x = x.reshape(b, -1)
@@ -65,26 +66,49 @@ def _log1p_sliced(spec: jax.Array) -> jax.Array:
     return dsp.slice_freq(jnp.log1p(jnp.maximum(spec, 0.0)))  # **orig** log1p(clamp(., 0))
 
 
+def binaural_input(bin_sep: jax.Array) -> jax.Array:
+    """E_B's parameter-free input transform: B~ ``[..., 512, 32, 2]`` -> log1p, sliced
+    ``[..., 32, 32, 32]``."""
+    return _log1p_sliced(bin_sep)
+
+
+def monaural_input(mono: jax.Array, refined: jax.Array) -> jax.Array:
+    """E_M's parameter-free input transform: M~ (+) M'' (each ``[..., 512, 32]``) -> log1p,
+    sliced ``[..., 32, 32, 32]``."""
+    return _log1p_sliced(jnp.stack([mono, refined], axis=-1))
+
+
 class BinauralEncoder(nn.Module):
-    """E_B: separated binaural B~ ``[B, 512, 32, 2]`` -> ``[B, embed]`` (log1p, sliced)."""
+    """E_B: separated binaural B~ ``[B, 512, 32, 2]`` -> ``[B, embed]`` (log1p, sliced).
+    ``prepared``: the input is ``binaural_input(B~)`` already (the PPO epochs transform
+    their rollout once per update, rl.cyclic)."""
 
     cfg: NetConfig
+    prepared: bool = False
 
     @nn.compact
     def __call__(self, bin_sep: jax.Array) -> jax.Array:
         chex.assert_rank(bin_sep, 4)
-        chex.assert_axis_dimension(bin_sep, -1, 2)
-        return ConvEncoder(self.cfg, (8, 4, 2), name="cnn")(_log1p_sliced(bin_sep))
+        if not self.prepared:
+            chex.assert_axis_dimension(bin_sep, -1, 2)
+            bin_sep = binaural_input(bin_sep)
+        return ConvEncoder(self.cfg, (8, 4, 2), name="cnn")(bin_sep)
 
 
 class MonauralEncoder(nn.Module):
-    """E_M: M-bar = M~ (+) M'' (each ``[B, 512, 32]``) -> ``[B, embed]`` (log1p, sliced)."""
+    """E_M: M-bar = M~ (+) M'' (each ``[B, 512, 32]``) -> ``[B, embed]`` (log1p, sliced).
+    ``prepared``: `mono` is ``monaural_input(M~, M'')`` already and `refined` is None."""
 
     cfg: NetConfig
+    prepared: bool = False
 
     @nn.compact
-    def __call__(self, mono: jax.Array, refined: jax.Array) -> jax.Array:
-        chex.assert_rank(mono, 3)
-        chex.assert_equal_shape([mono, refined])
-        x = _log1p_sliced(jnp.stack([mono, refined], axis=-1))
+    def __call__(self, mono: jax.Array, refined: jax.Array | None = None) -> jax.Array:
+        if self.prepared:
+            chex.assert_rank(mono, 4)
+            x = mono
+        else:
+            chex.assert_rank(mono, 3)
+            chex.assert_equal_shape([mono, refined])
+            x = monaural_input(mono, refined)
         return ConvEncoder(self.cfg, (8, 4, 2), name="cnn")(x)

@@ -55,11 +55,17 @@ from m2h_jax.config.nets import (  # noqa: F401  (re-exported: the gains live wi
     torch_kaiming_gain,
 )
 
-TapMode = Literal["auto", "gather", "scatter", "im2col"]
+# "auto" picks by output size; "smallest" also takes scatter below SCATTER_MIN_OUT_PIXELS where
+# its product is smaller than gather's columns (nets.conv_taps; the same function either way).
+TapMode = Literal["auto", "smallest", "gather", "scatter", "im2col"]
+AUTO_MODES = ("auto", "smallest")
 _DN = ("NHWC", "HWIO", "NHWC")
 Initializer = Callable[..., jax.Array]
 
-# Output maps at least this many pixels use the scatter form (measured crossover on XLA:CPU).
+# Output maps at least this many pixels use the scatter form (measured crossover on XLA:CPU);
+# under mode "smallest" smaller ones too where scatter's product is smaller than gather's
+# columns (few output channels on many input ones: E_B / E_M's first conv, 7x7 out of a
+# 32-channel map, runs 4x faster fwd + bwd on XLA:CPU; docs/throughput.md, the mini preset).
 SCATTER_MIN_OUT_PIXELS = 64
 # Output maps at most this many pixels use the im2col form (no kernel relayout, dead taps cut).
 IM2COL_MAX_OUT_PIXELS = 16
@@ -150,8 +156,10 @@ def _taps_conv(x: chex.Array, k: chex.Array, ho: int, wo: int, mode: TapMode) ->
     to ``[B, ho, wo, O]`` (``ho <= H - th + 1``)."""
     b, h, w, c = x.shape
     th, tw, _, o = k.shape
-    if mode == "auto":
-        mode = "scatter" if ho * wo >= SCATTER_MIN_OUT_PIXELS else "gather"
+    if mode in AUTO_MODES:
+        # gather builds [B*ho*wo, th*tw*C] columns, scatter a [B*H*W, th*tw*O] product
+        narrow = mode == "smallest" and h * w * o < ho * wo * c
+        mode = "scatter" if ho * wo >= SCATTER_MIN_OUT_PIXELS or narrow else "gather"
     if th == tw == 1:
         return (x[:, :ho, :wo].reshape(-1, c) @ k.reshape(c, o)).reshape(b, ho, wo, o)
     if mode == "gather":
@@ -275,7 +283,7 @@ def conv2d_fast(
     s = stride
     ho = (h + 2 * padding - kh) // s + 1
     wo = (w + 2 * padding - kw) // s + 1
-    if mode == "im2col" or (mode == "auto" and ho * wo <= IM2COL_MAX_OUT_PIXELS):
+    if mode == "im2col" or (mode in AUTO_MODES and ho * wo <= IM2COL_MAX_OUT_PIXELS):
         return _conv_im2col(x, k, s, padding)
     hp = -(-(h + 2 * padding) // s) * s  # round the padded size up to a multiple of s
     wp = -(-(w + 2 * padding) // s) * s

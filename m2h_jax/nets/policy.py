@@ -94,10 +94,14 @@ class ActorCritic(nn.Module):
 
 
 class Move2HearPolicy(nn.Module):
-    """E_V(V_t), E_B(B~_t), E_M(M~_t (+) M''_t) concatenated -> GRU actor-critic."""
+    """E_V(V_t), E_B(B~_t), E_M(M~_t (+) M''_t) concatenated -> GRU actor-critic.
+    ``prepared``: `bin_sep` and `mono` arrive as E_B's and E_M's transformed inputs
+    (nets.encoders.binaural_input / monaural_input) and `refined` is None: the same function,
+    with the parameter-free transforms done once per PPO update instead of once per epoch."""
 
     cfg: NetConfig
     aux_dim: int = 0  # see ActorCritic
+    prepared: bool = False
 
     @nn.compact
     def __call__(
@@ -106,7 +110,7 @@ class Move2HearPolicy(nn.Module):
         rgb: jax.Array,
         bin_sep: jax.Array,
         mono: jax.Array,
-        refined: jax.Array,
+        refined: jax.Array | None,
         episode_start: jax.Array,
     ) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Time-major inputs ``rgb [T, B, H, W, 3]``, ``bin_sep [T, B, 512, 32, 2]``,
@@ -118,8 +122,9 @@ class Move2HearPolicy(nn.Module):
         f = jnp.concatenate(
             [
                 VisualEncoder(self.cfg, name="E_V")(flat(rgb)),
-                BinauralEncoder(self.cfg, name="E_B")(flat(bin_sep)),
-                MonauralEncoder(self.cfg, name="E_M")(flat(mono), flat(refined)),
+                BinauralEncoder(self.cfg, self.prepared, name="E_B")(flat(bin_sep)),
+                MonauralEncoder(self.cfg, self.prepared, name="E_M")(
+                    flat(mono), None if self.prepared else flat(refined)),
             ],
             axis=-1,
         ).reshape(t, b, -1)

@@ -90,11 +90,14 @@ def ppo_policy_update(
                                jnp.zeros_like(trs.done), p.gamma, p.gae_lambda)  # fmt: skip
     frac = 1.0 - update / p.updates if p.linear_decay else 1.0
     learner, net = spec.learner, spec.policy_net
+    # The encoders' parameter-free input transforms (log1p, slicing) once, not once per epoch:
+    # on the rollout's [T, N, 512, 32, 2] spectrograms they are memory-bound relayouts.
+    trs = trs.replace(inputs=learner.prepare(trs.inputs))
 
     def apply_fn(params, h, inputs, start):
         if spec.aux_dim:
-            return policy_apply_aux(learner, net, params, h, inputs, start)[1:]
-        return policy_apply(learner, net, params, h, inputs, start)[1:]
+            return policy_apply_aux(learner, net, params, h, inputs, start, True)[1:]
+        return policy_apply(learner, net, params, h, inputs, start, True)[1:]
 
     params, opt_state, m = ppo.ppo_update(
         key, policy.params, policy.opt_state, opt, apply_fn, trs, h0, adv, ret, p,

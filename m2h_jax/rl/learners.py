@@ -45,6 +45,7 @@ from m2h_jax.constants import NOOP
 from m2h_jax.env import rewards
 from m2h_jax.env.types import NUM_ACTIONS, EnvParams
 from m2h_jax.nets import AVNavigatorPolicy, Move2HearPolicy, NetConfig, NoveltyPolicy
+from m2h_jax.nets.encoders import binaural_input, monaural_input
 from m2h_jax.rl import ppo
 
 Kind = Literal["quality", "nav", "novelty", "avnav"]
@@ -97,8 +98,14 @@ class Learner:
         h, w = rgb_shape
         return {"rgb": jnp.zeros((1, 1, h, w, 3), jnp.uint8)}
 
-    def call(self, net: NetConfig, variables, h0, inputs: dict, episode_start, **kw):
-        """The module applied to time-major inputs [T, N, ...]."""
+    def prepare(self, inputs: dict) -> dict:
+        """The inputs with the module's parameter-free transforms applied, for `call(...,
+        prepared=True)`: the PPO epochs transform their rollout once per update (none here)."""
+        return inputs
+
+    def call(self, net: NetConfig, variables, h0, inputs: dict, episode_start,
+             prepared: bool = False, **kw):  # fmt: skip
+        """The module applied to time-major inputs [T, N, ...] (`prepared`: from `prepare`)."""
         args = [inputs[k] for k in self.input_names]
         return self.module(net).apply(variables, h0, *args, episode_start, **kw)
 
@@ -139,11 +146,16 @@ class Move2HearLearner(Learner):
         return {**super().example_inputs(rgb_shape), "bin_sep": z((1, 1, f, t, 2)),
                 "mono": z((1, 1, f, t)), "refined": z((1, 1, f, t))}  # fmt: skip
 
-    def call(self, net, variables, h0, inputs, episode_start, **kw):
+    def prepare(self, inputs):
+        return {"rgb": inputs["rgb"], "bin_sep": binaural_input(inputs["bin_sep"]),
+                "mono": monaural_input(inputs["mono"], inputs["refined"]), "refined": None}
+
+    def call(self, net, variables, h0, inputs, episode_start, prepared=False, **kw):
         sg = jax.lax.stop_gradient  # the separators are frozen; f_R trains on its own loss
-        return self.module(net).apply(
+        refined = None if prepared else sg(inputs["refined"])
+        return Move2HearPolicy(net, self.aux_dim, prepared).apply(
             variables, h0, inputs["rgb"], sg(inputs["bin_sep"]), sg(inputs["mono"]),
-            sg(inputs["refined"]), episode_start, **kw,
+            refined, episode_start, **kw,
         )  # fmt: skip
 
 

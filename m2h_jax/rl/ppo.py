@@ -196,8 +196,12 @@ def ppo_update(
 
     def minibatch_step(carry, idx):
         p, o = carry
-        mbatch, madv, mret = _take_envs((batch, adv, returns), idx, axis=1)
-        (_, m), grads = grad_fn(p, mbatch, jnp.take(h0, idx, axis=0), madv, mret)
+        if hp.minibatches == 1:  # the whole batch in order: no gather (a copy of every input)
+            mbatch, mh0, madv, mret = batch, h0, adv, returns
+        else:
+            mbatch, madv, mret = _take_envs((batch, adv, returns), idx, axis=1)
+            mh0 = jnp.take(h0, idx, axis=0)
+        (_, m), grads = grad_fn(p, mbatch, mh0, madv, mret)
         m["grad_norm"] = optax.tree.norm(grads)
         upd, o = opt.update(grads, o, p)
         return (optax.apply_updates(p, upd), o), m

@@ -116,16 +116,19 @@ def observe_separators(
     )
 
 
-def policy_apply(learner: Learner, net: NetConfig, params, h0, inputs: dict, episode_start):
+def policy_apply(learner: Learner, net: NetConfig, params, h0, inputs: dict, episode_start,
+                 prepared: bool = False):  # fmt: skip
     """Time-major policy on the learner's inputs stacked [T, N, ...] -> (h_T, logits
     [T, N, A], values [T, N]). `net` is the policy's NetConfig (LearnerSpec.policy_net).
-    An auxiliary head in `params` (training only) is ignored."""
-    return learner.call(net, {"params": params}, h0, inputs, episode_start)
+    An auxiliary head in `params` (training only) is ignored. `prepared`: `inputs` went
+    through `learner.prepare` already."""
+    return learner.call(net, {"params": params}, h0, inputs, episode_start, prepared)
 
 
-def policy_apply_aux(learner: Learner, net: NetConfig, params, h0, inputs: dict, episode_start):
+def policy_apply_aux(learner: Learner, net: NetConfig, params, h0, inputs: dict, episode_start,
+                     prepared: bool = False):  # fmt: skip
     """`policy_apply` plus the auxiliary head's prediction [T, N, aux_dim]."""
-    out, state = learner.call(net, {"params": params}, h0, inputs, episode_start,
+    out, state = learner.call(net, {"params": params}, h0, inputs, episode_start, prepared,
                               mutable=["intermediates"])  # fmt: skip
     (aux,) = state["intermediates"]["actor_critic"]["aux"]
     return (*out, aux)

@@ -18,6 +18,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from m2h_jax import published
 from m2h_jax.agents import baseline_refiner as br
 from m2h_jax.agents import episodes as ev
 from m2h_jax.agents.policies import Agent, describe
@@ -48,22 +49,52 @@ def _like(spec) -> br.BaselineRefinerState:
     return br.init_state(jax.random.PRNGKey(0), spec)
 
 
+def baseline_weights(state: br.BaselineRefinerState) -> dict:
+    """What a published baseline f_R run keeps: f_R's parameters and BatchNorm statistics
+    and the refiner updates done; no Adam state."""
+    return {"refiner": {"params": state.refiner.params,
+                        "batch_stats": state.refiner.batch_stats}, "update": state.update}
+
+
 def load_finished_baseline(cfg: Config, task: str, kind: str, run_dir: Path):
-    """The f_R (RefinerState) of a finished baseline run in `run_dir`, or None."""
+    """The f_R (RefinerState) of a finished baseline run in `run_dir` (or of its
+    publication, published/<name>, verified and compared with this config), or None."""
     ckpt = Path(run_dir) / "ckpt"
+    like = _like(baseline_spec(cfg, task))
     if not ckpt.is_dir():
-        return None
+        pub = published.open_published(run_dir, run_config(cfg, task, kind))
+        if pub is None:
+            return None
+        w = published.load_published_weights(pub, baseline_weights(like))
+        if int(w["update"]) != cfg.ppo.updates:
+            return None
+        return like.refiner.replace(**w["refiner"])
     ck = Checkpoints(ckpt)
     try:
         if ck.latest_step() != cfg.ppo.updates:
             return None
-        state, step = loop.restore_intact(ck, _like(baseline_spec(cfg, task)))
+        state, step = loop.restore_intact(ck, like)
         # A damaged last checkpoint falls back to an earlier one: that f_R is not finished.
         if step != cfg.ppo.updates or int(state.update) != cfg.ppo.updates:
             return None
         return state.refiner
     finally:
         ck.close()
+
+
+def publish_baseline(cfg: Config, task: str, kind: str, run_dir: Path) -> Path:
+    """Publish the finished baseline f_R run `run_dir` (published/<name>/)."""
+    ck = Checkpoints(Path(run_dir) / "ckpt")
+    try:
+        state, step = loop.restore_intact(ck, _like(baseline_spec(cfg, task)))
+    finally:
+        ck.close()
+    if step != cfg.ppo.updates or not (Path(run_dir) / "final_eval.json").is_file():
+        raise ConfigError(f"{run_dir}: not a finished run (update {step} of "
+                          f"ppo.updates={cfg.ppo.updates}); only finished runs are published")
+    dest = published.publish(run_dir, "baseline_refiner", baseline_weights(state))
+    print(f"published {run_dir} -> {dest}")
+    return dest
 
 
 def train_baseline_refiner(cfg: Config, preset: str, task: str, kind: str, run_dir: Path,

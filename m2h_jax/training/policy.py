@@ -18,7 +18,7 @@ import jax
 import numpy as np
 from matplotlib.figure import Figure
 
-from m2h_jax import distributed
+from m2h_jax import distributed, published
 from m2h_jax.agents import episodes as ev
 from m2h_jax.agents.policies import Agent, describe
 from m2h_jax.config import Config, ConfigError, key_name
@@ -27,7 +27,7 @@ from m2h_jax.rl import cyclic, learners, sharding
 from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
 from m2h_jax.runs import policy_run_dir, run_config
 from m2h_jax.training import loop
-from m2h_jax.training.separators import bank_hashes, ensure_separators
+from m2h_jax.training.separators import bank_hashes, ensure_separators, load_separators
 from m2h_jax.world.navgraph import count_far_episodes
 
 
@@ -85,28 +85,42 @@ def warm_start_source(nav, task: str, learner: str) -> Path | None:
 
 
 def check_warm_start_source(source: Path) -> None:
-    """`nav.init_from` must name a run directory holding a checkpoint (checked before any
-    work; creates nothing)."""
+    """`nav.init_from` must name a run directory holding a checkpoint, or a published run
+    (checked before any work; creates nothing)."""
     ckpt = Path(source) / "ckpt"
-    if not (ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir())):
+    if ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir()):
+        return
+    if published.open_published(source, None) is None:
         raise ConfigError(
             f"{key_name('nav.init_from')}: {source} holds no checkpoint (expected "
-            "a far-target run directory with ckpt/ inside; train that run first)"
+            "a far-target run directory with ckpt/ inside, or a published one; train that "
+            "run first)"
         )
 
 
 def warm_start(state, source: Path):
     """`state` with the policy's and f_R's weights (and f_R's BatchNorm statistics) of the
-    latest checkpoint in run directory `source` (nav.init_from); Adam states, the update
-    count and the env carry stay `state`'s own, so the new run starts its schedule afresh."""
+    latest checkpoint in run directory `source` (nav.init_from), or of its publication;
+    Adam states, the update count and the env carry stay `state`'s own, so the new run
+    starts its schedule afresh."""
     key = key_name("nav.init_from")
     check_warm_start_source(source)
-    ckpts = Checkpoints(source / "ckpt")
-    like = {"policy": {"params": state.policy.params},
-            "refiner": {"params": state.refiner.params,
-                        "batch_stats": state.refiner.batch_stats}}  # fmt: skip
+    like = policy_weights(state)
+    ckpt = Path(source) / "ckpt"
+    pub = None
+    if not (ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir())):
+        pub = published.open_published(source, None)
     try:
-        got, step = loop.restore_intact(ckpts, like)
+        if pub is not None:
+            got = published.load_published_weights(pub, like)
+            step, source = int(got["update"]), pub
+        else:
+            ckpts = Checkpoints(ckpt)
+            try:
+                like.pop("update")
+                got, step = loop.restore_intact(ckpts, like)
+            finally:
+                ckpts.close()
     except ConfigError:  # no intact checkpoint: named as such
         raise
     except ValueError as e:
@@ -115,14 +129,9 @@ def warm_start(state, source: Path):
             f"{key}: {source}'s networks do not match this run's ({e}); the "
             f"nets.* settings and {aux} (> 0 or not) must agree"
         ) from e
-    finally:
-        ckpts.close()
     print(f"warm start: policy and f_R weights from update {step} of {source}")
-    return state.replace(
-        policy=state.policy.replace(params=got["policy"]["params"]),
-        refiner=state.refiner.replace(params=got["refiner"]["params"],
-                                      batch_stats=got["refiner"]["batch_stats"]),
-    )  # fmt: skip
+    got.pop("update", None)
+    return with_weights(state, got)
 
 
 def train_policy(
@@ -246,13 +255,39 @@ def train_policy(
     return state, spec, history
 
 
+def policy_weights(state) -> dict:
+    """What a published policy run keeps (m2h_jax.published): the policy's parameters, f_R's
+    parameters and BatchNorm statistics and the update count; no Adam state, no env carry.
+    The same tree a warm start (nav.init_from) reads."""
+    return {"policy": {"params": state.policy.params},
+            "refiner": {"params": state.refiner.params, "batch_stats": state.refiner.batch_stats},
+            "update": state.update}  # fmt: skip
+
+
+def with_weights(state, w: dict):
+    """`state` with the weights `w` (policy_weights' tree; its update count where present)."""
+    state = state.replace(
+        policy=state.policy.replace(params=w["policy"]["params"]),
+        refiner=state.refiner.replace(params=w["refiner"]["params"],
+                                      batch_stats=w["refiner"]["batch_stats"]),
+    )  # fmt: skip
+    return state.replace(update=w["update"]) if "update" in w else state
+
+
 def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks,
                   learner: str = "move2hear"):  # fmt: skip
     """(final state, spec) of a finished policy run, or None (read by process 0 of a
-    multi-process run and broadcast)."""
-    ck = Checkpoints(run_dir / "ckpt") if distributed.is_primary() else None
+    multi-process run and broadcast). Where `run_dir` holds no finished run, its publication
+    (published/<name>, verified and compared with this config) stands in; its Adam states
+    are fresh (a published run is for evaluation and warm starts, not for --resume)."""
+    has_ckpt = (Path(run_dir) / "ckpt").is_dir()  # (a lookup creates no folder)
+    ck = Checkpoints(run_dir / "ckpt") if distributed.is_primary() and has_ckpt else None
     try:
-        if not distributed.on_primary_flag(lambda: ck.latest_step() == cfg.ppo.updates):
+        local = distributed.on_primary_flag(
+            lambda: ck is not None and ck.latest_step() == cfg.ppo.updates)
+        pub = None if local else published.open_published(run_dir,
+                                                          run_config(cfg, task, learner))
+        if not local and pub is None:
             return None
         spec = learners.spec_from_config(cfg, task, cfg.nets, learner)
 
@@ -260,14 +295,42 @@ def load_finished(cfg: Config, task: str, run_dir: Path, seps, train_banks,
             return cyclic.init_train_state(jax.random.PRNGKey(0), spec, seps, train_banks)
 
         def read():
+            if pub is not None:
+                fresh = like()
+                state = with_weights(fresh, published.load_published_weights(
+                    pub, policy_weights(fresh)))  # fmt: skip
+                return np.bool_(int(state.update) == cfg.ppo.updates), state
             state, step = loop.restore_intact(ck, like())
             return np.bool_(step == cfg.ppo.updates), state
 
         done, state = distributed.on_primary(read, like=lambda: (np.bool_(False), like()))
+        if pub is not None and done:
+            print(f"{task}-target {learner} policy: update {int(state.update)} from {pub}")
         return (state, spec) if done else None
     finally:
         if ck is not None:
             ck.close()
+
+
+def publish_policy(cfg: Config, preset: str, task: str, run_dir: Path,
+                   learner: str = "move2hear") -> Path:  # fmt: skip
+    """Publish the finished policy run `run_dir` (published/<name>/): its final weights and
+    record (m2h_jax.published)."""
+    seps = load_separators(cfg, preset)
+    train_banks = jax.device_put(load_env_banks(cfg, "train", False))
+    ck = Checkpoints(run_dir / "ckpt")
+    try:
+        spec = learners.spec_from_config(cfg, task, cfg.nets, learner)
+        state, step = loop.restore_intact(
+            ck, cyclic.init_train_state(jax.random.PRNGKey(0), spec, seps, train_banks))
+    finally:
+        ck.close()
+    if step != cfg.ppo.updates or not (run_dir / "final_eval.json").is_file():
+        raise ConfigError(f"{run_dir}: not a finished run (update {step} of "
+                          f"ppo.updates={cfg.ppo.updates}); only finished runs are published")
+    dest = published.publish(run_dir, "policy", policy_weights(state))
+    print(f"published {run_dir} -> {dest}")
+    return dest
 
 
 def final_table(cfg: Config, task: str, states: dict, spec, seps, train_banks, val_banks,

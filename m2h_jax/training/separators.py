@@ -8,13 +8,14 @@ target (GT phase) next to the mixture and the true target (`samples/`).
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from m2h_jax import distributed
+from m2h_jax import distributed, published
 from m2h_jax.acoustics.bake import acoustics_hash
 from m2h_jax.config import Config, ConfigError
 from m2h_jax.data import load_env_banks
@@ -88,6 +89,9 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     eval_keys = [jax.random.fold_in(base, 1000 + i) for i in range(pc.eval_batches)]
     writer = loop.scalar_log(run_dir / "tb", primary)
     val: dict = {}
+    hist_path = run_dir / "history.json"  # every validation: the val curve (curve.png)
+    history = [h for h in (json.loads(hist_path.read_text()) if hist_path.is_file() else [])
+               if h["step"] <= int(state.step)]  # fmt: skip
 
     def validate(step: int, st, write=print) -> None:
         if not eval_keys:  # pretrain.eval_batches=0
@@ -101,6 +105,9 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
         writer.flush()
         val.clear()
         val.update(m)
+        if primary:
+            history[:] = [h for h in history if h["step"] < step] + [{"step": step, **m}]
+            atomic_write_json(hist_path, history)
         write(f"step {step}: val SI-SDR {m['si_sdr']:.2f} dB (mixture "
               f"{m['mixture_si_sdr']:.2f}), STFT {m['stft_distance']:.3f} "
               f"(mixture {m['mixture_stft_distance']:.3f}); at the near-target start "
@@ -137,20 +144,73 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
             b, mono = sharding.to_host((b, mono))
             out["samples"] = save_separation_samples(run_dir / "samples", b, mono, pc.samples)
     if primary:
+        if history:
+            plot_pretrain_curve(run_dir / "curve.png", history, pc.batch_size)
         atomic_write_json(run_dir / "pretrain_metrics.json", out)
     return out
 
 
-def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None):
+def plot_pretrain_curve(path: Path, history: list[dict], batch_size: int) -> None:
+    """Val SI-SDR of f_M (and the mixture's, at random poses and at the near-target start)
+    over the pretraining steps."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4))
+    ax = fig.subplots()
+    steps = [h["step"] for h in history]
+    for key, label, style in (("si_sdr", "f_M, random poses", "o-"),
+                              ("mixture_si_sdr", "mixture, random poses", "--"),
+                              ("near_si_sdr", "f_M, near-target start", "s-"),
+                              ("near_mixture_si_sdr", "mixture, near-target start", ":")):
+        if key in history[0]:
+            ax.plot(steps, [h[key] for h in history], style, ms=3, label=label)
+    ax.set_xlabel(f"pretraining step (batch {batch_size})")
+    ax.set_ylabel("val SI-SDR (dB)")
+    ax.set_title("passive pretraining of f_B, f_M (val scenes, val clips)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, dpi=110, format="png")
+    tmp.replace(path)
+
+
+def separator_weights(state) -> dict:
+    """What a published pretraining run keeps (m2h_jax.published): f_B and f_M's parameters,
+    their BatchNorm statistics and the step count; no Adam state."""
+    return {"params": state.params, "batch_stats": state.batch_stats, "step": state.step}
+
+
+def publish_separators(cfg: Config, run_dir: Path) -> Path:
+    """Publish the finished pretraining run `run_dir` (published/<name>/)."""
+    state = load_separators(cfg, cfg.nets.preset, run_dir, published_ok=False)
+    dest = published.publish(run_dir, "separators", separator_weights(state))
+    print(f"published {run_dir} -> {dest}")
+    return dest
+
+
+def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None,
+                    published_ok: bool = True):  # fmt: skip
     """The frozen f_B, f_M of a finished pretraining run (ConfigError naming the command that
-    makes one if there is none)."""
+    makes one if there is none). Where `sep_dir` holds no finished run, its publication
+    (published/<name>, checked against its manifest and this config) stands in."""
     sep_dir = sep_dir or separator_run_dir(cfg, preset)
     like = pt.init_separators(jax.random.PRNGKey(0), cfg.nets, pt.make_optimizer(1e-3, 1e-5))
+    pub = published.open_published(sep_dir, run_config(cfg)) if published_ok else None
+    source = [sep_dir]
 
     def read():
-        ckpts = Checkpoints(sep_dir / "ckpt")
+        local = (sep_dir / "ckpt").is_dir()  # (a lookup creates no folder)
+        ckpts = Checkpoints(sep_dir / "ckpt") if local or pub is None else None
         try:
-            latest = ckpts.latest_step()
+            latest = ckpts.latest_step() if ckpts is not None else None
+            if (latest is None or latest < cfg.pretrain.steps) and pub is not None:
+                source[0] = pub
+                w = published.load_published_weights(pub, separator_weights(like))
+                if int(w["step"]) < cfg.pretrain.steps:
+                    raise ConfigError(f"{pub}: published at step {int(w['step'])}, before "
+                                      f"pretrain.steps={cfg.pretrain.steps}")  # fmt: skip
+                return like.replace(**w)
             if latest is None or latest < cfg.pretrain.steps:
                 raise ConfigError(
                     f"{sep_dir}: no finished separator pretraining (pretrain.steps="
@@ -165,10 +225,11 @@ def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None):
                                   f"--resume --run-dir {sep_dir}")  # fmt: skip
             return state
         finally:
-            ckpts.close()
+            if ckpts is not None:
+                ckpts.close()
 
     state = distributed.on_primary(read, like=like)  # process 0 reads, the others receive
-    print(f"separators f_B, f_M: step {int(state.step)} from {sep_dir}")
+    print(f"separators f_B, f_M: step {int(state.step)} from {source[0]}")
     return pt.SeparatorState(params=state.params, batch_stats=state.batch_stats,
                              opt_state=None, step=state.step)  # fmt: skip
 
@@ -179,6 +240,8 @@ def ensure_separators(cfg: Config, preset: str, progress: bool, devices: int | N
     sep_dir = separator_run_dir(cfg, preset)
 
     def latest() -> np.ndarray:  # -1: no checkpoint
+        if not (sep_dir / "ckpt").is_dir():
+            return np.int32(-1)
         ckpts = Checkpoints(sep_dir / "ckpt")
         step = ckpts.latest_step()
         ckpts.close()
@@ -186,6 +249,8 @@ def ensure_separators(cfg: Config, preset: str, progress: bool, devices: int | N
 
     with run_lock(sep_dir, wait=True):  # policy runs started together pretrain once
         step = int(distributed.on_primary(latest, like=np.int32(0)))
+        if step < cfg.pretrain.steps and published.open_published(sep_dir, run_config(cfg)):
+            step = cfg.pretrain.steps  # published: load_separators reads it
         if step < cfg.pretrain.steps:
             print(f"pretraining separators f_B, f_M -> {sep_dir}")
             run_pretrain(cfg, sep_dir, resume=step >= 0, progress=progress, devices=devices)

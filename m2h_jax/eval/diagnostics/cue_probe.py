@@ -50,6 +50,7 @@ from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
 from m2h_jax.paths import enable_compile_cache
 from m2h_jax.rl.pretrain import separate
+from m2h_jax.runs import PRESETS
 
 N_BANDS = 16
 HIGH_BANDS = slice(8, 16)  # 4-8 kHz at 16 kHz sampling: where the head shadows one ear
@@ -283,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--split", choices=["val", "test"], default="val",
                    help="scenes the probes are scored on (they are fitted on train scenes)")
-    p.add_argument("--preset", choices=["smoke", "cpu", "paper"], default="cpu",
+    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
                    help="the preset of the separators (as given to train)")
     add_config_args(p, "YAML config (default configs/far.yaml)", "acoustics.min_distance=1.0")
     p.add_argument("--episodes", type=int, default=64, help="random-walk episodes per split")

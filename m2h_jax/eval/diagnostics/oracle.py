@@ -42,6 +42,7 @@ from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
 from m2h_jax.paths import enable_compile_cache
 from m2h_jax.rl.pretrain import SeparatorState, separate
+from m2h_jax.runs import PRESETS
 
 RADII = (0.0, 1.0, 2.0, 3.0, 4.0)
 
@@ -161,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=["test", "val"], default="test", help="scenes to use")
     p.add_argument("--sounds", choices=["heard", "unheard"], default="heard",
                    help="heard: train-split clips; unheard: test-split clips")  # fmt: skip
-    p.add_argument("--preset", choices=["smoke", "cpu", "paper"], default="cpu",
+    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
                    help="the preset of the separators (as given to train)")
     add_config_args(p, "YAML config (default configs/near.yaml)",
                     "acoustics.min_distance=1.0")  # fmt: skip

@@ -46,6 +46,7 @@ from m2h_jax.paths import enable_compile_cache
 from m2h_jax.rl import ppo
 from m2h_jax.rl.learners import LearnerSpec
 from m2h_jax.rl.rollout import env_step, policy_apply, policy_apply_aux, reset_carry
+from m2h_jax.runs import PRESETS
 
 LEARNERS = ("move2hear", "novision", "avnav")
 
@@ -180,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--learner", choices=LEARNERS, default="move2hear",
                    help="whose far-target policy: Move2Hear's pi_N, its w/o-vision ablation, "
                    "or the AV Navigator")  # fmt: skip
-    p.add_argument("--preset", choices=["smoke", "cpu", "paper"], default="cpu",
+    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
                    help="the preset the run was trained with")
     add_config_args(p, "YAML config (default configs/far.yaml)", "ppo.nav_aux_coef=1.0")
     p.add_argument("--run-dir", type=Path, default=None,
