@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from m2h_jax.errors import M2HError
 
@@ -326,11 +325,3 @@ def locate(root: Path, rel: Path | str) -> Path:
         verify(pub)
         return there
     return here
-
-
-def read_record(pub: Path, name: str) -> Any:
-    """A JSON or YAML record file of a published run, None where absent."""
-    p = Path(pub) / name
-    if not p.is_file():
-        return None
-    return yaml.safe_load(p.read_text()) if p.suffix == ".yaml" else json.loads(p.read_text())
