@@ -6,15 +6,40 @@ command line that bakes them ahead of time."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
+import jax
+
 from m2h_jax.acoustics.bake import ensure_acoustics
 from m2h_jax.acoustics.dense import DenseRIRBank
 from m2h_jax.banks import load_acoustic_bank, load_scene_bank, read_bank_meta
 from m2h_jax.config import Config
 from m2h_jax.env.types import Banks, make_banks
 from m2h_jax.paths import data_dir
-from m2h_jax.sounds.build import load_or_build
+from m2h_jax.sounds.build import default_bank_path, load_or_build
 from m2h_jax.world.importers.soundspaces import load_soundspaces
 from m2h_jax.world.scene import ensure_world
+
+_SOUNDS: dict[tuple, Any] = {}
+
+
+def shared_sound_bank(cfg: Config, progress: bool = True):
+    """The sound bank as device arrays, loaded once per process for every split's Banks: at
+    the paper's size (23,676 clips, 1.5 GB) a copy per split and per device_put held ~10 GB
+    in a mini pretraining. Keyed by the bank file's path, size and mtime, so a rebuilt or
+    replaced file is read again (and checked again, by load_or_build)."""
+    s = cfg.sounds
+    path = Path(s.bank) if s.bank else default_bank_path(s)
+    stat = path.stat() if path.is_file() else None
+    key = (s, str(path), stat and (stat.st_size, stat.st_mtime_ns))
+    if stat is None or key not in _SOUNDS:
+        bank, _, path, _ = load_or_build(s, show_progress=progress)
+        stat = Path(path).stat()
+        _SOUNDS.clear()  # one bank at a time: an old one's 1.5 GB is not kept alive
+        _SOUNDS[(s, str(path), (stat.st_size, stat.st_mtime_ns))] = jax.device_put(bank)
+        key = (s, str(path), (stat.st_size, stat.st_mtime_ns))
+    return _SOUNDS[key]
 
 
 def load_env_banks(cfg: Config, split: str, progress: bool = True) -> Banks:
@@ -22,7 +47,7 @@ def load_env_banks(cfg: Config, split: str, progress: bool = True) -> Banks:
 
     With `soundspaces.root` set, the split's imported SoundSpaces scenes are used instead.
     """
-    sounds, _, _, _ = load_or_build(cfg.sounds, show_progress=progress)
+    sounds = shared_sound_bank(cfg, progress)
     if cfg.soundspaces.root:  # real SoundSpaces scenes: dense RIRs behind the same interface
         ss = load_soundspaces(cfg.soundspaces.root, getattr(cfg.soundspaces, split))
         return make_banks(ss.scenes, DenseRIRBank(rir=ss.rir), sounds)

@@ -120,13 +120,12 @@ PRESETS: dict[str, tuple[str, ...]] = {
         "policy_eval.final_episodes=128",
         "policy_eval.baseline_refiner_updates=12",
     ),
-    # The paper's widths and scale (24/8/15 scenes, ~23.7k clips); a GPU-sized budget.
+    # The paper's widths and scale (24/8/15 scenes; the default ~23.7k clips); a GPU-sized budget.
     "paper": (
         "nets.preset=paper",
         "world.num_scenes.train=24",
         "world.num_scenes.val=8",
         "world.num_scenes.test=15",
-        "sounds.clips_per_class=1973",
         "pretrain.steps=40000",
         "ppo.num_envs=64",
         "ppo.updates=29700",  # 38M steps / (20 x 64)

@@ -64,7 +64,7 @@ from m2h_jax.training.policy import (
     run_policy,
     warm_start_source,
 )
-from m2h_jax.training.separators import publish_separators, run_pretrain
+from m2h_jax.training.separators import publish_separators, run_pretrain, val_summary
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -355,12 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     v = out["val"]
     print(f"pretraining done at step {out['step']} -> {run_dir}")
     if v:  # (none with pretrain.eval_batches=0)
-        print(
-            f"  val SI-SDR {v['si_sdr']:.2f} dB vs mixture {v['mixture_si_sdr']:.2f} dB; "
-            f"STFT distance {v['stft_distance']:.3f} vs mixture "
-            f"{v['mixture_stft_distance']:.3f}; at the near-target start "
-            f"{v['near_si_sdr']:.2f} dB vs mixture {v['near_mixture_si_sdr']:.2f} dB"
-        )
+        print(f"  {val_summary(v)}")
     return 0
 
 

@@ -33,6 +33,12 @@ FLOOR_DB = 0.5  # f_M above the raw mixture in every distance band (issue 40)
 CURVES = ("si_sdr", "near_si_sdr")  # f_M at random poses and at the near-target start
 
 
+def value(h: dict, key: str) -> float:
+    """A curve's value in one validation record: the heard one (as calibrate measures); a
+    record from before issue 41 holds one curve, on val clips."""
+    return h["heard"][key] if "heard" in h else h[key]
+
+
 def plateau(history: list[dict], window: int, slope: float) -> dict:
     """Where both val SI-SDR curves of f_M flatten (module docstring), with their slopes."""
     steps = np.array([h["step"] for h in history], float)
@@ -40,14 +46,13 @@ def plateau(history: list[dict], window: int, slope: float) -> dict:
         sel = (steps >= s - window) & (steps <= s)
         if s < window or sel.sum() < 3:
             continue
-        rise = {k: float(np.polyfit(steps[sel], [h[k] for h, m in zip(history, sel, strict=True)
-                                                 if m], 1)[0] * 1000.0) for k in CURVES}
+        vals = {k: [value(h, k) for h, m in zip(history, sel, strict=True) if m] for k in CURVES}
+        rise = {k: float(np.polyfit(steps[sel], vals[k], 1)[0] * 1000.0) for k in CURVES}
         if all(r < slope for r in rise.values()):
             return {"step": int(s), "window": window, "criterion_db_per_1000_steps": slope,
                     "rise_db_per_1000_steps": {k: round(r, 3) for k, r in rise.items()},
-                    "val_db_over_window": {k: round(float(np.mean(
-                        [h[k] for h, m in zip(history, sel, strict=True) if m])), 3)
-                        for k in CURVES}}  # fmt: skip
+                    "val_db_over_window": {k: round(float(np.mean(vals[k])), 3)
+                                           for k in CURVES}}  # fmt: skip
     return {"step": None, "window": window, "criterion_db_per_1000_steps": slope,
             "note": "not reached within the run"}
 

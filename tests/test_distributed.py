@@ -81,7 +81,7 @@ leaves = [np.asarray(x) for x in jax.tree.leaves(host)]
 assert pre["val"] == {{}}, pre["val"]
 if distributed.is_primary():
     np.savez(Path(out) / "result.npz", *leaves,
-             hist=np.array([h["si_sdr"] for h in hist]))
+             hist=np.array([h["heard"]["si_sdr"] for h in hist]))
 print("OK", jax.process_index())
 """
 

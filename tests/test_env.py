@@ -117,6 +117,29 @@ def test_clips_come_from_the_requested_split(banks):
         np.testing.assert_array_equal(np.asarray(banks.sounds.label)[idx], np.asarray(cls))
 
 
+def test_clips_of_draws_what_the_split_draws(banks):
+    """Swapping split s's clip index into row 0 (how heard and unheard share one compiled
+    evaluation) draws exactly the clips EnvParams(sound_split=s) draws, key for key."""
+    keys = jax.random.split(jax.random.PRNGKey(7), 64)
+    cls = jax.vmap(lambda kk: core.sample_classes(kk, 2))(keys)
+    draw = jax.vmap(core.sample_clips, in_axes=(0, None, None, 0))
+    for split in (0, 1, 2):
+        want = draw(keys, EnvParams(sound_split=split), banks, cls)
+        got = draw(keys, EnvParams(sound_split=0), core.clips_of(banks, split), cls)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+
+
+def test_heard_and_unheard_mean_one_thing_on_every_split():
+    from m2h_jax.env.types import describe_sounds, sound_split
+
+    assert [sound_split("heard", s) for s in ("train", "val", "test")] == [0, 0, 0]
+    assert [sound_split("unheard", s) for s in ("val", "test")] == [1, 2]
+    assert describe_sounds("unheard", "val") == "val scenes, unheard sounds (val clips)"
+    assert describe_sounds("heard", "test") == "test scenes, heard sounds (train clips)"
+    with pytest.raises(ValueError, match="sounds"):
+        sound_split("seen", "val")
+
+
 def test_moves_follow_next_node_and_compile_once(banks):
     params = near_params()
     B = 4

@@ -303,7 +303,9 @@ def test_plots_write_pngs(tmp_path):
     _png(plots.plot_vs_distance(tmp_path / "dist.png", dist, bins=5))
     _png(
         plots.plot_switch_time(
-            tmp_path / "switch.png", {t: (3 + t / 100, 0.1) for t in (20, 40, 60, 80, 100)}
+            tmp_path / "switch.png",
+            {c: {t: (3 + t / 100 - i, 0.1) for t in (20, 40, 60, 80, 100)}
+             for i, c in enumerate(("heard", "unheard"))},
         )
     )
     assert sorted(x.name for x in tmp_path.iterdir()) == [

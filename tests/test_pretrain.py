@@ -91,6 +91,30 @@ def test_near_fraction_puts_that_share_of_the_batch_on_the_target(banks):
     np.testing.assert_array_equal(np.asarray(states.node), np.asarray(states.src_nodes[:, 0]))
 
 
+def test_near_radius_spreads_the_near_share_over_the_targets_neighbourhood(banks):
+    """pretrain.near_radius r > 0: the near share stands at nodes within r m geodesic of the
+    target (its node included, others too), never farther; r = 0 is the near-target start."""
+    from m2h_jax.env import core
+
+    assert pt.near_placements(ENV, 0.0) == ENV.replace(task="near")
+    env = pt.near_placements(ENV, 2.0)
+    keys = jax.random.split(jax.random.PRNGKey(5), 256)
+    _, st, info = jax.vmap(core.reset_with_info, in_axes=(0, None, None))(keys, env, banks)
+    geo = np.asarray(banks.scenes.geodesic)[np.asarray(st.scene), np.asarray(st.node),
+                                            np.asarray(st.src_nodes[:, 0])]  # fmt: skip
+    assert np.all(np.asarray(info["episode_valid"]))
+    assert np.all(geo <= 2.0 + 1e-6)
+    on_target = np.mean(geo == 0.0)
+    assert 0.0 < on_target < 0.5 and len(np.unique(geo)) >= 3  # 0, 1 and 2 m on a 1 m grid
+    fn = jax.jit(pt.pretrain_batch, static_argnums=(1, 3, 4, 5))
+    key = jax.random.PRNGKey(4)
+    k_near, _ = jax.random.split(key)
+    got = fn(key, ENV, banks, 4, 0.5, 2.0)
+    want = pt.passive_batch(k_near, env, banks, 2)
+    np.testing.assert_allclose(np.asarray(got.target_mono_mag[:2]),
+                               np.asarray(want.target_mono_mag), rtol=1e-5, atol=1e-5)
+
+
 def test_detach_stops_l_m_at_f_b(banks):
     """pretrain.detach_binaural (**orig**: f_M reads f_B's masks through ``.detach()``): with
     it, f_B's gradient of L_B + L_M is L_B's alone and f_M's is unchanged; without it, L_M

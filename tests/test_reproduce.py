@@ -120,7 +120,7 @@ def test_steps_need_the_runs_they_read_and_come_after_them(plan):
     # The far Table 2's Move2Hear is the third budget, warm-started twice; the first two
     # budgets skip their final tables (so they need no pi_Q).
     t2 = next(s for s in R.STEPS if s.name == "eval-far-table2")
-    assert _run_dir(t2) == "runs/far-cpu-4f025297"
+    assert _run_dir(t2) == "runs/far-cpu-e1211a38"
     skip = {s.name for s in R.STEPS if "--no-final-table" in s.args}
     assert skip == {"far-m2h-1", "far-m2h-2"}
 
@@ -276,7 +276,7 @@ def test_main_skips_done_steps_and_runs_the_rest(tmp_path, monkeypatch, capsys):
     assert "(after separators, far-m2h-2, near-m2h)" in listing
     # A training step under way shows its latest checkpoint.
     for n in ("12", "24", "24.orbax-checkpoint-tmp-1"):
-        (tmp_path / "runs/far-cpu-4f025297/ckpt" / n).mkdir(parents=True)
+        (tmp_path / "runs/far-cpu-e1211a38/ckpt" / n).mkdir(parents=True)
     assert R.main(["--root", str(tmp_path), "--list", "--only", "far-m2h-3"]) == 0
     listing = capsys.readouterr().out
     assert "(after separators, far-m2h-2, near-m2h); checkpoint 24 of 360\n" in listing
@@ -309,7 +309,7 @@ def test_jobs_run_side_by_side_in_dependency_order(tmp_path, monkeypatch, capsys
 def test_progress_gives_the_time_left_from_this_runs_checkpoints(tmp_path, monkeypatch, capsys):
     step = next(s for s in R.STEPS if s.name == "far-m2h-3")
     assert step.updates() == 360 and R.STEPS[0].updates() is None  # the cpu preset's budget
-    ckpt = tmp_path / "runs/far-cpu-4f025297/ckpt"
+    ckpt = tmp_path / "runs/far-cpu-e1211a38/ckpt"
     t0 = 1.0e9
     # 12 was written by an earlier process (then a 3 h stop); 24 and 36 by this one, 240 s apart.
     for update, t in ((12, t0), (24, t0 + 3 * 3600), (36, t0 + 3 * 3600 + 240)):

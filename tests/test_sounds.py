@@ -132,7 +132,7 @@ def test_config_validation():
     with pytest.raises(ConfigError, match="sounds.clips_per_class"):
         load_config(None, ["sounds.clips_per_class=5", "sounds.clips_per_recording=4"])
     cfg = load_config(None, ["sounds.clips_per_class=60"]).sounds
-    assert dataclasses.replace(cfg, clips_per_class=300) == SoundsConfig()
+    assert dataclasses.replace(cfg, clips_per_class=1973) == SoundsConfig()
 
 
 def test_cut_recording_power_rule():

@@ -14,7 +14,8 @@ from benchmarks import train_throughput as tt  # noqa: E402
 
 # docs/throughput.md: the defaults that moved since f81d6f4, at f81d6f4's values.
 PIN_F81D6F4 = ("acoustics.source_offset=0.0", "acoustics.source_directivity=omni",
-               "pretrain.steps=3000", "pretrain.detach_binaural=false")  # fmt: skip
+               "pretrain.steps=3000", "pretrain.detach_binaural=false",
+               "sounds.clips_per_class=300")  # fmt: skip
 
 
 def test_spec_mismatch_names_each_differing_field():

@@ -89,7 +89,8 @@ def test_chunk_compiles_once_and_smoke_trains(world, tmp_path):
     wall = time.perf_counter() - t0
     assert int(state.update) == 4
     assert [h["update"] for h in history] == [0, 2, 4]
-    assert all(np.isfinite(h["si_sdr"]) for h in history)
+    # every val record holds both sound conditions, measured on the same episodes
+    assert all(np.isfinite(h[s]["si_sdr"]) for h in history for s in ("heard", "unheard"))
     assert wall < 600, wall  # a hang guard only: timings belong to benchmarks (DESIGN §9)
     chunk = cyclic.make_chunk(spec)
     s1, _ = chunk(state, jax.random.PRNGKey(0), seps, banks)
@@ -350,10 +351,11 @@ def test_warm_started_run_begins_where_its_source_ended(world, tmp_path):
                               progress=False)  # fmt: skip
     assert int(src.update) == 2 and int(warm.update) == 2
     assert [x["update"] for x in h] == [0, 2]
-    keys = set(h_src[-1]) - {"update", "env_steps", "wall_s"}
-    assert "si_sdr" in keys
-    for k in keys:
-        np.testing.assert_allclose(h[0][k], h_src[-1][k], rtol=1e-5, err_msg=k)
+    assert set(h_src[-1]) - {"update", "env_steps", "wall_s"} == {"heard", "unheard"}
+    for s in ("heard", "unheard"):
+        assert "si_sdr" in h_src[-1][s]
+        for k in h_src[-1][s]:
+            np.testing.assert_allclose(h[0][s][k], h_src[-1][s][k], rtol=1e-5, err_msg=k)
 
 
 def test_warm_start_source_only_for_far_runs():

@@ -19,7 +19,7 @@ import numpy as np
 from m2h_jax import dsp
 from m2h_jax.agents.policies import Agent, act, init_memory
 from m2h_jax.env import core
-from m2h_jax.env.types import Banks
+from m2h_jax.env.types import SOUNDS, Banks, sound_split
 from m2h_jax.rl import refiner as fr
 from m2h_jax.rl.learners import LearnerSpec, make_learner
 from m2h_jax.rl.pretrain import SeparatorState, scale_to_rms
@@ -189,6 +189,22 @@ def evaluate_many(evaluate, key, n_batches: int, *args) -> dict:
     """Mean of `evaluate` over deterministic batches fold_in(key, i)."""
     ms = [jax.device_get(evaluate(jax.random.fold_in(key, i), *args)) for i in range(n_batches)]
     return {k: np.mean([np.asarray(m[k]) for m in ms], axis=0) for k in ms[0]}
+
+
+def evaluate_sounds(evaluate, key, n_batches: int, params, refiner, seps, banks: Banks,
+                    scenes: str) -> dict[str, dict]:  # fmt: skip
+    """{"heard" | "unheard": evaluate_many's means} on `scenes`' banks: `evaluate` compiled for
+    sound_split 0, the unheard clips swapped in as data (core.clips_of), same episode keys."""
+    return {s: evaluate_many(evaluate, key, n_batches, params, refiner, seps,
+                             core.clips_of(banks, sound_split(s, scenes)))
+            for s in SOUNDS}  # fmt: skip
+
+
+def val_line(rec: dict) -> str:
+    """One val record as a line: SI-SDR heard / unheard (f_M alone)."""
+    return "val SI-SDR " + ", ".join(
+        f"{s} {rec[s]['si_sdr']:.2f} dB (f_M alone {rec[s]['si_sdr_passive']:.2f})"
+        for s in SOUNDS)  # fmt: skip
 
 
 def agent_spec(spec: LearnerSpec, agent: Agent) -> LearnerSpec:

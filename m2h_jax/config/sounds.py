@@ -37,7 +37,11 @@ class SoundsConfig:
     """
 
     seed: int = 0
-    clips_per_class: int = 300
+    # The paper's bank size: 23,677 clips over 12 classes (Sec. 4, "Experimental Setup"),
+    # about 1973 per class. At 4 clips per recording that is ~494 recordings per class and,
+    # split 16:1:2 by recording, ~26 val and ~52 test recordings per class (>= 20 each, issue
+    # 41); the default before, 300, left 4 val recordings per class: too few to measure on.
+    clips_per_class: int = 1973
     clips_per_recording: int = 4
     sample_rate: int = SAMPLE_RATE
     # Candidate 1-s windows start every `window_hop_s`; the chosen clips never overlap.

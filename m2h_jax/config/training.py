@@ -32,6 +32,10 @@ class PretrainConfig:
     # Share of each batch with the agent on the target's node, the near-target start (ours;
     # paper: 0, agent and sources placed at random). The rest are placed at random.
     near_fraction: float = 0.0
+    # Where that share stands: 0, on the target's node; r > 0, at any node within r m
+    # geodesic of the target (the poses a near-target agent listens from, not its start alone;
+    # issue 41's calibration, docs/calibration.md).
+    near_radius: float = field(default=0.0, metadata={"hash": "omit_default"})
     # L_M's gradient stops at f_B's output: f_B learns from L_B alone, f_M from L_M alone
     # (**orig** passive_trainer detaches f_B's masks before f_M; the paper is silent). Measured
     # on val against L_M also training f_B, as every run before this field did (False): the
@@ -48,6 +52,7 @@ class PretrainConfig:
         _require(self.adam_eps > 0, "adam_eps", "must be > 0")
         _require(self.chunk >= 1, "chunk", "must be >= 1")
         _require(0.0 <= self.near_fraction <= 1.0, "near_fraction", "must be in [0, 1]")
+        _require(0.0 <= self.near_radius <= 4.0, "near_radius", "must be in [0, 4] m")
         for name in ("steps", "eval_every", "ckpt_every"):
             _require(
                 getattr(self, name) % self.chunk == 0,

@@ -125,6 +125,16 @@ def sample_clips(
     return banks.clips.table[params.sound_split, classes, pick]
 
 
+def clips_of(banks: Banks, split: int) -> Banks:
+    """`banks` whose clip index row 0 reads `split`'s clips: episodes of EnvParams(sound_split=
+    split) from a function compiled for sound_split=0 (the split is static in EnvParams, the
+    clip index is data), so heard and unheard evaluations share one compilation. Same draws:
+    sample_clips reads the same counts and indices from row 0 as from row `split`."""
+    rows = jnp.asarray([split, 1, 2])
+    c = banks.clips
+    return banks.replace(clips=c.replace(table=c.table[rows], count=c.count[rows]))
+
+
 # --------------------------------------------------------------------------------------------
 # Acoustics and observations
 # --------------------------------------------------------------------------------------------

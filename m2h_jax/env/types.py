@@ -59,6 +59,28 @@ class EnvParams:
             raise ValueError(f"EnvParams.reward: expected 'none' or 'nav', got {self.reward!r}")
 
 
+# Heard and unheard, one meaning everywhere (paper Sec. 4; issue 41): heard episodes draw the
+# train clips (on whichever scenes), unheard ones the clips of the scenes' own split -- the val
+# clips on val scenes, the test clips on test scenes. Every tool that reports on a split says
+# which of the two it used, with `describe_sounds`.
+SOUNDS: tuple[str, ...] = ("heard", "unheard")
+
+
+def sound_split(sounds: str, scenes: str) -> int:
+    """EnvParams.sound_split for `sounds` ("heard" | "unheard") on `scenes` (a SPLITS name)."""
+    if sounds not in SOUNDS:
+        raise ValueError(f"sounds: expected one of {SOUNDS}, got {sounds!r}")
+    if scenes not in SPLITS:
+        raise ValueError(f"scenes: expected one of {SPLITS}, got {scenes!r}")
+    return 0 if sounds == "heard" else SPLITS.index(scenes)
+
+
+def describe_sounds(sounds: str, scenes: str) -> str:
+    """E.g. "val scenes, unheard sounds (val clips)": what a report says it measured on."""
+    clips = SPLITS[sound_split(sounds, scenes)]
+    return f"{scenes} scenes, {sounds} sounds ({clips} clips)"
+
+
 def near_params(**kw) -> EnvParams:
     return EnvParams(task="near", max_steps=20, **kw)
 

@@ -12,10 +12,14 @@ one pose, SI-SDR at the GT phase as in the tables:
 * `oracle_gain_2m_db`: the best pose (node and heading) within 2 m geodesic of the near-target
   start minus the start pose, for f_M, for the mixture, and cross-validated for both (the pose
   chosen with one draw of the episode's clips, scored with another draw of the same classes),
-  so that a noisier score cannot raise the gain;
+  so that a noisier score cannot raise the gain; and, cross-validated, the target's own
+  binaural sound without the distractor (`target_alone_cross_validated`): the share of the
+  mixture's gain that its reverberation and the head give, the rest being the distractor's;
 * `moving_minus_stand_db`: DoA, Random and Proximity Prior minus Stand In-Place, near-target,
   f_M at the last step (T = 20), every agent on the same episodes;
-* `near_stand_db`, `far_stand_db` and `near_minus_far_stand_db`;
+* `near_stand_db`, `far_stand_db` and `near_minus_far_stand_db`, and the three again on
+  unheard sounds (`unheard`: the val clips, the same episodes otherwise), the sound condition
+  training's val curves report beside heard;
 * `far_cue_accuracy_by_distance`: the best-neighbour probe of m2h_jax.eval.diagnostics.
   cue_probe (linear, on f_B's output; fitted on train scenes, scored on val) per band of the
   current geodesic distance to the target, against the majority class (`chance`), with the
@@ -52,7 +56,7 @@ from m2h_jax.agents.policies import Agent, heuristic_actions, init_memory
 from m2h_jax.config import ConfigError, add_config_args
 from m2h_jax.data import load_env_banks
 from m2h_jax.env import core
-from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState
+from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState, describe_sounds, sound_split
 from m2h_jax.errors import M2HError, report
 from m2h_jax.eval.diagnostics import cue_probe, oracle
 from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
@@ -189,7 +193,8 @@ def make_oracle_scorer(net: NetConfig, env: EnvParams, k: int = ORACLE_NODES):
         _, state, _ = core.reset_with_info(k_ep, env, banks)
         a = oracle.pose_scores(net, seps, state, banks, k)
         b = oracle.pose_scores(net, seps, redraw_clips(k_clip, state, env, banks), banks, k)
-        return {**a, "f_M_b": b["f_M"], "mixture_b": b["mixture"]}
+        return {**a, "f_M_b": b["f_M"], "mixture_b": b["mixture"],
+                "target_alone_b": b["target_alone"]}  # fmt: skip
 
     return jax.jit(jax.vmap(one, in_axes=(0, None, None)))
 
@@ -298,20 +303,29 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
          "f_M_cross_validated": 0.5 * (gain("f_M", "f_M_b") + gain("f_M_b", "f_M")),
          "mixture_cross_validated": 0.5 * (gain("mixture", "mixture_b")
                                            + gain("mixture_b", "mixture")),
+         # The mixture's gain split: the target alone (its reverberation and the head; no
+         # distractor) and what is left, the distractor's share.
+         "target_alone_cross_validated": 0.5 * (gain("target_alone", "target_alone_b")
+                                                + gain("target_alone_b", "target_alone")),
          "nodes_within_2m_all_scored": covered}  # fmt: skip
     bar.update()
 
     # 2. Heuristic agents on the same near-target episodes; Stand In-Place far-target.
-    def agents(env, kinds, fold):
+    def agents(env, kinds, fold, sounds="heard"):
         run = make_agent_runner(net, env, kinds, args.batch_agents)
+        b = core.clips_of(banks["val"], sound_split(sounds, "val"))
         n = -(-args.episodes // args.batch_agents)
         outs = [jax.device_get(run(jax.random.fold_in(jax.random.fold_in(base, fold), i), seps,
-                                   banks["val"])) for i in range(n)]  # fmt: skip
+                                   b)) for i in range(n)]  # fmt: skip
         return {k: np.concatenate([o[k] for o in outs]) for k in kinds}
 
     near_scores = agents(near, ("stand", *MOVERS), 2)
     bar.update()
     far_scores = agents(far, ("stand",), 3)
+    # Stand In-Place again on unheard sounds (the val clips), the same episodes otherwise: what
+    # training's val curves and final tables report beside heard (env.types.sound_split).
+    unheard = {t: agents(env, ("stand",), fold, "unheard")["stand"]
+               for t, env, fold in (("near", near, 2), ("far", far, 3))}  # fmt: skip
     bar.update()
 
     # 3. Random walks: the far cue probe (fitted on train, scored on val) and f_M vs mixture.
@@ -348,6 +362,11 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
         "near_stand_db": stand_near,
         "far_stand_db": stand_far,
         "near_minus_far_stand_db": stand_near - stand_far,
+        "unheard": {"sounds": describe_sounds("unheard", "val"),
+                    "near_stand_db": float(np.mean(unheard["near"])),
+                    "far_stand_db": float(np.mean(unheard["far"])),
+                    "near_minus_far_stand_db": float(np.mean(unheard["near"])
+                                                     - np.mean(unheard["far"]))},
         "far_cue_accuracy_by_distance": cue,
         "separator_minus_mixture_db_by_band": bands,
         "episodes": {"near": len(near_scores["stand"]), "far": len(far_scores["stand"]),
@@ -453,7 +472,8 @@ def run(args) -> dict:
     s = measure(cfg, cfg.nets, seps, args, progress)
     s["targets"] = check_targets(s)
     s.update(
-        split="val", sounds="heard", preset=args.preset, overrides=list(args.overrides),
+        split="val", sounds="heard", sounds_described=describe_sounds("heard", "val"),
+        preset=args.preset, overrides=list(args.overrides),
         world_hash=world_hash(cfg), acoustics_hash=acoustics_hash(cfg),
         separators={"run": str(sep_dir), "step": int(seps.step)},
         seed=args.seed, wall_s=round(time.perf_counter() - t0, 1),

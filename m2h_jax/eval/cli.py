@@ -52,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--sounds",
         choices=["heard", "unheard", "both"],
         default="both",
-        help="heard: train-split clips; unheard: test-split clips (paper §5)",
+        help="heard: train-split clips; unheard: the clips of the --split scenes' own split "
+        "(test clips on test scenes, val clips on val; paper §5)",
     )
     p.add_argument(
         "--preset",

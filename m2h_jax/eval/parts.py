@@ -18,6 +18,7 @@ from tqdm import tqdm
 from m2h_jax.agents.policies import Agent
 from m2h_jax.config import ConfigError, load_config
 from m2h_jax.data import load_env_banks, scene_room_kinds
+from m2h_jax.env.types import SOUNDS, describe_sounds, sound_split
 from m2h_jax.eval import breakdowns, plots, report
 from m2h_jax.eval import suite as S
 from m2h_jax.eval.media import EpisodeRecord, save_episode_media
@@ -26,7 +27,9 @@ from m2h_jax.runs import PRESETS, policy_run_dir, task_config_path
 from m2h_jax.training.separators import load_separators
 
 SUITES = ("main", "ablations", "noise", "k3", "nav", "switch", "media")
-SOUNDS = {"heard": ("Heard", 0), "unheard": ("Unheard", 2)}
+# Table labels of the sound conditions; their clip splits: env.types.sound_split (unheard = the
+# clips of the evaluated scenes' own split).
+LABELS = {"heard": "Heard", "unheard": "Unheard"}
 
 
 REFERENCE = "Reference (no separation)"
@@ -83,7 +86,7 @@ def scenario_pair_tables(results: dict, conds: list[str]) -> dict:
                 continue
             sub = {m: {"si_sdr": np.where(mask, r["si_sdr"], np.nan)}
                    for m, r in results[c].items()}  # fmt: skip
-            pair_tables[(SOUNDS[c][0], pair)] = _rows(sub, ("si_sdr",))
+            pair_tables[(LABELS[c], pair)] = _rows(sub, ("si_sdr",))
     return pair_tables
 
 
@@ -111,6 +114,10 @@ class Evaluation:
     def conds(self) -> list[str]:
         """The sound conditions evaluated (heard, unheard)."""
         return list(SOUNDS) if self.args.sounds == "both" else [self.args.sounds]
+
+    def split_of(self, cond: str) -> int:
+        """The clip split of sound condition `cond` on the evaluated scenes."""
+        return sound_split(cond, self.args.split)
 
     @property
     def extra_eps(self) -> int:
@@ -189,6 +196,7 @@ def load_evaluation(args) -> Evaluation:
     runner = S.Runner(seps, banks, min(args.batch, args.episodes), cfg.policy_eval.seed)
     summary: dict = {"env": args.env, "split": args.split, "preset": args.preset,
                      "far_start_from": rule,
+                     "sounds": {c: describe_sounds(c, args.split) for c in SOUNDS},
                      "episodes": args.episodes, "seeds": args.seeds, "skipped": skipped,
                      "methods": [m.name for m in methods],
                      "refiner_source": {m.name: m.refiner_source for m in methods},
@@ -206,7 +214,7 @@ def run_main(ev: Evaluation) -> dict[str, dict]:
     args, results = ev.args, {}
     t0 = time.perf_counter()
     for cond in ev.conds:
-        label, split = SOUNDS[cond]
+        split = ev.split_of(cond)
         b = ev.bar(ev.n_batches(args.episodes) * len(ev.methods), f"{args.env} {cond}")
         results[cond] = {m.name: ev.run(cond, m, args.episodes, b, sound_split=split)
                          for m in ev.methods}  # fmt: skip
@@ -219,7 +227,7 @@ def run_main(ev: Evaluation) -> dict[str, dict]:
 def write_main_table(ev: Evaluation, results: dict) -> None:
     """Table 1 / 2 (with the no-separation reference block), printed, and the paired tests."""
     args, conds = ev.args, ev.conds
-    tables: dict = {SOUNDS[c][0]: _rows(results[c]) for c in conds}
+    tables: dict = {LABELS[c]: _rows(results[c]) for c in conds}
     # Reference block: the unprocessed mixture where the episodes start (Stand In-Place
     # never leaves that pose), scored like the separators' output.
     # Its episodes are the ones just run (same seeds and variant): no second run.
@@ -227,7 +235,7 @@ def write_main_table(ev: Evaluation, results: dict) -> None:
         for c in conds:
             r = results[c]["Stand In-Place"]
             mix = {"si_sdr": r["si_sdr_mixture"], "stft_distance": r["stft_distance_mixture"]}
-            tables[(REFERENCE, SOUNDS[c][0])] = _rows({MIXTURE_ROW: mix})
+            tables[(REFERENCE, LABELS[c])] = _rows({MIXTURE_ROW: mix})
             ev.summary.setdefault("mixture_at_start", {})[c] = {
                 k: float(np.nanmean(v)) for k, v in mix.items()
             }
@@ -236,7 +244,7 @@ def write_main_table(ev: Evaluation, results: dict) -> None:
     print(Path(paths["md"]).read_text())
     # Beside the paper's unpaired KS test: Move2Hear against each method on the same episodes.
     print(breakdowns.write_paired_tables(ev.out, f"paired_{args.env}",
-                                     {SOUNDS[c][0]: results[c] for c in conds}, S.MAIN))
+                                     {LABELS[c]: results[c] for c in conds}, S.MAIN))
 
 
 def write_main_figures(ev: Evaluation, results: dict) -> None:
@@ -244,7 +252,7 @@ def write_main_figures(ev: Evaluation, results: dict) -> None:
     for c in ev.conds:
         curves = {m: r["si_sdr_step_curve"] for m, r in results[c].items()}
         plots.plot_step_curves(ev.out / f"steps_{c}.png", curves,
-                               title=f"{ev.args.env}-target, {SOUNDS[c][0].lower()} sounds")
+                               title=f"{ev.args.env}-target, {LABELS[c].lower()} sounds")
         dist = {m: (r["min_source_distance"].ravel(), r["si_sdr"].ravel())
                 for m, r in results[c].items()}  # fmt: skip
         plots.plot_vs_distance(ev.out / f"distance_{c}.png", dist,
@@ -254,7 +262,7 @@ def write_main_figures(ev: Evaluation, results: dict) -> None:
 def write_far_distance_tables(ev: Evaluation, results: dict) -> None:
     """Far-target: final SI-SDR and approach by start distance, and where episodes end
     relative to the target and to the nearest distractor."""
-    labelled = {SOUNDS[c][0]: results[c] for c in ev.conds}
+    labelled = {LABELS[c]: results[c] for c in ev.conds}
     start_tables = start_distance_tables(labelled, ev.main_method.spec.env.far_start_range)
     report.write_tables(ev.out, "by_start_far", start_tables,
                         metrics=("si_sdr", "approach"),
@@ -283,7 +291,7 @@ def main_suite(ev: Evaluation) -> dict[str, dict]:
 def far_ablation_rows(ev: Evaluation, cond: str, rows: dict, oracle_rows: dict) -> None:
     """Far-target Table 3 rows w/o pi_N (T_N = 0) and w/o pi_Q (T_N = T) into `rows`, and the
     privileged shortest-path pi_N bound into `oracle_rows` (and the summary)."""
-    label, split = SOUNDS[cond]
+    label, split = LABELS[cond], ev.split_of(cond)
     for name, sw in (("w/o pi_N", 0), ("w/o pi_Q", ev.T)):
         rows[name] = ev.run(f"ablation-{cond}-sw{sw}", ev.main_method, ev.extra_eps,
                             sound_split=split, switch_step=sw)  # fmt: skip
@@ -311,7 +319,7 @@ def ablations_suite(ev: Evaluation, results: dict) -> None:
         print(f"ablation w/o vision skipped: {e}")
         ev.summary["skipped"].append(f"w/o vision: {e}")
     for c in ev.conds:
-        label, split = SOUNDS[c]
+        label, split = LABELS[c], ev.split_of(c)
         r = results[c][S.MAIN]
         rows = {S.MAIN: r, "w/o f_R": {"si_sdr": r["si_sdr_passive"],
                                        "stft_distance": r["stft_distance_passive"]}}
@@ -353,7 +361,7 @@ def k3_suite(ev: Evaluation, extra: list) -> None:
     k3: dict = {m.name: {} for m in extra}
     for m in extra:
         for c in ev.conds:
-            label, split = SOUNDS[c]
+            label, split = LABELS[c], ev.split_of(c)
             r = ev.run(f"k3-{c}", m, ev.extra_eps, sound_split=split, num_sources=3)
             k3[m.name][label] = seed_mean_std(r["si_sdr"], ev.args.seeds)
     plots.plot_bars(ev.out / "k3.png", k3, title="k = 3 sources (models trained with k = 2)")
@@ -375,7 +383,7 @@ def nav_suite(ev: Evaluation) -> None:
                                        name="Move2Hear (pi_N)")]
     nav_tables = {}
     for c in ev.conds:
-        label, split = SOUNDS[c]
+        label, split = LABELS[c], ev.split_of(c)
         res = {}
         for m in nav_methods:
             r = ev.run(f"nav-{c}", m, ev.extra_eps, sound_split=split)
@@ -395,13 +403,20 @@ def switch_suite(ev: Evaluation) -> None:
     T = ev.T
     val_banks = jax.device_put(load_env_banks(ev.cfg, "val", ev.progress))
     val_runner = S.Runner(ev.seps, val_banks, ev.runner.n_envs, ev.cfg.policy_eval.seed + 7)
-    sweep = {}
-    for sw in range(0, T + 1, max(1, T // 5)):
-        r = S.cached_run(val_runner, ev.out / "cache", f"switch-val-sw{sw}", ev.main_method,
-                         ev.extra_eps, ev.args.seeds, sound_split=0, switch_step=sw)  # fmt: skip
-        sweep[sw] = seed_mean_std(r["si_sdr"], ev.args.seeds)
-    plots.plot_switch_time(ev.out / "switch_time.png", sweep, title="far-target, val scenes")
-    ev.summary["switch_time"] = {str(k): v for k, v in sweep.items()}
+    sweep: dict = {c: {} for c in ev.conds}
+    for c in ev.conds:
+        split = sound_split(c, "val")
+        for sw in range(0, T + 1, max(1, T // 5)):
+            # heard keeps the cache name it had when the sweep ran on heard sounds alone
+            name = f"switch-val-sw{sw}" + ("" if c == "heard" else f"-{c}")
+            r = S.cached_run(val_runner, ev.out / "cache", name, ev.main_method, ev.extra_eps,
+                             ev.args.seeds, sound_split=split, switch_step=sw)  # fmt: skip
+            sweep[c][sw] = seed_mean_std(r["si_sdr"], ev.args.seeds)
+    plots.plot_switch_time(ev.out / "switch_time.png",
+                           {describe_sounds(c, "val"): sweep[c] for c in ev.conds},
+                           title="far-target, switch time swept on val")  # fmt: skip
+    ev.summary["switch_time"] = {describe_sounds(c, "val"): {str(k): v for k, v in d.items()}
+                                 for c, d in sweep.items()}  # fmt: skip
     ev.timed("switch", t0)
 
 

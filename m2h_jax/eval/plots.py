@@ -191,29 +191,25 @@ def plot_vs_distance(
 
 def plot_switch_time(
     path: str | Path,
-    sweep: Mapping[int, MeanStd],
+    sweeps: Mapping[str, Mapping[int, MeanStd]],
     ylabel: str = "SI-SDR (dB)",
     title: str = "",
     size: Size = (6.0, 4.0),
     dpi: int = 100,
 ) -> Path:
     """Effect of the composite policy's switch time T^N on far-target separation (supp.
-    figure): ``T^N -> (mean, std)``; T^N = T means no switch to pi^Q."""
-    t = np.array(sorted(sweep), np.float64)
-    ms = np.array([sweep[k] for k in sorted(sweep)], np.float64).reshape(-1, 2)
+    figure): ``label -> T^N -> (mean, std)``, one line per label (the sound conditions);
+    T^N = T means no switch to pi^Q. A star marks each line's best T^N."""
     fig = new_figure(size)
     ax = fig.add_subplot()
-    ax.errorbar(t, ms[:, 0], yerr=ms[:, 1], marker="o", capsize=3, color="tab:blue")
-    best = int(np.nanargmax(ms[:, 0])) if len(ms) else None
-    if best is not None:
-        ax.scatter(
-            [t[best]],
-            [ms[best, 0]],
-            s=80,
-            marker="*",
-            c="tab:red",
-            zorder=3,
-            label=f"best T^N = {t[best]:g}",
-        )
+    for i, (label, sweep) in enumerate(sweeps.items()):
+        t = np.array(sorted(sweep), np.float64)
+        ms = np.array([sweep[k] for k in sorted(sweep)], np.float64).reshape(-1, 2)
+        ax.errorbar(t, ms[:, 0], yerr=ms[:, 1], marker="o", capsize=3, color=f"C{i}",
+                    label=label)  # fmt: skip
+        if len(ms):
+            best = int(np.nanargmax(ms[:, 0]))
+            ax.scatter([t[best]], [ms[best, 0]], s=80, marker="*", c="tab:red", zorder=3,
+                       label=f"best T^N = {t[best]:g} ({label})")  # fmt: skip
     finish_axes(ax, "policy switch time T^N (steps)", ylabel, title)
     return save_figure(fig, path, dpi)

@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from m2h_jax import published
@@ -35,6 +34,7 @@ from m2h_jax.agents import baseline_refiner as br
 from m2h_jax.agents import episodes as ev
 from m2h_jax.agents.policies import Agent, describe
 from m2h_jax.config.training import HEURISTIC_BASELINES
+from m2h_jax.env import core
 from m2h_jax.runs import policy_run_dir
 from m2h_jax.training.baseline_refiner import load_finished_baseline
 from m2h_jax.training.policy import load_finished
@@ -314,14 +314,10 @@ class Runner:
         self._banks: dict = {}
 
     def banks_for(self, sound_split: int):
-        """The banks with clip-table row 0 reading `sound_split`'s clips: the episodes of
-        EnvParams(sound_split=s) from one compiled function (the split is static in EnvParams;
-        the clip table is data), so heard and unheard share a compilation."""
+        """The banks with clip-table row 0 reading `sound_split`'s clips (core.clips_of):
+        heard and unheard share a compilation."""
         if sound_split not in self._banks:
-            c = self.banks.clips
-            rows = jnp.asarray([sound_split, 1, 2])
-            self._banks[sound_split] = self.banks.replace(
-                clips=c.replace(table=c.table[rows], count=c.count[rows]))
+            self._banks[sound_split] = core.clips_of(self.banks, sound_split)
         return self._banks[sound_split]
 
     def _fn(self, m: Method, record: bool, n: int):

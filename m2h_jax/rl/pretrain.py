@@ -132,17 +132,28 @@ def passive_batch(
     )
 
 
+def near_placements(env_params: EnvParams, near_radius: float = 0.0) -> EnvParams:
+    """Where the near share of a pretraining batch stands: on the target's node (radius 0, the
+    near-target start) or at any node within `near_radius` m geodesic of the target, the
+    target's node included -- the far task's start rule measured from the target alone."""
+    if near_radius <= 0.0:
+        return env_params.replace(task="near")
+    return env_params.replace(task="far", far_start_from="target",
+                              far_start_range=(0.0, float(near_radius)))  # fmt: skip
+
+
 def pretrain_batch(
-    key: chex.PRNGKey, env_params: EnvParams, banks: Banks, batch: int, near_fraction: float = 0.0
+    key: chex.PRNGKey, env_params: EnvParams, banks: Banks, batch: int, near_fraction: float = 0.0,
+    near_radius: float = 0.0,
 ) -> PassiveBatch:
-    """`batch` pretraining samples: round(near_fraction * batch) of them with the agent on the
-    target's node (the near-target start, where the target is loudest), the rest placed
-    anywhere (`env_params`, task "passive"; paper supp.). `batch` and `near_fraction` are
-    static (they fix the split)."""
+    """`batch` pretraining samples: round(near_fraction * batch) of them near the target
+    (:func:`near_placements`: on its node, the near-target start where the target is loudest,
+    or within `near_radius` of it), the rest placed anywhere (`env_params`, task "passive";
+    paper supp.). `batch`, `near_fraction` and `near_radius` are static (they fix the split)."""
     n_near = int(round(near_fraction * batch))
     if n_near == 0:
         return passive_batch(key, env_params, banks, batch)
-    near = env_params.replace(task="near")
+    near = near_placements(env_params, near_radius)
     if n_near == batch:
         return passive_batch(key, near, banks, batch)
     k_near, k_rest = jax.random.split(key)
@@ -192,9 +203,11 @@ def make_pretrain_chunk(
     near_fraction: float = 0.0,
     constrain: Any = None,
     detach: bool = False,
+    near_radius: float = 0.0,
 ):
     """`chunk(state, key, banks) -> (state, metrics)`: `n_updates` updates, each on fresh data
-    (:func:`pretrain_batch`); `detach` as in :func:`separate` (pretrain.detach_binaural).
+    (:func:`pretrain_batch` with `near_fraction`, `near_radius`); `detach` as in
+    :func:`separate` (pretrain.detach_binaural).
 
     The key of update i is fold_in(key, state.step), so a resumed run draws the same data as
     an uninterrupted one. `constrain(tree, axis)` (m2h_jax.rl.sharding.make_constrain) pins
@@ -204,7 +217,7 @@ def make_pretrain_chunk(
     def chunk(state: SeparatorState, key: chex.PRNGKey, banks: Banks):
         def one(state: SeparatorState, _):
             k = jax.random.fold_in(key, state.step)
-            b = pretrain_batch(k, env_params, banks, batch, near_fraction)
+            b = pretrain_batch(k, env_params, banks, batch, near_fraction, near_radius)
             if constrain is not None:
                 b = constrain(b, 0)
             return update(cfg, opt, state, b, detach)

@@ -25,6 +25,7 @@ from m2h_jax.agents.policies import Agent, describe
 from m2h_jax.config import Config, ConfigError
 from m2h_jax.config.training import HEURISTIC_BASELINES
 from m2h_jax.data import load_env_banks
+from m2h_jax.env.types import SOUNDS
 from m2h_jax.rl import learners
 from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
 from m2h_jax.runs import run_config
@@ -139,7 +140,7 @@ def _train(cfg, spec, agent, state, history, hist_path, ckpts, run_dir, seps, tr
     chunk = br.make_chunk(spec, agent)
     run_key = jax.random.fold_in(jax.random.PRNGKey(pc.seed), 1)
     n_eval = min(spec.num_envs, pe.episodes)
-    evaluate = ev.make_evaluator(spec.with_env(sound_split=1), agent, n_eval)
+    evaluate = ev.make_evaluator(spec.with_env(sound_split=0), agent, n_eval)
     n_batches = max(1, pe.episodes // n_eval)
     eval_key = jax.random.PRNGKey(pe.seed)
     writer = loop.scalar_log(run_dir / "tb")
@@ -147,17 +148,19 @@ def _train(cfg, spec, agent, state, history, hist_path, ckpts, run_dir, seps, tr
     t0 = time.perf_counter()
 
     def validate(update: int, st, write) -> None:
-        m = ev.evaluate_many(evaluate, eval_key, n_batches, {}, st.refiner, seps, val_banks)
-        rec = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
+        m = ev.evaluate_sounds(evaluate, eval_key, n_batches, {}, st.refiner, seps, val_banks,
+                               "val")  # fmt: skip
+        rec: dict = {s: {k: float(v) for k, v in m[s].items() if np.ndim(v) == 0} for s in m}
         rec.update(update=update, refiner_env_steps=br.refiner_env_steps(spec, update),
                    wall_s=time.perf_counter() - t0)  # fmt: skip
-        for k, v in rec.items():  # on the x axis of the train/ scalars (loop.run)
-            writer.add_scalar(f"val/{k}", v, rec["refiner_env_steps"])
+        for s in SOUNDS:  # on the x axis of the train/ scalars (loop.run)
+            for k, v in rec[s].items():
+                writer.add_scalar(f"val_{s}/{k}", v, rec["refiner_env_steps"])
         writer.flush()
         history.append(rec)
         atomic_write_json(hist_path, history)
-        write(f"update {update}: {name} val SI-SDR {rec['si_sdr']:.2f} dB "
-              f"(f_M alone {rec['si_sdr_passive']:.2f}), L_R {rec['L_R']:.3f}")  # fmt: skip
+        write(f"update {update}: {name} {ev.val_line(rec)}, L_R {rec['heard']['L_R']:.3f} "
+              "(heard)")  # fmt: skip
 
     if int(state.update) == 0 and not history:
         validate(0, state, print)
@@ -180,8 +183,9 @@ def _train(cfg, spec, agent, state, history, hist_path, ckpts, run_dir, seps, tr
     if update < pc.updates:
         out["table"] = f"stopped at update {update} of {pc.updates}"
         return out
+    line = ev.val_line(last) if last else "no val record"
     out["table"] = (f"{name} ({spec.env.task}): its own f_R after {update} refiner updates on "
-                    f"{steps} env steps of its own episodes; final val SI-SDR "
-                    f"{last.get('si_sdr', float('nan')):.2f} dB (see m2h_jax.eval)")  # fmt: skip
+                    f"{steps} env steps of its own episodes; final {line} "
+                    "(see m2h_jax.eval)")  # fmt: skip
     atomic_write_json(run_dir / "final_eval.json", out)
     return out

@@ -5,7 +5,8 @@ Per chunk (m2h_jax.training.loop): TensorBoard scalars, a non-finite check (stop
 message; the last good checkpoint stays), val evaluation every `ppo.eval_every` updates
 (history.json, curve.png), checkpoints every `ppo.ckpt_every` updates. At the end: the final
 table on val against Stand In-Place and Random, whose f_R start from Move2Hear's and are
-adapted on their own episodes.
+adapted on their own episodes. Every val figure comes twice, on the same episodes: heard
+(train clips) and unheard (val clips), on val scenes (env.types.sound_split).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from m2h_jax.agents import episodes as ev
 from m2h_jax.agents.policies import Agent, describe
 from m2h_jax.config import Config, ConfigError, key_name
 from m2h_jax.data import load_env_banks
+from m2h_jax.env.types import SOUNDS, describe_sounds
 from m2h_jax.rl import cyclic, learners, sharding
 from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
 from m2h_jax.runs import policy_run_dir, run_config
@@ -32,13 +34,18 @@ from m2h_jax.world.navgraph import count_far_episodes
 
 
 def _plot_curve(path: Path, history: list[dict], baselines: dict, title: str) -> None:
+    """Val SI-SDR over training, heard and unheard (solid / dashed), and f_M alone; the
+    baselines' final heard values as dotted lines."""
     fig = Figure(figsize=(6, 4))  # no pyplot: importing this module sets no global backend
     ax = fig.subplots()
     xs = [h["env_steps"] for h in history]
-    ax.plot(xs, [h["si_sdr"] for h in history], "o-", label="Move2Hear M''_T (val)")
-    ax.plot(xs, [h["si_sdr_passive"] for h in history], "x--", label="f_M alone M~_T (val)")
+    for s, ls in zip(SOUNDS, ("-", "--"), strict=True):
+        ax.plot(xs, [h[s]["si_sdr"] for h in history], "o" + ls, color="C0",
+                label=f"Move2Hear M''_T ({s})")  # fmt: skip
+        ax.plot(xs, [h[s]["si_sdr_passive"] for h in history], "x" + ls, color="C1",
+                label=f"f_M alone M~_T ({s})")  # fmt: skip
     for i, (name, v) in enumerate(baselines.items()):
-        ax.axhline(v, color=f"C{i + 2}", ls=":", label=name)
+        ax.axhline(v, color=f"C{i + 2}", ls=":", label=f"{name} (heard)")
     ax.set_xlabel("env steps")
     ax.set_ylabel("final-step SI-SDR (dB)")
     ax.set_title(title)
@@ -48,16 +55,18 @@ def _plot_curve(path: Path, history: list[dict], baselines: dict, title: str) ->
     fig.savefig(path, dpi=110)
 
 
-def format_table(rows: dict[str, dict], episodes: int) -> str:
-    lines = [
-        f"final-step separation on val ({episodes} episodes, GT phase)",
-        f"{'agent':<28}{'SI-SDR dB':>11}{'STFT dist':>11}{'f_M SI-SDR':>12}{'dist m':>8}",
-    ]
-    for name, m in rows.items():
-        lines.append(
-            f"{name:<28}{m['si_sdr']:>11.2f}{m['stft_distance']:>11.3f}"
-            f"{m['si_sdr_passive']:>12.2f}{m['distance_to_target']:>8.2f}"
-        )
+def format_table(rows: dict[str, dict[str, dict]], episodes: int) -> str:
+    """rows: sounds -> agent -> metrics; one block per sound condition."""
+    lines = [f"final-step separation ({episodes} episodes, GT phase)"]
+    for sounds, block in rows.items():
+        lines.append(f"{describe_sounds(sounds, 'val')}:")
+        lines.append(f"{'agent':<28}{'SI-SDR dB':>11}{'STFT dist':>11}{'f_M SI-SDR':>12}"
+                     f"{'dist m':>8}")  # fmt: skip
+        for name, m in block.items():
+            lines.append(
+                f"{name:<28}{m['si_sdr']:>11.2f}{m['stft_distance']:>11.3f}"
+                f"{m['si_sdr_passive']:>12.2f}{m['distance_to_target']:>8.2f}"
+            )
     return "\n".join(lines)
 
 
@@ -201,7 +210,7 @@ def train_policy(
     state = sharding.place_train_state(state, mesh)
     run_key = jax.random.fold_in(base, 1)
 
-    val_spec = spec.with_env(sound_split=1)
+    val_spec = spec.with_env(sound_split=0)  # unheard: clips swapped in (ev.evaluate_sounds)
     agent = Agent("move2hear" if learner in ("move2hear", "novision") else learner, net,
                   deterministic=cfg.policy_eval.deterministic)  # fmt: skip
     n_eval = min(spec.num_envs, cfg.policy_eval.episodes)
@@ -213,13 +222,14 @@ def train_policy(
     label = {"quality": "pi_Q", "nav": "pi_N"}.get(spec.kind, learner)
 
     def evaluate_val(update: int, st) -> dict:
-        m = ev.evaluate_many(evaluate, eval_key, n_eval_batches, {"pi": st.policy.params},
-                             st.refiner, seps, val_banks)  # fmt: skip
-        rec = {k: float(v) for k, v in m.items() if np.ndim(v) == 0}
+        m = ev.evaluate_sounds(evaluate, eval_key, n_eval_batches, {"pi": st.policy.params},
+                               st.refiner, seps, val_banks, "val")  # fmt: skip
+        rec: dict = {s: {k: float(v) for k, v in m[s].items() if np.ndim(v) == 0} for s in m}
         rec.update(update=update, env_steps=update * steps_per_update,
                    wall_s=time.perf_counter() - t0)  # fmt: skip
-        for k, v in rec.items():
-            writer.add_scalar(f"val/{k}", v, rec["env_steps"])
+        for s in SOUNDS:
+            for k, v in rec[s].items():
+                writer.add_scalar(f"val_{s}/{k}", v, rec["env_steps"])
         writer.flush()
         history.append(rec)
         if primary:
@@ -228,9 +238,9 @@ def train_policy(
 
     def validate(update: int, st, write) -> None:
         v = evaluate_val(update, st)
-        write(f"update {update} ({update * steps_per_update} steps): val SI-SDR "
-              f"{v['si_sdr']:.2f} dB (f_M alone {v['si_sdr_passive']:.2f}), L_R {v['L_R']:.3f}, "
-              f"return {v['return']:.3f}")  # fmt: skip
+        h = v["heard"]
+        write(f"update {update} ({update * steps_per_update} steps): {ev.val_line(v)}, L_R "
+              f"{h['L_R']:.3f}, return {h['return']:.3f} (heard)")  # fmt: skip
 
     def postfix(m: dict, rate: float) -> dict:
         aux = {"aux": f"{m['aux_loss']:.3f}"} if "aux_loss" in m else {}
@@ -239,8 +249,7 @@ def train_policy(
 
     t0 = time.perf_counter()
     if int(state.update) == 0 and not history:
-        v = evaluate_val(0, state)
-        print(f"update 0: val SI-SDR {v['si_sdr']:.2f} dB (f_M alone {v['si_sdr_passive']:.2f})")
+        print(f"update 0: {ev.val_line(evaluate_val(0, state))}")
     state = loop.run(loop.Loop(
         chunk=lambda s: chunk(s, run_key, seps, train_banks), step_of=lambda s: int(s.update),
         total=pc.updates,
@@ -335,7 +344,8 @@ def publish_policy(cfg: Config, preset: str, task: str, run_dir: Path,
 
 def final_table(cfg: Config, task: str, states: dict, spec, seps, train_banks, val_banks,
                 progress: bool = True) -> tuple[dict, str]:  # fmt: skip
-    """Move2Hear vs Stand In-Place and Random on val; each baseline adapts its own f_R
+    """Move2Hear vs Stand In-Place and Random on val, heard and unheard ({sounds: {agent:
+    metrics}}); each baseline adapts its own f_R
     (from Move2Hear's) for `policy_eval.baseline_refiner_updates` updates on train episodes."""
     pe = cfg.policy_eval
     net = spec.net
@@ -347,24 +357,25 @@ def final_table(cfg: Config, task: str, states: dict, spec, seps, train_banks, v
         main = Agent("composite", net, switch_step=pe.switch_step, deterministic=pe.deterministic)
         params = {"pi_N": states["far"].policy.params, "pi_Q": states["near"].policy.params}
         refiner = states["far"].refiner  # f_R trained on far-target episodes
-    val_spec = spec.with_env(sound_split=1)
     n = min(spec.num_envs, pe.final_episodes)
     batches = max(1, pe.final_episodes // n)
     key = jax.random.PRNGKey(pe.seed + 1)
-    rows = {}
+    rows: dict = {s: {} for s in SOUNDS}
     for agent in (main, Agent("stand", net), Agent("random", net)):
         r = refiner
         if agent.kind in ("stand", "random") and pe.baseline_refiner_updates:
             r = ev.adapt_refiner(spec, agent, refiner, seps, train_banks, key,
                                  pe.baseline_refiner_updates, first=10_000)  # fmt: skip
-        evaluate = ev.make_evaluator(val_spec, agent, n)
-        m = ev.evaluate_many(evaluate, key, batches, params if agent.policies else {}, r, seps,
-                             val_banks)  # fmt: skip
-        rows[describe(agent.kind)] = {
-            k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in m.items()
-        }
+        evaluate = ev.make_evaluator(spec.with_env(sound_split=0), agent, n)
+        m = ev.evaluate_sounds(evaluate, key, batches, params if agent.policies else {}, r,
+                               seps, val_banks, "val")  # fmt: skip
+        for s in SOUNDS:
+            rows[s][describe(agent.kind)] = {
+                k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in m[s].items()
+            }
         if progress:
-            print(f"  evaluated {describe(agent.kind)}: SI-SDR {float(m['si_sdr']):.2f} dB")
+            print(f"  evaluated {describe(agent.kind)}: SI-SDR "
+                  + ", ".join(f"{s} {float(m[s]['si_sdr']):.2f} dB" for s in SOUNDS))
     return rows, format_table(rows, batches * n)
 
 
@@ -421,10 +432,9 @@ def run_policy(
         return out
     if learner != "move2hear" or not with_table:
         last = history[-1] if history else {}
-        sdr = last.get("si_sdr", float("nan"))
         skipped = "" if with_table else ", final table skipped (--no-final-table)"
-        out["table"] = (f"{learner} ({task}): final val SI-SDR {sdr:.2f} dB{skipped} "
-                        "(see m2h_jax.eval)")  # fmt: skip
+        line = ev.val_line(last) if last else "no val record"
+        out["table"] = f"{learner} ({task}): final {line}{skipped} (see m2h_jax.eval)"
         out["env_steps"] = int(state.update) * spec.rollout * spec.num_envs
         if distributed.is_primary():
             if history and learner == "move2hear":
@@ -442,7 +452,8 @@ def run_policy(
     if not distributed.is_primary():  # the run directory is process 0's
         return out
     if history:
-        base = {k: v["si_sdr"] for k, v in rows.items() if not k.startswith("Move2Hear")}
+        base = {k: v["si_sdr"] for k, v in rows["heard"].items()
+                if not k.startswith("Move2Hear")}  # fmt: skip
         _plot_curve(run_dir / "curve.png", history, base, f"{task}-target, {preset_name} preset")
     atomic_write_json(run_dir / "final_eval.json", out)
     return out

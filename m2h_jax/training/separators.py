@@ -19,7 +19,8 @@ from m2h_jax import distributed, published
 from m2h_jax.acoustics.bake import acoustics_hash
 from m2h_jax.config import Config, ConfigError
 from m2h_jax.data import load_env_banks
-from m2h_jax.env.types import EnvParams
+from m2h_jax.env import core
+from m2h_jax.env.types import SOUNDS, EnvParams, sound_split
 from m2h_jax.rl import pretrain as pt
 from m2h_jax.rl import sharding
 from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
@@ -67,7 +68,7 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     rules = dict(num_sources=pc.num_sources, min_source_separation=cfg.world.min_source_separation,
                  far_start_range=tuple(cfg.world.far_start_range))  # fmt: skip
     env_train = EnvParams(task="passive", sound_split=0, **rules)
-    env_val = EnvParams(task="passive", sound_split=1, **rules)
+    env_val = EnvParams(task="passive", sound_split=0, **rules)  # unheard: clips swapped in
     opt = pt.make_optimizer(pc.lr, pc.adam_eps)
     base = jax.random.PRNGKey(pc.seed)
     state = pt.init_separators(jax.random.fold_in(base, 1), net_cfg, opt)
@@ -81,7 +82,7 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     state = sharding.replicate(state, mesh)
     chunk = pt.make_pretrain_chunk(net_cfg, opt, env_train, pc.batch_size, pc.chunk,
                                    pc.near_fraction, sharding.make_constrain(mesh),
-                                   pc.detach_binaural)  # fmt: skip
+                                   pc.detach_binaural, pc.near_radius)  # fmt: skip
     evaluate = pt.make_evaluator(net_cfg, env_val, pc.batch_size)
     # Also at the near-target start (agent on the target), where the mixture itself is clean.
     evaluate_near = pt.make_evaluator(net_cfg, env_val.replace(task="near"), pc.batch_size)
@@ -96,22 +97,21 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     def validate(step: int, st, write=print) -> None:
         if not eval_keys:  # pretrain.eval_batches=0
             return
-        m = {}
-        for prefix, ev in (("", evaluate), ("near_", evaluate_near)):
-            ms = [jax.device_get(ev(st, k, val_banks)) for k in eval_keys]
-            m.update({prefix + k: float(np.mean([x[k] for x in ms])) for k in ms[0]})
-        for k, v in m.items():
-            writer.add_scalar(f"val/{k}", v, step)
+        m: dict = {s: {} for s in SOUNDS}  # heard and unheard on the same val episodes
+        for s in SOUNDS:
+            vb = core.clips_of(val_banks, sound_split(s, "val"))
+            for prefix, ev in (("", evaluate), ("near_", evaluate_near)):
+                ms = [jax.device_get(ev(st, k, vb)) for k in eval_keys]
+                m[s].update({prefix + k: float(np.mean([x[k] for x in ms])) for k in ms[0]})
+            for k, v in m[s].items():
+                writer.add_scalar(f"val_{s}/{k}", v, step)
         writer.flush()
         val.clear()
         val.update(m)
         if primary:
             history[:] = [h for h in history if h["step"] < step] + [{"step": step, **m}]
             atomic_write_json(hist_path, history)
-        write(f"step {step}: val SI-SDR {m['si_sdr']:.2f} dB (mixture "
-              f"{m['mixture_si_sdr']:.2f}), STFT {m['stft_distance']:.3f} "
-              f"(mixture {m['mixture_stft_distance']:.3f}); at the near-target start "
-              f"{m['near_si_sdr']:.2f} dB (mixture {m['near_mixture_si_sdr']:.2f})")  # fmt: skip
+        write(f"step {step}: {val_summary(m)}")
 
     t0 = time.perf_counter()
     state = loop.run(loop.Loop(
@@ -150,6 +150,15 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
     return out
 
 
+def val_summary(m: dict) -> str:
+    """A pretraining validation ({sounds: metrics}) as one line per sound condition."""
+    return "; ".join(
+        f"val {s}: SI-SDR {v['si_sdr']:.2f} dB (mixture {v['mixture_si_sdr']:.2f}), STFT "
+        f"{v['stft_distance']:.3f} (mixture {v['mixture_stft_distance']:.3f}), at the "
+        f"near-target start {v['near_si_sdr']:.2f} dB (mixture {v['near_mixture_si_sdr']:.2f})"
+        for s, v in m.items())  # fmt: skip
+
+
 def plot_pretrain_curve(path: Path, history: list[dict], batch_size: int) -> None:
     """Val SI-SDR of f_M (and the mixture's, at random poses and at the near-target start)
     over the pretraining steps."""
@@ -158,15 +167,18 @@ def plot_pretrain_curve(path: Path, history: list[dict], batch_size: int) -> Non
     fig = Figure(figsize=(6.4, 4))
     ax = fig.subplots()
     steps = [h["step"] for h in history]
-    for key, label, style in (("si_sdr", "f_M, random poses", "o-"),
-                              ("mixture_si_sdr", "mixture, random poses", "--"),
-                              ("near_si_sdr", "f_M, near-target start", "s-"),
-                              ("near_mixture_si_sdr", "mixture, near-target start", ":")):
-        if key in history[0]:
-            ax.plot(steps, [h[key] for h in history], style, ms=3, label=label)
+    for i, (key, label) in enumerate((("si_sdr", "f_M, random poses"),
+                                      ("mixture_si_sdr", "mixture, random poses"),
+                                      ("near_si_sdr", "f_M, near-target start"),
+                                      ("near_mixture_si_sdr", "mixture, near-target start"))):
+        for s, style in zip(SOUNDS, ("o-", "x--"), strict=True):  # heard solid, unheard dashed
+            if key in history[0].get(s, {}):
+                ax.plot(steps, [h[s][key] for h in history], style, color=f"C{i}", ms=3,
+                        label=f"{label} ({s})")  # fmt: skip
     ax.set_xlabel(f"pretraining step (batch {batch_size})")
     ax.set_ylabel("val SI-SDR (dB)")
-    ax.set_title("passive pretraining of f_B, f_M (val scenes, val clips)")
+    ax.set_title("passive pretraining of f_B, f_M (val scenes; heard: train clips, unheard: "
+                 "val clips)", fontsize=9)  # fmt: skip
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -35,9 +35,8 @@ from m2h_jax.agents.episodes import score_mixture
 from m2h_jax.config import add_config_args
 from m2h_jax.data import load_env_banks
 from m2h_jax.env import core
-from m2h_jax.env.types import Banks, EnvParams
+from m2h_jax.env.types import Banks, EnvParams, describe_sounds, sound_split
 from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
-from m2h_jax.eval.parts import SOUNDS
 from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
 from m2h_jax.paths import enable_compile_cache
@@ -62,16 +61,18 @@ def pose_scores(
 ) -> dict[str, chex.Array]:
     """SI-SDR of the mixture and of M~ at each of 4 headings of the k nodes nearest the start
     of one episode (`state`: a reset EnvState): `mixture`, `f_M` [k, 4], `distance`, `valid`
-    [k]."""
+    [k]; and `target_alone` [k, 4], the target's own binaural sound with no distractor (what
+    the pose does to the target through its reverberation and the head alone)."""
     nodes, dist, valid = nearest_nodes(banks, state.scene, state.node, k)
     node_grid = jnp.repeat(nodes, 4)
     head_grid = jnp.tile(jnp.arange(4, dtype=jnp.int32), k)
 
     def wave_at(node, heading):
         s = state.replace(node=node, heading=heading)
-        return jnp.mean(core.binaural_sources(s, banks), axis=0)  # [2, N], paper Eq. 1
+        per_source = core.binaural_sources(s, banks)  # [k, 2, N]
+        return jnp.mean(per_source, axis=0), per_source[0]  # the mixture (paper Eq. 1), target
 
-    waves = jax.vmap(wave_at)(node_grid, head_grid)  # [4k, 2, N]
+    waves, alone = jax.vmap(wave_at)(node_grid, head_grid)  # [4k, 2, N] each
     spec = jax.vmap(dsp.stft)(waves)  # [4k, 2, F, T]
     shape = (4 * k, *state.target_mono_mag.shape)
     target = (jnp.broadcast_to(state.target_mono_mag, shape),
@@ -81,8 +82,10 @@ def pose_scores(
     cls = jnp.full((4 * k,), state.src_classes[0], jnp.int32)
     _, mono, _ = separate(net, seps.params, seps.batch_stats, mix_log1p, cls, False)
     fm = dsp.separation_metrics(mono, *target, stft_kind="orig")["si_sdr"]
+    own = score_mixture(jax.vmap(dsp.stft)(alone), *target)["si_sdr"]
     return {"mixture": mix.reshape(k, 4), "f_M": fm.reshape(k, 4), "distance": dist,
-            "valid": valid, "start_heading": state.heading}  # fmt: skip
+            "valid": valid, "start_heading": state.heading,
+            "target_alone": own.reshape(k, 4)}  # fmt: skip
 
 
 def make_scorer(net: NetConfig, env: EnvParams, k: int):
@@ -161,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--split", choices=["test", "val"], default="test", help="scenes to use")
     p.add_argument("--sounds", choices=["heard", "unheard"], default="heard",
-                   help="heard: train-split clips; unheard: test-split clips")  # fmt: skip
+                   help="heard: train-split clips; unheard: the --split scenes' clips")  # fmt: skip
     p.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
                    help="the preset of the separators (as given to train)")
     add_config_args(p, "YAML config (default configs/near.yaml)",
@@ -184,7 +187,7 @@ def run(args) -> dict:
     cfg, seps, net, env = load_task(args, "near")
     banks = jax.device_put(load_env_banks(cfg, args.split, not args.no_progress))
     # The near-target episode rules exactly as training and evaluation draw them.
-    env = env.replace(sound_split=SOUNDS[args.sounds][1])
+    env = env.replace(sound_split=sound_split(args.sounds, args.split))
     scorer = make_scorer(net, env, args.nodes)
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.episodes)
     parts = []
@@ -193,7 +196,8 @@ def run(args) -> dict:
         parts.append(jax.device_get(scorer(keys[i : i + args.batch], seps, banks)))
     res = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     summary = summarize(res)
-    summary.update(split=args.split, sounds=args.sounds, nodes=args.nodes,
+    summary.update(split=args.split, sounds=describe_sounds(args.sounds, args.split),
+                   nodes=args.nodes,
                    min_distance=cfg.acoustics.min_distance,
                    wall_s=round(time.perf_counter() - t0, 1))  # fmt: skip
     out = args.out or Path("runs") / "oracle" / f"near-{args.split}-{acoustics_hash(cfg)[:8]}"

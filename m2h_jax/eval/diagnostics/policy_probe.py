@@ -37,7 +37,14 @@ import numpy as np
 from m2h_jax.config import ConfigError, add_config_args
 from m2h_jax.data import load_env_banks
 from m2h_jax.env.core import direction_labels
-from m2h_jax.env.types import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from m2h_jax.env.types import (
+    MOVE_FORWARD,
+    SOUNDS,
+    TURN_LEFT,
+    TURN_RIGHT,
+    describe_sounds,
+    sound_split,
+)
 from m2h_jax.eval import suite
 from m2h_jax.eval.diagnostics.cue_probe import DISTANCE_BINS, in_bin
 from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
@@ -129,7 +136,8 @@ def _fmt(v, spec: str = ".3f") -> str:
 
 
 def to_markdown(res: dict) -> str:
-    head = (f"policy probe, {res['run']} ({res['split']} scenes, {res['episodes']} episodes x "
+    head = (f"policy probe, {res['run']} ({res.get('sounds', res['split'] + ' scenes')}, "
+            f"{res['episodes']} episodes x "
             f"{res['steps']} steps, sampled actions)\n\n")  # fmt: skip
     lines = ["| geodesic distance | steps | turn toward | turn away | forward, target front | "
              "forward, target behind | gain (m / step) | aux cos |",
@@ -186,8 +194,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_args(p, "YAML config (default configs/far.yaml)", "ppo.nav_aux_coef=1.0")
     p.add_argument("--run-dir", type=Path, default=None,
                    help="the far run's folder (default: the one the config and preset name)")
-    p.add_argument("--split", choices=["val", "test"], default="val",
-                   help="scenes (val: val sounds; test: unheard sounds)")
+    p.add_argument("--split", choices=["val", "test"], default="val", help="scenes")
+    p.add_argument("--sounds", choices=list(SOUNDS), default="heard",
+                   help="heard: train-split clips; unheard: the --split scenes' own clips "
+                   "(rounds 5-6's committed probes ran on unheard)")  # fmt: skip
     p.add_argument("--episodes", type=int, default=64, help="episodes (one batch)")
     add_tool_args(p, "<run dir>/policy_probe")
     return p
@@ -208,7 +218,7 @@ def run(args) -> dict:
         )  # fmt: skip
     except suite.MissingRun as e:
         raise ConfigError(str(e)) from None
-    split = {"val": 1, "test": 2}[args.split]
+    split = sound_split(args.sounds, args.split)
     spec = dataclasses.replace(spec, env=spec.env.replace(sound_split=split))
     banks = jax.device_put(load_env_banks(cfg, args.split, not args.no_progress))
     collect = make_collector(spec, args.episodes, spec.env.max_steps)
@@ -217,6 +227,7 @@ def run(args) -> dict:
     flat = {k: np.asarray(v).reshape(-1, *np.shape(v)[2:]) for k, v in recs.items()}
     res = summarise(flat)
     res.update(run=str(run_dir), learner=args.learner, split=args.split,
+               sounds=describe_sounds(args.sounds, args.split),
                episodes=args.episodes, steps=spec.env.max_steps,
                wall_s=round(time.perf_counter() - t0, 1))  # fmt: skip
     write_outputs(args.out or Path(run_dir) / "policy_probe", "policy_probe",
