@@ -1,18 +1,21 @@
 """The far-target direction-cue probe (m2h_jax.eval.diagnostics.cue_probe): labels against a hand
 computation on the fixture world, band powers against numpy, the probe's logistic regression
-against scikit-learn's, and the summary on synthetic data with a planted cue."""
+against scikit-learn's, the summary on synthetic data with a planted cue, and the bootstrap
+over walks (diagnostics.walks) by hand."""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
+from scipy import stats as sps
 from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.config import load_config
 from m2h_jax.env import core
 from m2h_jax.eval.diagnostics import cue_probe as cp
-from m2h_jax.eval.diagnostics import oracle
+from m2h_jax.eval.diagnostics import oracle, walks
 from m2h_jax.rl import learners
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
@@ -119,3 +122,62 @@ def test_command_lines_refuse_bad_counts(capsys):
     assert "--steps: must be >= 1, got 0" in capsys.readouterr().err
     assert oracle.main(["--batch", "-1"]) == 2
     assert "--batch: must be >= 1, got -1" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------
+# Intervals by walk (diagnostics.walks)
+# --------------------------------------------------------------------------------------------
+
+
+def test_bootstrap_of_identical_walks_has_zero_width():
+    # Five walks with the same steps: every resample is the sample itself.
+    correct = np.tile([True, False, True], 5)
+    label = np.tile([0, 1, 1], 5)
+    b = walks.bootstrap_over_walks(correct, label, np.repeat(np.arange(5), 3), 4)
+    assert b["walks"] == 5
+    assert b["accuracy"] == b["lower_95"] == b["upper_95"] == 2 / 3
+    assert b["chance"] == 2 / 3 and b["margin_lower_95"] == b["margin_upper_95"] == 0.0
+
+
+def test_bootstrap_of_two_walks_by_hand():
+    # Walk 7: 3 steps of class 0, all right; walk 2: 1 step of class 1, wrong. A resample holds
+    # {7, 7} (p 1/4: accuracy 1, chance 1), {7, 2} (p 1/2: 3/4, 3/4) or {2, 2} (p 1/4: 0, 1).
+    correct, label, walk = np.array([1, 1, 1, 0]), np.array([0, 0, 0, 1]), np.array([7, 7, 7, 2])
+    hits, counts = walks.walk_totals(correct, label, walk, 2)  # walks in sorted order: 2, 7
+    np.testing.assert_array_equal(hits, [0, 3])
+    np.testing.assert_array_equal(counts, [[0, 1], [3, 0]])
+    acc, chance = walks.resampled_rates(hits, counts, np.array([[0, 2], [1, 1], [2, 0]]))
+    np.testing.assert_allclose(acc, [1, 0.75, 0])
+    np.testing.assert_allclose(chance, [1, 0.75, 1])
+    b = walks.bootstrap_over_walks(correct, label, walk, 2)
+    assert b["accuracy"] == 0.75  # step-weighted, not the mean of the walks' 1 and 0
+    assert b["chance"] == 0.75
+    assert (b["lower_95"], b["upper_95"]) == (0.0, 1.0)
+    assert (b["margin_lower_95"], b["margin_upper_95"]) == (-1.0, 0.0)
+
+
+def test_bootstrap_is_wide_when_a_walk_agrees_with_itself_and_binomial_when_not():
+    rng = np.random.default_rng(4)
+    walk = np.repeat(np.arange(40), 25)
+    label = rng.integers(0, 2, 1000)
+    cp_width = np.diff(sps.binomtest(500, 1000).proportion_ci(0.95, method="exact"))[0]
+    # Every step of a walk right or every step wrong: 40 samples, not 1,000.
+    agree = walks.bootstrap_over_walks(np.repeat(rng.random(40) < 0.5, 25), label, walk, 2)
+    assert agree["upper_95"] - agree["lower_95"] > 3 * cp_width
+    # Independent steps: the walks change nothing and the interval is the binomial one.
+    alone = walks.bootstrap_over_walks(rng.random(1000) < 0.5, label, walk, 2)
+    assert 0.8 < (alone["upper_95"] - alone["lower_95"]) / cp_width < 1.25
+
+
+def test_predecessors_on_the_flattened_layout():
+    # Records [steps=3, n_envs=2] flattened: row = step * 2 + env.
+    walk, t = np.tile([0, 1], 3), np.repeat([0, 1, 2], 2)
+    np.testing.assert_array_equal(walks.predecessors(walk, t), [-1, -1, 0, 1, 2, 3])
+    perm = np.array([4, 1, 5, 0, 3, 2])  # any order of the rows
+    prev = walks.predecessors(walk[perm], t[perm])
+    np.testing.assert_array_equal(prev, [5, -1, 4, -1, 1, 3])
+    # A gap in t is no predecessor; a (walk, t) twice is a bookkeeping error.
+    np.testing.assert_array_equal(walks.predecessors(np.zeros(2, int), np.array([0, 2])),
+                                  [-1, -1])  # fmt: skip
+    with pytest.raises(ValueError, match="twice"):
+        walks.predecessors(np.zeros(2, int), np.zeros(2, int))

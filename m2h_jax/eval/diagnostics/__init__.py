@@ -10,6 +10,8 @@ evaluation (m2h_jax.eval) does not ask, each a command line writing `<name>.{md,
 * `policy_probe` (far-target policy probe): does a trained pi_N (or the AV Navigator's policy)
   act on that direction? Its action probabilities by the target's side and distance, the
   geodesic gain per step, and its auxiliary direction head's accuracy where it has one.
+* `walks`: random walks as the unit of evidence: which record follows which, and intervals
+  that resample whole walks (a walk's steps are not independent samples).
 * `tools`: what they share (command-line shell, loading a task's config and frozen
   separators f_B / f_M, writing the outputs).
 
