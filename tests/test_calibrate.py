@@ -1,13 +1,13 @@
-"""Calibration statistics (m2h_jax.eval.calibrate): the oracle gain, its cross-validated form,
-the distance bands and the binomial bound by hand and against scipy; on the tiny world, the
-jitted collectors against the env's own observation scored by the evaluation code."""
+"""Calibration statistics (m2h_jax.eval.calibrate): the oracle gain, its cross-validated form and
+the distance bands by hand; the cue probe's rows, `enough` and the targets on synthetic walks;
+on the tiny world, the jitted collectors against the env's own observation scored by the
+evaluation code."""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import stats as sps
 from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax import dsp
@@ -47,16 +47,52 @@ def test_oracle_gain_one_pose_by_hand():
     assert cal.oracle_gain(s, b, dist, valid, head, 2.0) == 1.0 - 2.0
 
 
-def test_bands_and_binomial_bound():
+def test_bands():
     d = np.array([0.0, 0.5, 0.99, 1.0, 3.9, 11.0, 12.0])
     v = np.array([1.0, 2.0, 3.0, -1.0, 4.0, 6.0, 100.0])
     rows = cal.by_band(d, v, cal.DISTANCE_BANDS)
     assert [r["n"] for r in rows] == [3, 1, 1, 0, 1]  # 12.0 is outside [8, 12)
     assert rows[0]["mean_db"] == 2.0 and rows[1]["mean_db"] == -1.0
     assert rows[3]["mean_db"] is None
-    for k, n in ((0, 10), (7, 20), (120, 200), (200, 200)):
-        ref = sps.binomtest(k, n).proportion_ci(0.95, method="exact").low
-        assert abs(cal.binomial_lower_bound(k, n) - ref) < 1e-9
+
+
+def _walk_records(rng, walk_distance: list[float], steps: int) -> dict:
+    """Walks (rows as make_walk_collector flattens them) at fixed distances, whose frame says
+    the best direction (+3 in band `best_dir` of both ears)."""
+    n = len(walk_distance)
+    best = rng.integers(0, 4, steps * n)
+    f = rng.normal(size=(steps * n, 16, 2))
+    f[:, :4] += 3.0 * np.eye(4)[best][:, :, None]
+    return {"b_sep": f, "best_dir": best, "action": rng.integers(0, 3, steps * n),
+            "walk": np.tile(np.arange(n), steps), "t": np.repeat(np.arange(steps), n),
+            "distance": np.tile(walk_distance, steps)}  # fmt: skip
+
+
+def test_cue_rows_enough_and_the_target(tmp_path):
+    # 30 walks of 30 steps at 5 m, 10 at 7 m (300 steps: enough steps, too few walks), none
+    # farther.
+    rng = np.random.default_rng(0)
+    d = [5.0] * 30 + [7.0] * 10
+    train, val = _walk_records(rng, d, 30), _walk_records(rng, d, 30)
+    frame = cal.cue_accuracy(train, val)
+    keys = {"lo", "hi", "n", "walks", "accuracy", "chance", "lower_95", "margin_lower_95",
+            "above_chance", "enough", "interval"}  # fmt: skip
+    assert set(frame[0]) == keys
+    assert [(r["n"], r["walks"]) for r in frame] == [(900, 30), (300, 10), (0, 0), (0, 0)]
+    for rows in (frame,):
+        assert rows[0]["enough"] and not rows[1]["enough"] and "accuracy" not in rows[2]
+        assert rows[0]["above_chance"] and rows[1]["above_chance"]
+        assert rows[0]["lower_95"] > 0.9 and rows[0]["margin_lower_95"] > 0.5
+    s = {"oracle_gain_2m_db": {"f_M_cross_validated": 1.2}, "near_minus_far_stand_db": 3.0,
+         "far_stand_db": 0.0, "far_cue_accuracy_by_distance": frame,
+         "separator_minus_mixture_db_by_band": [{"lo": 0.0, "hi": 1.0, "n": 5, "mean_db": 1.0}]}
+    t = cal.check_targets(s)
+    assert t["far_cue_above_chance"] == {"value": [True, True, False, False],
+                                         "target": cal.TARGETS["far_cue_above_chance"],
+                                         "met": False}  # fmt: skip
+    assert set(t) == set(cal.TARGETS)
+    assert t["oracle_gain_2m_db (cross-validated f_M)"]["met"]
+    assert cal.plot(tmp_path / "cal.png", s).stat().st_size > 0
 
 
 def _fm_at(states, banks, seps, net):
@@ -123,6 +159,9 @@ def test_stand_and_walk_records_on_the_tiny_world(world):  # noqa: F811
     recs = jax.device_get(cal.make_walk_collector(NET, env, n, 2, 1.5)(
         key, seps, banks, jnp.asarray(src_xyz, jnp.float32)))  # fmt: skip
     assert recs["f_M_db"].shape == (2, n)
+    np.testing.assert_array_equal(recs["walk"], [[0, 1], [0, 1]])
+    np.testing.assert_array_equal(recs["t"], [[0, 0], [1, 1]])
+    assert recs["action"].shape == (2, n) and np.all((recs["action"] >= 0) & (recs["action"] < 3))
     k0 = jax.random.split(key)[0]
     _, states = jax.vmap(core.reset, in_axes=(0, None, None))(
         jax.random.split(k0, n), env, banks)  # fmt: skip

@@ -1,7 +1,7 @@
-"""The far-target direction-cue probe (m2h_jax.eval.diagnostics.cue_probe): labels against a hand
-computation on the fixture world, band powers against numpy, the probe's logistic regression
-against scikit-learn's, the summary on synthetic data with a planted cue, and the bootstrap
-over walks (diagnostics.walks) by hand."""
+"""The far-target direction-cue probe (m2h_jax.eval.diagnostics.cue_probe): labels and the walk
+bookkeeping against a hand computation on the fixture world, band powers against numpy, the
+probe's logistic regression against scikit-learn's, the summary on synthetic data with a
+planted cue, and the bootstrap over walks (diagnostics.walks) by hand."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.config import load_config
 from m2h_jax.env import core
+from m2h_jax.env.types import NUM_ACTIONS
 from m2h_jax.eval.diagnostics import cue_probe as cp
 from m2h_jax.eval.diagnostics import oracle, walks
 from m2h_jax.rl import learners
@@ -40,7 +41,18 @@ def test_labels_by_hand_and_collector(world):  # noqa: F811
         np.testing.assert_allclose(lab["azimuth"][i], np.arctan2(left, fwd), atol=1e-5)
         d = [sc.geodesic[s, sc.next_node[s, node, (h + o) % 4], tgt] for o in range(4)]
         assert lab["best_dir"][i] == int(np.argmin(d))
-    recs = jax.device_get(cp.make_collector(NET, env, 4, 3)(jax.random.PRNGKey(0), seps, banks))
+    # Episodes of 2 steps walked for 3: core.step does not reset at `done`, so env i's records
+    # stay one walk (id i) and t counts on.
+    collect = cp.make_collector(NET, env.replace(max_steps=2), 4, 3)
+    recs = jax.device_get(collect(jax.random.PRNGKey(0), seps, banks))
+    np.testing.assert_array_equal(recs["walk"], np.tile(np.arange(4), (3, 1)))
+    np.testing.assert_array_equal(recs["t"], np.repeat(np.arange(3)[:, None], 4, 1))
+    # The action beside step i's observation is the one drawn in that step of the scan (the
+    # collector's key stream), i.e. the one that took the walk from step i to step i + 1.
+    scan_keys = jax.random.split(jax.random.split(jax.random.PRNGKey(0))[1], 3)
+    for i in range(3):
+        drawn = jax.random.randint(jax.random.split(scan_keys[i])[0], (4,), 0, NUM_ACTIONS)
+        np.testing.assert_array_equal(recs["action"][i], drawn)
     assert recs["b_sep"].shape == (3, 4, cp.N_BANDS, 2)
     assert recs["mixture"].shape == (3, 4, cp.N_BANDS, 2)
     assert recs["best_dir"].shape == (3, 4) and np.all(np.isfinite(recs["b_sep"]))
@@ -85,18 +97,23 @@ def test_probe_finds_a_planted_cue_only_where_it_is():
         f[:, :, 0] += np.where(near, 3 * np.sin(az), 0)[:, None]
         f[:, :4, :] += np.where(near[:, None], 3 * np.eye(4)[best], 0)[:, :, None]
         return {"b_sep": f, "mixture": rng.normal(size=(n, 16, 2)), "distance": dist,
-                "azimuth": az, "best_dir": best, "onset_share_db": -dist}  # fmt: skip
+                "azimuth": az, "best_dir": best, "onset_share_db": -dist,
+                "walk": np.arange(n) // 20}  # fmt: skip
 
     res = cp.probe(split(4000), split(4000), bins=((0.0, 4.0), (4.0, 99.0)))
     near, far = res["b_sep"]
     assert near["corr_ild_sin_az"] > 0.9 and abs(far["corr_ild_sin_az"]) < 0.1
     assert near["lr_acc"] > 0.9 and far["lr_acc"] < 0.6
     assert near["dir_acc"] > 0.8 and far["dir_acc"] < 0.35
+    assert near["dir_margin_lower_95"] > 0.4 and far["dir_margin_lower_95"] < 0
+    assert near["lr_margin_lower_95"] > 0.3 and far["lr_margin_lower_95"] < 0
+    assert near["walks"] > 150 and near["dir_lower_95"] < near["dir_acc"]
     assert all(r["lr_acc"] < 0.6 for r in res["mixture"])
     lo_share, hi_share = res["onset_share_db"]
     assert -4.0 < lo_share["median"] < -1.0 and hi_share["median"] < -6.0
     md = cp.to_markdown(res)
     assert "B~ (f_B)" in md and ">= 4 m" in md and "Onset share" in md
+    assert f"| {near['n']} ({near['walks']}) |" in md and "bootstrap over walks" in md
 
 
 def test_onset_share_by_hand():

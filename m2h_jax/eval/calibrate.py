@@ -17,9 +17,9 @@ one pose, SI-SDR at the GT phase as in the tables:
   f_M at the last step (T = 20), every agent on the same episodes;
 * `near_stand_db`, `far_stand_db` and `near_minus_far_stand_db`;
 * `far_cue_accuracy_by_distance`: the best-neighbour probe of m2h_jax.eval.diagnostics.
-  cue_probe (linear, on f_B's output; fitted on train scenes, scored on val) per band of the
-  current geodesic distance to the target, against the majority class (`chance`), with the
-  95 % Clopper-Pearson lower bound of its accuracy (`above_chance`: that bound exceeds chance);
+  cue_probe (linear, on one frame of f_B's output; fitted on train scenes, scored on val) per
+  band of the current geodesic distance to the target, against the majority class (`chance`);
+  `above_chance`: the 95 % lower bound of accuracy - chance, resampling val walks, is > 0;
 * `separator_minus_mixture_db_by_band`: f_M minus the raw mixture, per band of the unclamped
   3-D distance from the target source to the ears' centre, on random-walk poses of near- and
   far-target episodes.
@@ -42,7 +42,6 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy import stats as sps
 from tqdm import tqdm
 
 from m2h_jax import dsp
@@ -54,7 +53,7 @@ from m2h_jax.data import load_env_banks
 from m2h_jax.env import core
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState
 from m2h_jax.errors import M2HError, report
-from m2h_jax.eval.diagnostics import cue_probe, oracle
+from m2h_jax.eval.diagnostics import cue_probe, oracle, walks
 from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
 from m2h_jax.paths import data_dir, enable_compile_cache
@@ -69,7 +68,8 @@ ORACLE_RADIUS = 2.0  # m geodesic around the near-target start
 ORACLE_NODES = 16  # nearest nodes scored: >= the 13 within 2 m of a 1 m grid
 MOVERS = ("doa", "random", "proximity")
 CUE_BANDS = ((4.0, 6.0), (6.0, 8.0), (8.0, 10.0), (10.0, 12.0))
-CUE_MIN_SAMPLES = 200
+CUE_MIN_SAMPLES = 200  # val steps in a band
+CUE_MIN_WALKS = 20  # val walks in a band: a bootstrap over fewer clusters is too narrow
 DISTANCE_BANDS = ((0.0, 1.0), (1.0, 2.0), (2.0, 4.0), (4.0, 8.0), (8.0, 12.0))
 DEFAULT_OUT = Path("docs/results/calibration_val.json")
 
@@ -119,27 +119,14 @@ def by_band(distance: np.ndarray, values: np.ndarray, bands) -> list[dict]:
     return rows
 
 
-def binomial_lower_bound(successes: int, n: int, level: float = 0.95) -> float:
-    """Two-sided Clopper-Pearson lower bound of a binomial proportion (0 when no success)."""
-    if successes <= 0:
-        return 0.0
-    return float(sps.beta.ppf((1.0 - level) / 2.0, successes, n - successes + 1))
-
-
-def cue_accuracy(train: dict, val: dict, bands=CUE_BANDS) -> list[dict]:
-    """The best-neighbour probe (cue_probe.probe, f_B's output) per band, with `chance` (the
-    majority-class rate of the band's val steps), the 95 % lower bound of the accuracy and
-    whether it clears chance."""
-    rows = []
-    for r in cue_probe.probe(train, val, bands)["b_sep"]:
-        row = {"lo": r["lo"], "hi": r["hi"], "n": r["n"]}
-        if "dir_acc" in r:
-            k = int(round(r["dir_acc"] * r["n"]))
-            low = binomial_lower_bound(k, r["n"])
-            row.update(accuracy=r["dir_acc"], chance=r["dir_majority"], lower_95=low,
-                       above_chance=bool(low > r["dir_majority"]),
-                       enough=r["n"] >= CUE_MIN_SAMPLES)  # fmt: skip
-        rows.append(row)
+def cue_accuracy(train: dict, val: dict, kind: str = "frame", bands=CUE_BANDS) -> list[dict]:
+    """The best-neighbour probe on f_B's output (cue_probe.direction_rows; `kind`: one of
+    cue_probe.probe_features) per band: accuracy, `chance` (the majority-class rate
+    of the band's val steps), bootstrap-over-walks lower bounds and `enough` steps and walks."""
+    rows = cue_probe.direction_rows(train, val, bands, cue_probe.probe_features(kind))
+    for r in rows:
+        if "accuracy" in r:
+            r["enough"] = r["n"] >= CUE_MIN_SAMPLES and r["walks"] >= CUE_MIN_WALKS
     return rows
 
 
@@ -234,9 +221,9 @@ def make_agent_runner(net: NetConfig, env: EnvParams, kinds: tuple[str, ...], n_
 def make_walk_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int,
                         ear_height: float):  # fmt: skip
     """jit: (key, seps, banks, source_xyz [S, Nn, 3]) -> per-step records [steps, n_envs] of
-    uniformly random walks: cue_probe's features and labels, the 3-D distance from the
-    target's baked position (source_table) to the ears and the SI-SDR of f_M and of the raw
-    mixture at each pose."""
+    uniformly random walks: cue_probe's features and labels, the walk, step and action taken
+    (walks.walk_fields), the 3-D distance from the target's baked position (source_table) to
+    the ears and the SI-SDR of f_M and of the raw mixture at each pose."""
 
     def observe(obs, state, seps, banks, source_xyz):
         bin_sep, mono, _ = separate(net, seps.params, seps.batch_stats, obs.mix_mag,
@@ -258,9 +245,10 @@ def make_walk_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int,
 
         def body(c, k):
             obs, state = c
-            rec = observe(obs, state, seps, banks, source_xyz)
             ka, ks = jax.random.split(k)
             action = jax.random.randint(ka, (n_envs,), 0, NUM_ACTIONS)
+            rec = {**observe(obs, state, seps, banks, source_xyz),
+                   **walks.walk_fields(state, action)}  # fmt: skip
             obs, state, _, _, _ = jax.vmap(core.step, in_axes=(0, 0, 0, None, None))(
                 jax.random.split(ks, n_envs), state, action, env, banks)  # fmt: skip
             return (obs, state), rec
@@ -395,13 +383,14 @@ def plot(path: Path, s: dict) -> Path:
     finish_axes(ax, "3-D source-ear distance (m)", "f_M minus mixture (dB)",
                 "separator gain over the raw mixture")  # fmt: skip
     ax = fig.add_subplot(1, 2, 2)
-    cue = [b for b in s["far_cue_accuracy_by_distance"] if "accuracy" in b]
-    x = [f"{b['lo']:g}-{b['hi']:g}" for b in cue]
-    ax.plot(x, [b["accuracy"] for b in cue], "o-", label="probe accuracy")
-    ax.plot(x, [b["lower_95"] for b in cue], "v--", label="95 % lower bound")
-    ax.plot(x, [b["chance"] for b in cue], "s:", color="k", label="chance (majority)")
+    for key, name, color in (("far_cue_accuracy_by_distance", "one frame", "tab:blue"),):
+        cue = [b for b in s[key] if "accuracy" in b]
+        x = [f"{b['lo']:g}-{b['hi']:g}" for b in cue]
+        ax.plot(x, [b["accuracy"] for b in cue], "o-", color=color, label=f"{name}: accuracy")
+        ax.plot(x, [b["lower_95"] for b in cue], "v--", color=color, label="its 95 % lower bound")
+        ax.plot(x, [b["chance"] for b in cue], "s:", color=color, alpha=0.6, label="its chance")
     finish_axes(ax, "geodesic distance to the target (m)", "best-direction accuracy",
-                "far-target direction cue (f_B output)")  # fmt: skip
+                "far-target direction cue (f_B output; bounds by walk)")  # fmt: skip
     return save_figure(fig, path)
 
 

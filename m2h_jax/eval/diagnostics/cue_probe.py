@@ -19,9 +19,10 @@ uniformly random actions (what an untrained pi_N does), and at every step record
 
 Linear probes (standardised multinomial logistic regression, fitted on train scenes, scored
 on val scenes) then measure, per band of geodesic distance, how well the features predict
-left/right of the target and the best relative direction, against the majority class. A
-linear probe is a lower bound on what a network could extract from one observation; pi_N's
-GRU may also integrate over steps.
+left/right of the target and the best relative direction, against the majority class, with
+95 % intervals that resample whole val walks (m2h_jax.eval.diagnostics.walks: a walk's steps
+are not independent). A linear probe is a lower bound on what a network could extract from
+one observation; pi_N's GRU may also integrate over steps.
 
 Writes `cue_probe.{md,json}` and `cue_probe.png` to --out.
 """
@@ -31,6 +32,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import chex
@@ -45,6 +47,7 @@ from m2h_jax.data import load_env_banks
 from m2h_jax.env import core
 from m2h_jax.env.core import direction_labels
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState
+from m2h_jax.eval.diagnostics import walks
 from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
 from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
@@ -89,8 +92,8 @@ def target_onset_share_db(state: EnvState, banks: Banks) -> chex.Array:
 
 
 def make_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int):
-    """jit: (key, seps, banks) -> per-step features and labels of `n_envs` random-walk
-    far-target episodes, each [steps, n_envs, ...]."""
+    """jit: (key, seps, banks) -> per-step features, labels and walk bookkeeping
+    (walks.walk_fields) of `n_envs` random-walk far-target episodes, each [steps, n_envs, ...]."""
 
     def observe(obs, state, seps, banks):
         bin_sep, _, _ = separate(net, seps.params, seps.batch_stats, obs.mix_mag,
@@ -107,9 +110,9 @@ def make_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int):
 
         def body(c, k):
             obs, state = c
-            rec = observe(obs, state, seps, banks)
             ka, ks = jax.random.split(k)
             action = jax.random.randint(ka, (n_envs,), 0, NUM_ACTIONS)
+            rec = {**observe(obs, state, seps, banks), **walks.walk_fields(state, action)}
             obs, state, _, _, _ = jax.vmap(core.step, in_axes=(0, 0, 0, None, None))(
                 jax.random.split(ks, n_envs), state, action, env, banks
             )
@@ -171,31 +174,66 @@ def in_bin(distance: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return (distance >= lo) & (distance < hi) & (distance > 0)
 
 
+# A split's records -> (probe inputs [M, D], the rows [M] of the records they describe).
+Features = Callable[[dict], tuple[np.ndarray, np.ndarray]]
+
+
+def probe_features(kind: str, key: str = "b_sep") -> Features:
+    """The best-direction probe's inputs from records[key]: `frame` (with_level of every
+    step)."""
+    if kind == "frame":
+        return lambda r: (with_level(r[key]), np.arange(len(r[key])))
+    raise ValueError(f"probe_features: expected 'frame', got {kind!r}")
+
+
+def direction_rows(train: dict, val: dict, bands, features: Features) -> list[dict]:
+    """Per band of the step's geodesic distance: the best-direction probe on `features`, fitted
+    on the band's train steps and scored on its val steps, with `chance` (the majority class),
+    intervals by resampling val walks (walks.bootstrap_over_walks: `lower_95` of the accuracy,
+    `margin_lower_95` of accuracy - chance) and `above_chance` (margin_lower_95 > 0). A band
+    with < 10 steps in either split reports `n` and `walks` alone."""
+    (xt, rt), (xv, rv) = features(train), features(val)
+    rows = []
+    for lo, hi in bands:
+        mt, m = in_bin(train["distance"][rt], lo, hi), in_bin(val["distance"][rv], lo, hi)
+        walk, best = val["walk"][rv][m], val["best_dir"][rv][m]
+        row = {"lo": lo, "hi": hi, "n": int(m.sum()), "walks": int(len(np.unique(walk)))}
+        if m.sum() >= 10 and mt.sum() >= 10:
+            model = fit_logistic(xt[mt], train["best_dir"][rt][mt], 4)
+            b = walks.bootstrap_over_walks(predict(model, xv[m]) == best, best, walk, 4)
+            row.update(accuracy=b["accuracy"], chance=b["chance"], lower_95=b["lower_95"],
+                       margin_lower_95=b["margin_lower_95"],
+                       above_chance=bool(b["margin_lower_95"] > 0), interval=walks.INTERVAL)
+        rows.append(row)
+    return rows
+
+
 def probe(train: dict, val: dict, bins=DISTANCE_BINS) -> dict:
     """Per distance bin (val steps with distance in [lo, hi), the target's node excluded): the
     correlation of the 4-8 kHz ILD with sin(azimuth), the accuracy of left/right from ILD (one
     probe on all train steps) and of the best relative direction from ILD and level (a probe
-    per bin), each with its majority-class rate; for B~ and for the mixture."""
+    per bin, direction_rows), each with its majority-class rate and the bootstrap-over-walks
+    95 % lower bounds of the accuracy and of accuracy - majority; for B~ and for the mixture."""
     out: dict = {"bins": [list(b) for b in bins], "steps_train": int(len(train["distance"])),
-                 "steps_val": int(len(val["distance"]))}  # fmt: skip
+                 "steps_val": int(len(val["distance"])), "interval": walks.INTERVAL}  # fmt: skip
     for feat in ("b_sep", "mixture"):
         lr_model = fit_logistic(ild(train[feat]), (train["azimuth"] > 0).astype(int), 2)
         rows = []
-        for lo, hi in bins:
-            m, mt = in_bin(val["distance"], lo, hi), in_bin(train["distance"], lo, hi)
-            row = {"lo": lo, "hi": hi, "n": int(m.sum())}
-            if m.sum() >= 10 and mt.sum() >= 10:
+        for d in direction_rows(train, val, bins, probe_features("frame", feat)):
+            row = {k: d[k] for k in ("lo", "hi", "n", "walks")}
+            if "accuracy" in d:
+                m = in_bin(val["distance"], d["lo"], d["hi"])
                 hv = ild(val[feat][m])[:, HIGH_BANDS].mean(1)
                 left = (val["azimuth"][m] > 0).astype(int)
-                best = val["best_dir"][m]
-                dir_model = fit_logistic(with_level(train[feat][mt]), train["best_dir"][mt], 4)
+                lr = walks.bootstrap_over_walks(predict(lr_model, ild(val[feat][m])) == left,
+                                                left, val["walk"][m], 2)  # fmt: skip
                 row.update(
                     corr_ild_sin_az=float(np.corrcoef(hv, np.sin(val["azimuth"][m]))[0, 1]),
-                    lr_acc=float(np.mean(predict(lr_model, ild(val[feat][m])) == left)),
-                    lr_majority=float(max(left.mean(), 1 - left.mean())),
-                    dir_acc=float(np.mean(predict(dir_model, with_level(val[feat][m])) == best)),
-                    dir_majority=float(np.bincount(best, minlength=4).max() / len(best)),
-                )
+                    lr_acc=lr["accuracy"], lr_majority=lr["chance"], lr_lower_95=lr["lower_95"],
+                    lr_margin_lower_95=lr["margin_lower_95"], dir_acc=d["accuracy"],
+                    dir_majority=d["chance"], dir_lower_95=d["lower_95"],
+                    dir_margin_lower_95=d["margin_lower_95"],
+                )  # fmt: skip
             rows.append(row)
         out[feat] = rows
     share = []
@@ -214,22 +252,25 @@ def to_markdown(res: dict) -> str:
     lines = [
         f"Direction-cue probe, far-target random walks ({res.get('episodes', '?')} episodes x "
         f"{res.get('steps', '?')} steps per split; fitted on train scenes, scored on "
-        f"{res.get('split', 'val')} scenes).",
+        f"{res.get('split', 'val')} scenes). Lower bounds: 95 %, {res.get('interval', '')} "
+        "(val walks resampled with replacement), of accuracy - majority; > 0 is above chance.",
         "",
-        "| features | geodesic distance | val steps | corr(ILD 4-8 kHz, sin az) | left/right acc "
-        "(majority) | best direction acc (majority) |",
-        "|:---|:---|---:|---:|---:|---:|",
+        "| features | geodesic distance | val steps (walks) | corr(ILD 4-8 kHz, sin az) | "
+        "left/right acc (majority) | lower bound | best direction acc (majority) | "
+        "lower bound |",
+        "|:---|:---|---:|---:|---:|---:|---:|---:|",
     ]
     for feat, label in (("b_sep", "B~ (f_B)"), ("mixture", "mixture")):
         for r in res[feat]:
             span = f"{r['lo']:g}-{r['hi']:g} m" if r["hi"] < 99 else f">= {r['lo']:g} m"
+            steps = f"{r['n']} ({r['walks']})"
             if "lr_acc" not in r:
-                lines.append(f"| {label} | {span} | {r['n']} | too few | | |")
+                lines.append(f"| {label} | {span} | {steps} | too few | | | | |")
                 continue
             lines.append(
-                f"| {label} | {span} | {r['n']} | {r['corr_ild_sin_az']:.2f} | "
-                f"{r['lr_acc']:.2f} ({r['lr_majority']:.2f}) | "
-                f"{r['dir_acc']:.2f} ({r['dir_majority']:.2f}) |"
+                f"| {label} | {span} | {steps} | {r['corr_ild_sin_az']:.2f} | "
+                f"{r['lr_acc']:.2f} ({r['lr_majority']:.2f}) | {r['lr_margin_lower_95']:+.3f} | "
+                f"{r['dir_acc']:.2f} ({r['dir_majority']:.2f}) | {r['dir_margin_lower_95']:+.3f} |"
             )
     lines += [
         "",
@@ -260,6 +301,8 @@ def plot(path: Path, res: dict) -> Path:
             label="left/right acc - majority")  # fmt: skip
     ax.plot(x, [r["dir_acc"] - r["dir_majority"] for r in rows], "^-",
             label="best-direction acc - majority")  # fmt: skip
+    ax.plot(x, [r["dir_margin_lower_95"] for r in rows], "v:", color="tab:green",
+            label="its 95 % lower bound (by walk)")  # fmt: skip
     ax.axhline(0.0, color="k", lw=0.8)
     finish_axes(ax, "geodesic distance to the target (m)", "cue strength (B~)",
                 "direction cue in f_B's output vs distance")  # fmt: skip
