@@ -1,5 +1,5 @@
 """Calibration statistics (m2h_jax.eval.calibrate): the oracle gain, its cross-validated form and
-the distance bands by hand; the cue probe's rows, `enough` and the targets on synthetic walks;
+the distance bands by hand; both cue probes' rows, `enough` and the targets on synthetic walks;
 on the tiny world, the jitted collectors against the env's own observation scored by the
 evaluation code."""
 
@@ -68,29 +68,32 @@ def _walk_records(rng, walk_distance: list[float], steps: int) -> dict:
             "distance": np.tile(walk_distance, steps)}  # fmt: skip
 
 
-def test_cue_rows_enough_and_the_target(tmp_path):
+def test_cue_rows_enough_and_the_reported_delta_entry(tmp_path):
     # 30 walks of 30 steps at 5 m, 10 at 7 m (300 steps: enough steps, too few walks), none
     # farther.
     rng = np.random.default_rng(0)
     d = [5.0] * 30 + [7.0] * 10
     train, val = _walk_records(rng, d, 30), _walk_records(rng, d, 30)
-    frame = cal.cue_accuracy(train, val)
+    frame, delta = cal.cue_accuracy(train, val), cal.cue_accuracy(train, val, "delta")
     keys = {"lo", "hi", "n", "walks", "accuracy", "chance", "lower_95", "margin_lower_95",
             "above_chance", "enough", "interval"}  # fmt: skip
-    assert set(frame[0]) == keys
+    assert set(frame[0]) == set(delta[0]) == keys
     assert [(r["n"], r["walks"]) for r in frame] == [(900, 30), (300, 10), (0, 0), (0, 0)]
-    for rows in (frame,):
+    assert [(r["n"], r["walks"]) for r in delta] == [(870, 30), (290, 10), (0, 0), (0, 0)]
+    for rows in (frame, delta):
         assert rows[0]["enough"] and not rows[1]["enough"] and "accuracy" not in rows[2]
         assert rows[0]["above_chance"] and rows[1]["above_chance"]
         assert rows[0]["lower_95"] > 0.9 and rows[0]["margin_lower_95"] > 0.5
     s = {"oracle_gain_2m_db": {"f_M_cross_validated": 1.2}, "near_minus_far_stand_db": 3.0,
          "far_stand_db": 0.0, "far_cue_accuracy_by_distance": frame,
+         "far_cue_delta_accuracy_by_distance": delta,
          "separator_minus_mixture_db_by_band": [{"lo": 0.0, "hi": 1.0, "n": 5, "mean_db": 1.0}]}
     t = cal.check_targets(s)
     assert t["far_cue_above_chance"] == {"value": [True, True, False, False],
                                          "target": cal.TARGETS["far_cue_above_chance"],
                                          "met": False}  # fmt: skip
-    assert set(t) == set(cal.TARGETS)
+    assert t[cal.DELTA_ENTRY]["value"] == [True, True, False, False]
+    assert t[cal.DELTA_ENTRY]["met"] is None and set(t) == {*cal.TARGETS, cal.DELTA_ENTRY}
     assert t["oracle_gain_2m_db (cross-validated f_M)"]["met"]
     assert cal.plot(tmp_path / "cal.png", s).stat().st_size > 0
 

@@ -1,7 +1,8 @@
 """The far-target direction-cue probe (m2h_jax.eval.diagnostics.cue_probe): labels and the walk
 bookkeeping against a hand computation on the fixture world, band powers against numpy, the
 probe's logistic regression against scikit-learn's, the summary on synthetic data with a
-planted cue, and the bootstrap over walks (diagnostics.walks) by hand."""
+planted cue; the bootstrap over walks (diagnostics.walks) and the delta features by hand, and
+synthetic walks whose label only the change between steps carries."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.config import load_config
 from m2h_jax.env import core
-from m2h_jax.env.types import NUM_ACTIONS
+from m2h_jax.env.types import NUM_ACTIONS, TURN_RIGHT
 from m2h_jax.eval.diagnostics import cue_probe as cp
 from m2h_jax.eval.diagnostics import oracle, walks
 from m2h_jax.rl import learners
@@ -142,7 +143,7 @@ def test_command_lines_refuse_bad_counts(capsys):
 
 
 # --------------------------------------------------------------------------------------------
-# Intervals by walk (diagnostics.walks)
+# Intervals by walk and the delta probe (diagnostics.walks, cue_probe.delta_features)
 # --------------------------------------------------------------------------------------------
 
 
@@ -198,3 +199,79 @@ def test_predecessors_on_the_flattened_layout():
                                   [-1, -1])  # fmt: skip
     with pytest.raises(ValueError, match="twice"):
         walks.predecessors(np.zeros(2, int), np.zeros(2, int))
+
+
+def test_delta_features_by_hand():
+    # 2 walks x 3 steps as a collector flattens them (row = step * 2 + env). Band b of the left
+    # ear holds a + b, the right ear r; the walks' levels differ by far, so a difference taken
+    # across walks would show.
+    a = np.array([[0.0, 10.0], [1.0, 20.0], [3.0, 40.0]]).ravel()
+    r = np.array([[0.0, 100.0], [0.5, 100.0], [0.5, 90.0]]).ravel()
+    bands = np.arange(16.0)
+    f = np.stack([a[:, None] + bands, np.broadcast_to(r[:, None], (6, 16))], axis=-1)
+    action = np.array([[0, 2], [1, 0], [2, 1]]).ravel()  # taken after each step's observation
+    x, rows = cp.delta_features(f, action, np.tile([0, 1], 3), np.repeat([0, 1, 2], 2))
+    np.testing.assert_array_equal(rows, [2, 3, 4, 5])  # the first steps (rows 0, 1) left out
+    # row: (change of a, change of r, the action from the step before)
+    by_hand = {2: (1.0, 0.5, 0), 3: (10.0, 0.0, 2), 4: (2.0, 0.0, 1), 5: (20.0, -10.0, 0)}
+    assert x.shape == (4, 32 + 3 + 3 * 50)
+    for j, row in enumerate(rows):
+        da, dr, move = by_hand[row]
+        frame = np.concatenate([a[row] + bands - r[row], (a[row] + bands + r[row]) / 2])
+        change = np.concatenate([np.tile([da, dr], 16), [da, dr], np.full(16, da - dr)])
+        gated = np.zeros((3, 50))
+        gated[move] = change
+        want = np.concatenate([frame, np.eye(3)[move], gated.ravel()])
+        np.testing.assert_allclose(x[j], want, atol=1e-12)
+
+
+def _change_walks(rng, n_walks: int, steps: int, flip_on_turn_right: bool = False) -> dict:
+    """Random walks (rows as a collector flattens them) whose label only the change carries: the
+    last frame is noise and each earlier one is the next minus the next step's change, which is
+    +2 in band `label` of the left ear (negated after TurnRight if `flip_on_turn_right`). A
+    frame thus depends on later labels only: identically distributed for every class of its
+    own label."""
+    label = rng.integers(0, 4, (steps, n_walks))
+    action = rng.integers(0, NUM_ACTIONS, (steps, n_walks))
+    change = 2.0 * np.eye(16)[label] + 0.3 * rng.normal(size=(steps, n_walks, 16))
+    if flip_on_turn_right:  # the move into step t is the action recorded at step t - 1
+        change[1:] *= np.where(action[:-1] == TURN_RIGHT, -1.0, 1.0)[..., None]
+    f = np.zeros((steps, n_walks, 16, 2))
+    f[-1] = rng.normal(size=(n_walks, 16, 2))
+    for t in range(steps - 1, 0, -1):
+        f[t - 1] = f[t]
+        f[t - 1, :, :, 0] -= change[t]
+    return {"b_sep": f.reshape(-1, 16, 2), "best_dir": label.ravel(), "action": action.ravel(),
+            "walk": np.tile(np.arange(n_walks), steps), "t": np.repeat(np.arange(steps), n_walks),
+            "distance": rng.uniform(4.0, 6.0, steps * n_walks)}  # fmt: skip
+
+
+def test_delta_probe_hears_a_change_the_frame_probe_cannot():
+    rng = np.random.default_rng(5)
+    train, val = _change_walks(rng, 60, 20), _change_walks(rng, 60, 20)
+    (frame,) = cp.direction_rows(train, val, ((4.0, 6.0),), cp.probe_features("frame"))
+    (delta,) = cp.direction_rows(train, val, ((4.0, 6.0),), cp.probe_features("delta"))
+    assert frame["n"] == 1200 and delta["n"] == 60 * 19 and delta["walks"] == 60
+    assert frame["accuracy"] < frame["chance"] + 0.03 and not frame["above_chance"]
+    assert delta["accuracy"] > 0.9 and delta["margin_lower_95"] > 0.5 and delta["above_chance"]
+    assert delta["interval"] == "bootstrap over walks"
+
+
+def test_delta_probe_weighs_the_change_per_move():
+    # The change's sign flips after TurnRight: one weight for every move cannot read it (the
+    # plain concatenation of frame, action and change), the change in the move's block can.
+    rng = np.random.default_rng(6)
+    train, val = _change_walks(rng, 60, 20, True), _change_walks(rng, 60, 20, True)
+    (delta,) = cp.direction_rows(train, val, ((4.0, 6.0),), cp.probe_features("delta"))
+    assert delta["accuracy"] > 0.9
+
+    def plain(r):
+        prev = walks.predecessors(r["walk"], r["t"])
+        rows = np.flatnonzero(prev >= 0)
+        f = r["b_sep"]
+        x = np.concatenate([cp.with_level(f[rows]), np.eye(3)[r["action"][prev[rows]]],
+                            cp.change_features(f[rows] - f[prev[rows]])], axis=1)  # fmt: skip
+        return x, r["best_dir"][rows]
+
+    (xt, yt), (xv, yv) = plain(train), plain(val)
+    assert np.mean(cp.predict(cp.fit_logistic(xt, yt, 4), xv) == yv) < 0.75

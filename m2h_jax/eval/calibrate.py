@@ -20,6 +20,8 @@ one pose, SI-SDR at the GT phase as in the tables:
   cue_probe (linear, on one frame of f_B's output; fitted on train scenes, scored on val) per
   band of the current geodesic distance to the target, against the majority class (`chance`);
   `above_chance`: the 95 % lower bound of accuracy - chance, resampling val walks, is > 0;
+* `far_cue_delta_accuracy_by_distance`: the same, given the change since the walk's previous
+  step per action taken (cue_probe.delta_features), what pi_N's memory could use; reported only;
 * `separator_minus_mixture_db_by_band`: f_M minus the raw mixture, per band of the unclamped
   3-D distance from the target source to the ears' centre, on random-walk poses of near- and
   far-target episodes.
@@ -81,6 +83,7 @@ TARGETS = {
     "far_cue_above_chance": "every band 4-12 m",
     "separator_minus_mixture_db": ">= 0.5 dB in every band",
 }
+DELTA_ENTRY = "far_cue_delta_above_chance (reported)"  # shown beside its target, not judged
 
 
 # --------------------------------------------------------------------------------------------
@@ -120,8 +123,8 @@ def by_band(distance: np.ndarray, values: np.ndarray, bands) -> list[dict]:
 
 
 def cue_accuracy(train: dict, val: dict, kind: str = "frame", bands=CUE_BANDS) -> list[dict]:
-    """The best-neighbour probe on f_B's output (cue_probe.direction_rows; `kind`: one of
-    cue_probe.probe_features) per band: accuracy, `chance` (the majority-class rate
+    """The best-neighbour probe on f_B's output (cue_probe.direction_rows; `kind` "frame" or
+    "delta", cue_probe.probe_features) per band: accuracy, `chance` (the majority-class rate
     of the band's val steps), bootstrap-over-walks lower bounds and `enough` steps and walks."""
     rows = cue_probe.direction_rows(train, val, bands, cue_probe.probe_features(kind))
     for r in rows:
@@ -317,6 +320,7 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
                                              src["val"])))  # fmt: skip
     bar.update()
     cue = cue_accuracy(far_train, far_val)
+    cue_delta = cue_accuracy(far_train, far_val, "delta")
     pooled = {k: np.concatenate([far_val[k], near_val[k]]) for k in
               ("distance_3d", "f_M_db", "mixture_db")}  # fmt: skip
     bands = by_band(pooled["distance_3d"], pooled["f_M_db"] - pooled["mixture_db"],
@@ -337,6 +341,7 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
         "far_stand_db": stand_far,
         "near_minus_far_stand_db": stand_near - stand_far,
         "far_cue_accuracy_by_distance": cue,
+        "far_cue_delta_accuracy_by_distance": cue_delta,
         "separator_minus_mixture_db_by_band": bands,
         "episodes": {"near": len(near_scores["stand"]), "far": len(far_scores["stand"]),
                      "oracle": int(len(r["distance"])),
@@ -347,7 +352,8 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
 
 
 def check_targets(s: dict) -> dict:
-    """Issue 26's targets: {name: {"value", "target", "met"}}."""
+    """Issue 26's targets: {name: {"value", "target", "met"}}, and the delta probe's bands
+    above chance reported beside them (`DELTA_ENTRY`, "met": None)."""
     cue = s["far_cue_accuracy_by_distance"]
     bands = s["separator_minus_mixture_db_by_band"]
     worst_band = min((b["mean_db"] for b in bands if b["mean_db"] is not None), default=None)
@@ -368,11 +374,13 @@ def check_targets(s: dict) -> dict:
         "separator_minus_mixture_db": worst_band is not None and worst_band >= 0.5
         and all(b["mean_db"] is not None for b in bands),
     }
-    return {k: {"value": values[k], "target": TARGETS[k], "met": bool(met[k])} for k in TARGETS}
+    delta = [bool(b.get("above_chance", False)) for b in s["far_cue_delta_accuracy_by_distance"]]
+    return {**{k: {"value": values[k], "target": TARGETS[k], "met": bool(met[k])} for k in TARGETS},
+            DELTA_ENTRY: {"value": delta, "target": "none: reported", "met": None}}  # fmt: skip
 
 
 def plot(path: Path, s: dict) -> Path:
-    """f_M minus the mixture per distance band, and the far cue accuracy against chance."""
+    """f_M minus the mixture per distance band, and both far cue probes against chance."""
     fig = new_figure((10.0, 3.8))
     ax = fig.add_subplot(1, 2, 1)
     rows = [b for b in s["separator_minus_mixture_db_by_band"] if b["mean_db"] is not None]
@@ -383,7 +391,8 @@ def plot(path: Path, s: dict) -> Path:
     finish_axes(ax, "3-D source-ear distance (m)", "f_M minus mixture (dB)",
                 "separator gain over the raw mixture")  # fmt: skip
     ax = fig.add_subplot(1, 2, 2)
-    for key, name, color in (("far_cue_accuracy_by_distance", "one frame", "tab:blue"),):
+    for key, name, color in (("far_cue_accuracy_by_distance", "one frame", "tab:blue"),
+                             ("far_cue_delta_accuracy_by_distance", "with change", "tab:red")):
         cue = [b for b in s[key] if "accuracy" in b]
         x = [f"{b['lo']:g}-{b['hi']:g}" for b in cue]
         ax.plot(x, [b["accuracy"] for b in cue], "o-", color=color, label=f"{name}: accuracy")

@@ -22,7 +22,8 @@ on val scenes) then measure, per band of geodesic distance, how well the feature
 left/right of the target and the best relative direction, against the majority class, with
 95 % intervals that resample whole val walks (m2h_jax.eval.diagnostics.walks: a walk's steps
 are not independent). A linear probe is a lower bound on what a network could extract from
-one observation; pi_N's GRU may also integrate over steps.
+one observation; pi_N's GRU may also integrate over steps, which `delta_features` (the change
+since the walk's previous step, per action taken) stands in for in calibrate's second probe.
 
 Writes `cue_probe.{md,json}` and `cue_probe.png` to --out.
 """
@@ -178,12 +179,40 @@ def in_bin(distance: np.ndarray, lo: float, hi: float) -> np.ndarray:
 Features = Callable[[dict], tuple[np.ndarray, np.ndarray]]
 
 
+def change_features(d: np.ndarray) -> np.ndarray:
+    """A change of band log power [M, 16, 2] -> [M, 50]: per ear and band (32), the level per
+    ear (mean over bands, 2) and the ILD per band (16)."""
+    chex.assert_shape(d, (None, N_BANDS, 2))
+    return np.concatenate([d.reshape(len(d), -1), d.mean(1), ild(d)], axis=1)
+
+
+def delta_features(f: np.ndarray, action: np.ndarray, walk: np.ndarray,
+                   t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """What a policy with memory could use. For every step of band log power f [M, 16, 2] whose
+    walk has the step before it (`rows`; a walk's first step has none and is left out): the
+    frame's own features (with_level, 32), the one-hot of the action taken between the two
+    steps (3) and the change since the step before (change_features, 50) in that action's block
+    of 3 x 50, zeros in the others. A linear probe then weighs the change per move: a falling
+    ILD means the target came to the front after TurnLeft and went behind after TurnRight, so
+    one weight for every move would cancel. Returns (x [R, 185], rows [R])."""
+    chex.assert_shape(f, (len(walk), N_BANDS, 2))
+    chex.assert_equal_shape([action, walk, t])
+    prev = walks.predecessors(walk, t)
+    rows = np.flatnonzero(prev >= 0)
+    move = np.eye(NUM_ACTIONS)[action[prev[rows]]]
+    change = change_features(f[rows] - f[prev[rows]])
+    gated = (move[:, :, None] * change[:, None, :]).reshape(len(rows), -1)
+    return np.concatenate([with_level(f[rows]), move, gated], axis=1), rows
+
+
 def probe_features(kind: str, key: str = "b_sep") -> Features:
-    """The best-direction probe's inputs from records[key]: `frame` (with_level of every
-    step)."""
+    """The best-direction probe's inputs from records[key]: `frame` (with_level of every step)
+    or `delta` (delta_features of every step with a predecessor in its walk)."""
     if kind == "frame":
         return lambda r: (with_level(r[key]), np.arange(len(r[key])))
-    raise ValueError(f"probe_features: expected 'frame', got {kind!r}")
+    if kind == "delta":
+        return lambda r: delta_features(r[key], r["action"], r["walk"], r["t"])
+    raise ValueError(f"probe_features: expected 'frame' or 'delta', got {kind!r}")
 
 
 def direction_rows(train: dict, val: dict, bands, features: Features) -> list[dict]:
