@@ -115,6 +115,9 @@ def test_probe_finds_a_planted_cue_only_where_it_is():
     md = cp.to_markdown(res)
     assert "B~ (f_B)" in md and ">= 4 m" in md and "Onset share" in md
     assert f"| {near['n']} ({near['walks']}) |" in md and "bootstrap over walks" in md
+    few = dict(near, walks=walks.MIN_WALKS - 1)  # a band of too few walks is marked
+    assert f"{near['dir_margin_lower_95']:+.3f} |" in md and "*" not in md.split("\n", 3)[3]
+    assert f"{near['dir_margin_lower_95']:+.3f}* |" in cp.to_markdown({**res, "b_sep": [few]})
 
 
 def test_onset_share_by_hand():

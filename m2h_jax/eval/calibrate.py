@@ -71,7 +71,7 @@ ORACLE_NODES = 16  # nearest nodes scored: >= the 13 within 2 m of a 1 m grid
 MOVERS = ("doa", "random", "proximity")
 CUE_BANDS = ((4.0, 6.0), (6.0, 8.0), (8.0, 10.0), (10.0, 12.0))
 CUE_MIN_SAMPLES = 200  # val steps in a band
-CUE_MIN_WALKS = 20  # val walks in a band: a bootstrap over fewer clusters is too narrow
+CUE_MIN_WALKS = walks.MIN_WALKS  # val walks in a band (20: fewer make too narrow a bootstrap)
 DISTANCE_BANDS = ((0.0, 1.0), (1.0, 2.0), (2.0, 4.0), (4.0, 8.0), (8.0, 12.0))
 DEFAULT_OUT = Path("docs/results/calibration_val.json")
 

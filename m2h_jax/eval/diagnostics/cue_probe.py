@@ -282,7 +282,8 @@ def to_markdown(res: dict) -> str:
         f"Direction-cue probe, far-target random walks ({res.get('episodes', '?')} episodes x "
         f"{res.get('steps', '?')} steps per split; fitted on train scenes, scored on "
         f"{res.get('split', 'val')} scenes). Lower bounds: 95 %, {res.get('interval', '')} "
-        "(val walks resampled with replacement), of accuracy - majority; > 0 is above chance.",
+        "(val walks resampled with replacement), of accuracy - majority; > 0 is above chance; "
+        f"* marks a band of fewer than {walks.MIN_WALKS} walks, whose bound is too narrow.",
         "",
         "| features | geodesic distance | val steps (walks) | corr(ILD 4-8 kHz, sin az) | "
         "left/right acc (majority) | lower bound | best direction acc (majority) | "
@@ -296,10 +297,13 @@ def to_markdown(res: dict) -> str:
             if "lr_acc" not in r:
                 lines.append(f"| {label} | {span} | {steps} | too few | | | | |")
                 continue
+            few = "*" if r["walks"] < walks.MIN_WALKS else ""
             lines.append(
                 f"| {label} | {span} | {steps} | {r['corr_ild_sin_az']:.2f} | "
-                f"{r['lr_acc']:.2f} ({r['lr_majority']:.2f}) | {r['lr_margin_lower_95']:+.3f} | "
-                f"{r['dir_acc']:.2f} ({r['dir_majority']:.2f}) | {r['dir_margin_lower_95']:+.3f} |"
+                f"{r['lr_acc']:.2f} ({r['lr_majority']:.2f}) | "
+                f"{r['lr_margin_lower_95']:+.3f}{few} | "
+                f"{r['dir_acc']:.2f} ({r['dir_majority']:.2f}) | "
+                f"{r['dir_margin_lower_95']:+.3f}{few} |"
             )
     lines += [
         "",

@@ -19,6 +19,10 @@ from m2h_jax.env.types import EnvState
 
 RESAMPLES = 2000
 SEED = 0  # the resamples are fixed, so a rerun on the same records gives the same bounds
+# Fewest walks whose bounds are trusted: with few clusters, intervals that resample clusters
+# come out too narrow (Cameron, Gelbach & Miller 2008; one walk gives zero width); 20 is under
+# a third of the 64 walks calibrate and cue_probe collect by default.
+MIN_WALKS = 20
 INTERVAL = "bootstrap over walks"
 
 
