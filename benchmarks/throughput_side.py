@@ -41,16 +41,21 @@ def _load(tree: Path):
 
 
 def _api():
-    """(PRESETS, policy_run_dir, net_of(cfg)) at this revision (runs.py since the redesign)."""
+    """(PRESETS, run_dir(cfg, preset, env) of Move2Hear, net_of(cfg)) at this revision (runs.py
+    since the redesign; the learner an object since issue 42)."""
     try:
         from m2h_jax.runs import PRESETS, policy_run_dir
-
-        return PRESETS, policy_run_dir, lambda cfg: cfg.nets
     except ImportError:  # before the redesign: train.py and nets.from_config
         from m2h_jax.nets import from_config
         from m2h_jax.train import PRESETS, policy_run_dir
 
         return PRESETS, policy_run_dir, lambda cfg: from_config(cfg.nets)
+    try:
+        from m2h_jax.rl.learners import MOVE2HEAR
+    except ImportError:  # before issue 42: the learner a string, Move2Hear's by default
+        return PRESETS, policy_run_dir, lambda cfg: cfg.nets
+    return (PRESETS, lambda cfg, preset, env: policy_run_dir(cfg, preset, env, MOVE2HEAR),
+            lambda cfg: cfg.nets)
 
 
 def _config(preset: str, overrides: tuple[str, ...] = ()):

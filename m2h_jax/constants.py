@@ -22,3 +22,7 @@ NUM_HEADINGS = 4  # SoundSpaces' 90-degree headings
 NUM_ACTIONS = 3  # MoveForward, TurnLeft, TurnRight (paper §3)
 MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2  # the action ids (heading +1 on TurnLeft)
 NOOP = -1  # the env's "hold the pose" action (Stand In-Place; the AV Navigator after Stop)
+# Heard and unheard, one meaning everywhere (paper Sec. 4; issue 41): heard episodes draw the
+# train clips (on whichever scenes), unheard ones the clips of the scenes' own split -- the val
+# clips on val scenes, the test clips on test scenes (env.types.sound_split).
+SOUNDS: tuple[str, ...] = ("heard", "unheard")

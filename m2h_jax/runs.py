@@ -16,7 +16,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import yaml
 
@@ -167,17 +167,27 @@ def separator_run_dir(cfg: Config, preset: str) -> Path:
     return Path("runs") / f"separators-{preset}-{h[:8]}"
 
 
-def policy_run_dir(cfg: Config, preset: str, env: str, learner: str = "move2hear") -> Path:
-    """A policy run: hashes everything it reads. The research options of the far learners
-    (the nav section) count only for the runs that read them (NavConfig.for_run), so a far run
-    that sets one finds the same near run."""
-    ppo = hash_view(dataclasses.replace(cfg, nav=cfg.nav.for_run(env, learner)))["ppo"]
+class Learner(Protocol):
+    """What a run folder reads of the learner it trains (an m2h_jax.rl.learners.Recipe)."""
+
+    def run_name(self, env: str) -> str: ...
+
+    def hash_extra(self, env: str) -> str: ...
+
+    def reads_nav(self, env: str) -> bool: ...
+
+
+def policy_run_dir(cfg: Config, preset: str, env: str, learner: Learner) -> Path:
+    """A policy run (or a heuristic baseline's f_R run) of `learner`: hashes everything it
+    reads. The research options of the far learners (the nav section) count only for the runs
+    that read them (NavConfig.for_run), so a far run that sets one finds the same near run."""
+    nav = cfg.nav.for_run(env, learner.reads_nav(env))
+    ppo = hash_view(dataclasses.replace(cfg, nav=nav))["ppo"]
     h = config_hash(
         cfg.world, cfg.render, cfg.acoustics, cfg.sounds, cfg.nets, cfg.pretrain, ppo,
-        cfg.policy_eval, extra=env if learner == "move2hear" else f"{env}/{learner}",
+        cfg.policy_eval, extra=learner.hash_extra(env),
     )  # fmt: skip
-    name = env if learner == "move2hear" else f"{learner}-{env}"
-    return Path("runs") / f"{name}-{preset}-{h[:8]}"
+    return Path("runs") / f"{learner.run_name(env)}-{preset}-{h[:8]}"
 
 
 # --------------------------------------------------------------------------------------------
@@ -189,17 +199,18 @@ RUN_INFO = "run.json"  # one entry per session: versions, git revision, banks, c
 _PACKAGES = ("m2h_jax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "numpy", "scipy")
 
 
-def run_config(cfg: Config, env: str | None = None, learner: str = "move2hear") -> dict:
-    """The config a run reads, flattened to dotted keys: every section for a policy run (the
-    nav options it reads, NavConfig.for_run), the separators' sections for a pretraining
-    run (`env` None)."""
+def run_config(cfg: Config, env: str | None = None, learner: Learner | None = None) -> dict:
+    """The config a run reads, flattened to dotted keys: every section for a policy run of
+    `learner` (the nav options it reads, NavConfig.for_run), the separators' sections for a
+    pretraining run (`env` None)."""
     if env is None:
         keep = ("world", "render", "acoustics", "sounds", "nets", "pretrain", "soundspaces")
         flat = _flatten({k: v for k, v in to_dict(cfg).items() if k in keep})
         for k in POLICY_NET_KEYS:  # f_R and the policy encoders only
             flat.pop(f"nets.{k}", None)
         return flat
-    return _flatten(to_dict(dataclasses.replace(cfg, nav=cfg.nav.for_run(env, learner))))
+    nav = cfg.nav.for_run(env, learner.reads_nav(env))
+    return _flatten(to_dict(dataclasses.replace(cfg, nav=nav)))
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:

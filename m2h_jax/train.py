@@ -41,9 +41,9 @@ import jax
 
 from m2h_jax import distributed, published
 from m2h_jax.config import Config, ConfigError, add_config_args
-from m2h_jax.config.training import HEURISTIC_LEARNERS
 from m2h_jax.errors import M2HError, one_line, report
 from m2h_jax.paths import enable_compile_cache
+from m2h_jax.rl.learners import LEARNERS, MOVE2HEAR
 from m2h_jax.runlog import run_lock
 from m2h_jax.runs import (
     PRESETS,
@@ -53,17 +53,15 @@ from m2h_jax.runs import (
     run_config,
     separator_run_dir,
 )
+from m2h_jax.training import warm_start
 from m2h_jax.training.baseline_refiner import (
     check_baseline,
     publish_baseline,
     train_baseline_refiner,
 )
-from m2h_jax.training.policy import (
-    check_warm_start_source,
-    publish_policy,
-    run_policy,
-    warm_start_source,
-)
+from m2h_jax.training.driver import check_divisible
+from m2h_jax.training.orchestrate import run_policy
+from m2h_jax.training.policy import publish_policy
 from m2h_jax.training.separators import publish_separators, run_pretrain, val_summary
 
 
@@ -90,8 +88,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--learner",
-        choices=["move2hear", "novelty", "avnav", "novision", *HEURISTIC_LEARNERS],
-        default="move2hear",
+        choices=list(LEARNERS),
+        default=MOVE2HEAR.name,
         help="which policy to train with --env: move2hear (pi_Q / pi_N and f_R), or a learned "
         "baseline with its own f_R: novelty (count reward 1/sqrt(n(s)), vision only) or avnav "
         "(AV Navigator: mixture + class, Stop action, navigation reward; far-target), or "
@@ -192,14 +190,15 @@ def publish_finished(args: argparse.Namespace, stage: str, cfg: Config, run_dir:
     sep_dir = separator_run_dir(cfg, args.preset)
     if (sep_dir / "ckpt").is_dir():
         publish_separators(cfg, sep_dir)
-    if args.learner in HEURISTIC_LEARNERS:
-        publish_baseline(cfg, args.env, args.learner, run_dir)
+    learner = LEARNERS[args.learner]
+    if not learner.trains_policy:
+        publish_baseline(cfg, args.env, run_dir)
         return
-    publish_policy(cfg, args.preset, args.env, run_dir, args.learner)
-    near_dir = policy_run_dir(cfg, args.preset, "near")
-    if (args.env == "far" and args.learner == "move2hear" and (near_dir / "ckpt").is_dir()
+    publish_policy(cfg, args.preset, args.env, run_dir, learner)
+    near_dir = policy_run_dir(cfg, args.preset, "near", learner)
+    if (args.env == "far" and learner.final_table and (near_dir / "ckpt").is_dir()
             and (near_dir / "final_eval.json").is_file()):  # the pi_Q its table composed with
-        publish_policy(cfg, args.preset, "near", near_dir)
+        publish_policy(cfg, args.preset, "near", near_dir, learner)
 
 
 def resolve(args: argparse.Namespace) -> tuple[str, Config]:
@@ -222,9 +221,10 @@ def preflight(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) 
     if args.devices is not None and args.devices % procs:
         raise ConfigError(f"--devices: {args.devices} is not a multiple of the {procs} processes")
     devices = args.devices or n
-    heuristic = stage != "pretrain" and args.learner in HEURISTIC_LEARNERS
+    learner = LEARNERS[args.learner]
+    heuristic = stage != "pretrain" and not learner.trains_policy
     if heuristic:
-        check_baseline(args.env, args.learner)
+        check_baseline(args.env, learner)
         if procs > 1:
             raise ConfigError(f"--learner {args.learner}: a baseline's f_R run is one process "
                               "(start it without --coordinator / --distributed)")  # fmt: skip
@@ -233,13 +233,10 @@ def preflight(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) 
             if given:
                 raise ConfigError(f"{flag}: not for --learner {args.learner} (a baseline's f_R "
                                   "run is one device and has no final table)")  # fmt: skip
-    if stage != "pretrain" and not heuristic and cfg.ppo.num_envs % devices:
-        raise ConfigError(
-            f"ppo.num_envs: {cfg.ppo.num_envs} is not divisible by {devices} devices (--devices)"
-        )
-    if stage == "pretrain" and cfg.pretrain.batch_size % devices:
-        raise ConfigError(f"pretrain.batch_size: {cfg.pretrain.batch_size} is not divisible by "
-                          f"{devices} devices (--devices)")  # fmt: skip
+    if stage != "pretrain" and not heuristic:
+        check_divisible("ppo.num_envs", cfg.ppo.num_envs, devices)
+    if stage == "pretrain":
+        check_divisible("pretrain.batch_size", cfg.pretrain.batch_size, devices)
     if cfg.sounds.bank and not Path(cfg.sounds.bank).is_file():
         raise ConfigError(f"sounds.bank: {cfg.sounds.bank} is not a file")
     if cfg.soundspaces.root and not Path(cfg.soundspaces.root).is_dir():
@@ -248,10 +245,10 @@ def preflight(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) 
         raise ConfigError("--allow-change: only applies with --resume")
     resuming = args.resume and (run_dir / "ckpt").is_dir()
     if stage != "pretrain":
-        source = warm_start_source(cfg.nav, args.env, args.learner)
+        source = warm_start.source(cfg.nav, args.env, learner)
         if source is not None and not resuming:
-            check_warm_start_source(source)
-        current = run_config(cfg, args.env, args.learner)
+            warm_start.check_source(source)
+        current = run_config(cfg, args.env, learner)
     else:
         current = run_config(cfg)
     if resuming:
@@ -263,7 +260,8 @@ def already_published(args: argparse.Namespace, stage: str, cfg: Config, run_dir
     this config is done, as a finished local run would be: say so and train nothing."""
     if (run_dir / "ckpt").is_dir():
         return False
-    current = run_config(cfg) if stage == "pretrain" else run_config(cfg, args.env, args.learner)
+    current = (run_config(cfg) if stage == "pretrain"
+               else run_config(cfg, args.env, LEARNERS[args.learner]))  # fmt: skip
     pub = published.open_published(run_dir, current)
     if pub is None:
         return False
@@ -307,7 +305,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             stage, cfg = resolve(args)
             if stage != "pretrain":
-                run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env, args.learner)
+                run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env,
+                                                         LEARNERS[args.learner])  # fmt: skip
             else:
                 run_dir = args.run_dir or separator_run_dir(cfg, args.preset)
             preflight(args, stage, cfg, run_dir)
@@ -318,9 +317,10 @@ def main(argv: list[str] | None = None) -> int:
         if already_published(args, stage, cfg, run_dir):
             return 0
         created = distributed.is_primary() and not run_dir.exists()
-        if stage != "pretrain" and args.learner in HEURISTIC_LEARNERS:
+        learner = LEARNERS[args.learner]
+        if stage != "pretrain" and not learner.trains_policy:
             out = train_baseline_refiner(
-                cfg, args.preset, args.env, args.learner, run_dir, args.resume,
+                cfg, args.preset, args.env, learner, run_dir, args.resume,
                 progress=not args.no_progress, allow_changes=tuple(args.allow_changes),
             )  # fmt: skip
             print(out["table"])
@@ -331,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
         if stage != "pretrain":
             out = run_policy(
                 cfg, args.preset, args.env, run_dir, args.resume,
-                progress=not args.no_progress, devices=args.devices, learner=args.learner,
+                progress=not args.no_progress, devices=args.devices, learner=learner,
                 with_table=not args.no_final_table, allow_changes=tuple(args.allow_changes),
             )  # fmt: skip
             print(out["table"])

@@ -64,7 +64,7 @@ from m2h_jax.acoustics.bake import (  # noqa: E402
     bake_scene_acoustics,
 )
 from m2h_jax.agents import episodes as ev  # noqa: E402
-from m2h_jax.agents.policies import Agent  # noqa: E402
+from m2h_jax.agents.policies import Composite, heuristic  # noqa: E402
 from m2h_jax.banks import SoundBank  # noqa: E402
 from m2h_jax.config import config_hash, load_config  # noqa: E402
 from m2h_jax.env import core  # noqa: E402
@@ -157,7 +157,7 @@ def pretraining(cfg, banks):
 
 def policy_chunk(cfg, task, learner, seps, banks):
     net = cfg.nets
-    spec = learners.spec_from_config(cfg, task, net, learner)
+    spec = learners.spec_from_config(cfg, task, net, learners.LEARNERS[learner])
     base = jax.random.PRNGKey(cfg.ppo.seed)
     init_fn, chunk = cyclic.make_train(spec)
     state = init_fn(jax.random.fold_in(base, 0), seps, banks)
@@ -167,7 +167,7 @@ def policy_chunk(cfg, task, learner, seps, banks):
 
 
 def baseline_adaptation(cfg, spec, refiner, seps, banks):
-    adapt = ev.make_refiner_adapter(spec, Agent("random", spec.net))
+    adapt = ev.make_refiner_adapter(spec, heuristic("random", spec.net))
     r = ev.fresh_refiner_opt(spec, refiner)
     r, m = adapt(jax.random.PRNGKey(cfg.policy_eval.seed + 10_001), {}, r, seps, banks)
     return {"refiner": r, "metrics": m}
@@ -175,8 +175,7 @@ def baseline_adaptation(cfg, spec, refiner, seps, banks):
 
 def evaluation(cfg, far_spec, far_state, near_state, seps, banks):
     pe = cfg.policy_eval
-    agent = Agent("composite", far_spec.net, switch_step=pe.switch_step,
-                  deterministic=pe.deterministic)  # fmt: skip
+    agent = Composite(far_spec.net, learners.MOVE2HEAR, pe.switch_step, pe.deterministic)
     params = {"pi_N": far_state.policy.params, "pi_Q": near_state.policy.params}
     val_spec = far_spec.with_env(sound_split=1)
     out, data = jax.jit(
@@ -211,7 +210,8 @@ def names_and_hashes() -> dict:
             "config": config_hash(cfg),
         }
         if stage != "pretrain":
-            rec["run_dir"] = str(policy_run_dir(cfg, args.preset, args.env, args.learner))
+            rec["run_dir"] = str(policy_run_dir(cfg, args.preset, args.env,
+                                                learners.LEARNERS[args.learner]))
         out[f"{origin}: {cmd}"] = rec
     out["reproduce:done"] = {s.name: s.done for s in reproduce.STEPS}
     return out

@@ -1,4 +1,4 @@
-"""Heuristic baselines (m2h_jax.agents.heuristics through policies.act) on real lock-step
+"""Heuristic baselines (m2h_jax.agents.heuristics through the agents' act) on real lock-step
 episodes of the tiny fixture scenes, driven by core.reset / core.step: Rotate In-Place, DoA,
 Proximity Prior and Move Forward behave as the paper defines them, the privileged Shortest Path
 follows a breadth-first search's distances to the target, every agent's act jits and is
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from m2h_jax.agents.heuristics import NOOP, proximity, shortest_path
-from m2h_jax.agents.policies import Agent, act, describe, init_memory
+from m2h_jax.agents.policies import HEURISTICS, Agent, Proximity, heuristic
 from m2h_jax.env import core
 from m2h_jax.env.types import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, far_params, near_params
 from m2h_jax.nets import preset
@@ -44,7 +44,7 @@ def env_fns():
 
 
 def jit_act(agent: Agent):
-    return jax.jit(lambda k, m, s, b: act(agent, k, {}, m, carry_of(s), s.t[0], b))
+    return jax.jit(lambda k, m, s, b: agent.act(k, {}, m, carry_of(s), s.t[0], b))
 
 
 def run_episodes(agent, banks, env_fns, seed=0):
@@ -53,7 +53,7 @@ def run_episodes(agent, banks, env_fns, seed=0):
     key = jax.random.PRNGKey(seed)
     _, state = reset(key, banks)
     start = state
-    memory = init_memory(agent, N_ENVS)
+    memory = agent.init_memory(N_ENVS)
     fn = jit_act(agent)
     rec = {k: [] for k in ("node", "heading", "action", "next_node", "next_heading")}
     for i in range(STEPS):
@@ -68,7 +68,7 @@ def run_episodes(agent, banks, env_fns, seed=0):
 
 
 def test_rotate_in_place(banks, env_fns):
-    start, r = run_episodes(Agent("rotate", NET), banks, env_fns)
+    start, r = run_episodes(heuristic("rotate", NET), banks, env_fns)
     assert (r["action"] == TURN_RIGHT).all()
     assert (r["next_node"] == np.asarray(start.node)[None]).all()
     assert (r["next_heading"] == (r["heading"] - 1) % 4).all()
@@ -76,7 +76,7 @@ def test_rotate_in_place(banks, env_fns):
 
 
 def test_doa_moves_once_then_faces_the_start(banks, env_fns):
-    start, r = run_episodes(Agent("doa", NET), banks, env_fns, seed=1)
+    start, r = run_episodes(heuristic("doa", NET), banks, env_fns, seed=1)
     nxt = np.asarray(banks.scenes.next_node)
     assert (start.node == start.src_nodes[:, 0]).all()  # near-target: starts at the target
     for e in range(N_ENVS):
@@ -106,7 +106,7 @@ def _distance(banks, start, nodes):
 
 @pytest.mark.parametrize("radius", [2.0, 1.0])
 def test_proximity_prior_stays_within_radius(banks, env_fns, radius):
-    start, r = run_episodes(Agent("proximity", NET, radius=radius), banks, env_fns, seed=2)
+    start, r = run_episodes(Proximity(NET, radius=radius), banks, env_fns, seed=2)
     for nodes in (r["node"], r["next_node"]):
         assert (_distance(banks, start, nodes) <= radius + 1e-6).all()
     assert (r["next_node"] != r["node"]).sum() > 0  # it does move
@@ -151,7 +151,7 @@ def test_proximity_prior_hand_picked_boundary(banks, env_fns):
 
 
 def test_move_forward(banks, env_fns):
-    start, r = run_episodes(Agent("forward", NET), banks, env_fns, seed=4)
+    start, r = run_episodes(heuristic("forward", NET), banks, env_fns, seed=4)
     sc = np.asarray(start.scene)
     blocked = np.asarray(banks.scenes.next_node)[sc[None], r["node"], r["heading"]] == r["node"]
     assert blocked.any() and (~blocked).any()
@@ -209,21 +209,21 @@ def test_shortest_path_reaches_the_target(banks):
 
 @pytest.mark.parametrize("kind", ["stand", "random", "rotate", "doa", "proximity", "forward"])
 def test_act_jits_and_is_deterministic(banks, env_fns, kind):
-    agent = Agent(kind, NET)
+    agent = heuristic(kind, NET)
     _, state = env_fns[0](jax.random.PRNGKey(5), banks)
-    memory = init_memory(agent, N_ENVS)
+    memory = agent.init_memory(N_ENVS)
     key = jax.random.PRNGKey(6)
     fn = jit_act(agent)
     a1, m1 = fn(key, memory, state, banks)
     a2, m2 = fn(key, memory, state, banks)
-    a3, m3 = act(agent, key, {}, memory, carry_of(state), state.t[0], banks)  # eager
+    a3, m3 = agent.act(key, {}, memory, carry_of(state), state.t[0], banks)  # eager
     assert a1.shape == (N_ENVS,) and a1.dtype == jnp.int32
     for a in (a2, a3):
         np.testing.assert_array_equal(a1, a)
     for m in (m2, m3):
         jax.tree.map(np.testing.assert_array_equal, m1, m)
     assert fn._cache_size() == 1
-    assert describe(kind)
+    assert agent.id == kind and isinstance(agent, HEURISTICS[kind])
 
 
 def _random_like(tree, seed: int):
@@ -264,7 +264,7 @@ def test_agent_episode_runs_heuristics(smoke_world, kind):
     from m2h_jax.agents import episodes as ev
 
     spec, seps, refiner, b = smoke_world
-    evaluate = ev.make_evaluator(spec, Agent(kind, NET), 2)
+    evaluate = ev.make_evaluator(spec, heuristic(kind, NET), 2)
     m = jax.device_get(evaluate(jax.random.PRNGKey(2), {}, refiner, seps, b))
     for k in ("si_sdr", "stft_distance", "L_R", "L_R_per_step", "distance_to_target"):
         assert np.isfinite(np.asarray(m[k])).all(), (k, m[k])

@@ -22,7 +22,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def _spec(learner: str, task: str = "near", **env):
-    spec = learners.spec_from_config(load_config(None, SMOKE), "near", NET, learner)
+    spec = learners.spec_from_config(load_config(None, SMOKE), "near", NET,
+                                     learners.LEARNERS[learner])
     return dataclasses.replace(spec, env=spec.env.replace(task=task, **env))
 
 

@@ -1,4 +1,4 @@
-"""A heuristic baseline's own f_R (m2h_jax.agents.baseline_refiner): its budget equals Move2Hear's
+"""A heuristic baseline's own f_R (m2h_jax.training.baseline_refiner): its budget equals Move2Hear's
 f_R's (hand-counted env steps and updates), it starts from the f_R Move2Hear's run starts
 from, one chunk is its episodes plus U refiner updates on them (recomputed step by step), and
 the run folder trains, resumes and is found by the evaluation."""
@@ -13,13 +13,15 @@ import numpy as np
 import pytest
 from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
-from m2h_jax.agents import baseline_refiner as br
 from m2h_jax.agents.episodes import run_episodes
-from m2h_jax.agents.policies import Agent
+from m2h_jax.agents.policies import Policy, heuristic
 from m2h_jax.config import ConfigError, load_config
 from m2h_jax.rl import cyclic, learners
 from m2h_jax.rl import refiner as fr
 from m2h_jax.runs import PRESETS, policy_run_dir
+from m2h_jax.training import baseline_refiner as br
+
+L = learners.LEARNERS
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -70,7 +72,7 @@ def test_chunk_is_own_episodes_then_u_refiner_updates(world, kind):  # noqa: F81
     f_R being trained, then U refiner updates (fold_in keys) on all their examples."""
     banks, seps = world
     spec = learners.spec_from_config(load_config(None, SMOKE), "near", NET)  # U = 2, 2 envs
-    agent = Agent(kind, NET)
+    agent = heuristic(kind, NET)
     state = br.init_state(jax.random.PRNGKey(0), spec)
     key = jax.random.PRNGKey(3)
     new, m = br.make_chunk(spec, agent)(state, key, seps, banks)
@@ -102,14 +104,17 @@ def test_run_folders_and_refusals():
     from m2h_jax.training.baseline_refiner import check_baseline
 
     cfg = load_config(None, list(PRESETS["cpu"]))
-    stand = policy_run_dir(cfg, "cpu", "near", "stand")
+    stand = policy_run_dir(cfg, "cpu", "near", L["stand"])
     assert stand.name.startswith("stand-near-cpu-")
-    assert stand != policy_run_dir(cfg, "cpu", "near", "random")
+    assert stand != policy_run_dir(cfg, "cpu", "near", L["random"])
     nav = load_config(None, [*PRESETS["cpu"], "nav.entropy_coef=0.01", "nav.aux_coef=1.0"])
-    assert policy_run_dir(nav, "cpu", "far", "stand") == policy_run_dir(cfg, "cpu", "far", "stand")
-    check_baseline("near", "doa")
+    assert policy_run_dir(nav, "cpu", "far", L["stand"]) == policy_run_dir(cfg, "cpu", "far",
+                                                                           L["stand"])
+    check_baseline("near", L["doa"])
     with pytest.raises(ConfigError, match="doa has no far-target f_R run"):
-        check_baseline("far", "doa")
+        check_baseline("far", L["doa"])
+    with pytest.raises(ConfigError, match="novelty has no near-target f_R run"):
+        check_baseline("near", L["novelty"])
 
 
 def test_train_resume_and_evaluation_reads_it(world, tmp_path, monkeypatch):  # noqa: F811
@@ -123,17 +128,18 @@ def test_train_resume_and_evaluation_reads_it(world, tmp_path, monkeypatch):  # 
     monkeypatch.setattr(tb, "ensure_separators", lambda *a, **k: seps)
     monkeypatch.setattr(tb, "load_env_banks", lambda *a, **k: banks)
     kw = dict(progress=False)
-    whole = tb.train_baseline_refiner(cfg, "smoke", "near", "stand", tmp_path / "a", False, **kw)
-    tb.train_baseline_refiner(cfg, "smoke", "near", "stand", tmp_path / "b", False,
+    stand = L["stand"]
+    whole = tb.train_baseline_refiner(cfg, "smoke", "near", stand, tmp_path / "a", False, **kw)
+    tb.train_baseline_refiner(cfg, "smoke", "near", stand, tmp_path / "b", False,
                               max_chunks=1, **kw)  # fmt: skip
     assert not (tmp_path / "b/final_eval.json").exists()
-    resumed = tb.train_baseline_refiner(cfg, "smoke", "near", "stand", tmp_path / "b", True, **kw)
+    resumed = tb.train_baseline_refiner(cfg, "smoke", "near", stand, tmp_path / "b", True, **kw)
     for out in (whole, resumed):
         assert out["update"] == cfg.ppo.updates and out["env_steps"] == 0
         assert out["refiner_env_steps"] == 2 * br.env_steps_per_cycle(
             learners.spec_from_config(cfg, "near", NET))  # 4 updates = 2 cycles of U = 2
-    a = tb.load_finished_baseline(cfg, "near", "stand", tmp_path / "a")
-    b = tb.load_finished_baseline(cfg, "near", "stand", tmp_path / "b")
+    a = tb.load_finished_baseline(cfg, "near", L["stand"], tmp_path / "a")
+    b = tb.load_finished_baseline(cfg, "near", L["stand"], tmp_path / "b")
     for x, y in zip(_leaves(a), _leaves(b), strict=True):
         np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
     # A damaged last checkpoint: the restore falls back to update 2, which is not finished.
@@ -141,27 +147,28 @@ def test_train_resume_and_evaluation_reads_it(world, tmp_path, monkeypatch):  # 
     last = max((p for p in (tmp_path / "c/ckpt/4").rglob("*") if p.is_file()),
                key=lambda p: p.stat().st_size)  # fmt: skip
     last.write_bytes(last.read_bytes()[:16])
-    assert tb.load_finished_baseline(cfg, "near", "stand", tmp_path / "c") is None
+    assert tb.load_finished_baseline(cfg, "near", L["stand"], tmp_path / "c") is None
     info = json.loads((tmp_path / "a/final_eval.json").read_text())
     assert (info["task"], info["learner"]) == ("near", "stand")
     assert [h["update"] for h in info["history"]] == [0, 2, 4]
 
     spec = learners.spec_from_config(cfg, "near", NET)
-    main = suite.Method("Move2Hear", Agent("move2hear", NET), {}, br.init_state(
+    main = suite.Method("move2hear", Policy(NET), {}, br.init_state(
         jax.random.PRNGKey(1), spec).refiner, spec)  # fmt: skip
     # The folder the evaluation reads is the one `train --learner stand` writes.
-    assert suite.baseline_refiner_dir(cfg, "smoke", "near", "stand") == policy_run_dir(
-        cfg, "smoke", "near", "stand")
+    assert suite.baseline_refiner_dir(cfg, "smoke", "near", L["stand"]) == policy_run_dir(
+        cfg, "smoke", "near", L["stand"])
     runs = {"stand": tmp_path / "a"}
     monkeypatch.setattr(suite, "baseline_refiner_dir",
-                        lambda cfg, preset, task, kind: runs.get(kind, tmp_path / "none"))
+                        lambda cfg, preset, task, r: runs.get(r.name, tmp_path / "none"))
     methods = suite.heuristic_methods(cfg, "smoke", "near", main, seps, banks, n_adapt=3,
                                       wanted=lambda k: k in ("stand", "random"))  # fmt: skip
-    by = {m.name: m for m in methods}
-    assert by["Stand In-Place"].adapt is None  # its own trained f_R, read from the run
-    for x, y in zip(_leaves(by["Stand In-Place"].refiner), _leaves(a), strict=True):
+    by = {m.id: m for m in methods}
+    assert by["stand"].name == "Stand In-Place"
+    assert by["stand"].adapt is None  # its own trained f_R, read from the run
+    for x, y in zip(_leaves(by["stand"].refiner), _leaves(a), strict=True):
         np.testing.assert_array_equal(x, y)
-    assert by["Random"].adapt is not None  # no run: adapted from Move2Hear's, as before
-    assert by["Stand In-Place"].refiner_source == f"own: {tmp_path / 'a'}"
-    assert by["Random"].refiner_source.startswith("adapted: 3 updates")
-    assert by["Stand In-Place"].fingerprint != by["Random"].fingerprint
+    assert by["random"].adapt is not None  # no run: adapted from Move2Hear's, as before
+    assert by["stand"].refiner_source == f"own: {tmp_path / 'a'}"
+    assert by["random"].refiner_source.startswith("adapted: 3 updates")
+    assert by["stand"].fingerprint != by["random"].fingerprint

@@ -3,6 +3,9 @@
 import pytest
 
 from m2h_jax.config import ConfigError, config_from_dict, config_hash, load_config
+from m2h_jax.rl.learners import LEARNERS as L
+
+M2H = L["move2hear"]
 
 
 def test_defaults_and_overrides(tmp_path):
@@ -128,11 +131,11 @@ def test_nav_entropy_coef_hash_and_run_folders():
 
     base = load_config()
     nav = load_config(None, ["ppo.nav_entropy_coef=0.01"])
-    assert policy_run_dir(nav, "cpu", "near") == policy_run_dir(base, "cpu", "near")
-    assert policy_run_dir(nav, "cpu", "far") != policy_run_dir(base, "cpu", "far")
+    assert policy_run_dir(nav, "cpu", "near", M2H) == policy_run_dir(base, "cpu", "near", M2H)
+    assert policy_run_dir(nav, "cpu", "far", M2H) != policy_run_dir(base, "cpu", "far", M2H)
     # a learned baseline on near-target episodes does use it
-    assert policy_run_dir(nav, "cpu", "near", "novelty") != policy_run_dir(
-        base, "cpu", "near", "novelty"
+    assert policy_run_dir(nav, "cpu", "near", L["novelty"]) != policy_run_dir(
+        base, "cpu", "near", L["novelty"]
     )
 
     net = preset("smoke")
@@ -159,9 +162,9 @@ def test_nav_lr_is_the_nav_learners_own():
     assert learners.spec_from_config(base, "far", net).lr == 1e-4
     assert learners.spec_from_config(fast, "far", net).lr == 5e-4
     assert learners.spec_from_config(fast, "near", net).lr == 1e-4
-    assert learners.spec_from_config(fast, "near", net, "novelty").lr == 5e-4
-    assert policy_run_dir(fast, "cpu", "near") == policy_run_dir(base, "cpu", "near")
-    assert policy_run_dir(fast, "cpu", "far") != policy_run_dir(base, "cpu", "far")
+    assert learners.spec_from_config(fast, "near", net, L["novelty"]).lr == 5e-4
+    assert policy_run_dir(fast, "cpu", "near", M2H) == policy_run_dir(base, "cpu", "near", M2H)
+    assert policy_run_dir(fast, "cpu", "far", M2H) != policy_run_dir(base, "cpu", "far", M2H)
     with pytest.raises(ConfigError, match="ppo.nav_lr"):
         load_config(None, ["ppo.nav_lr=0"])
     # YAML 1.1 reads "5e-4" (no ".") as a string; a float field takes it as the number
@@ -182,14 +185,14 @@ def test_far_only_fields_name_far_run_folders_only(override):
     base = load_config()
     cur = load_config(None, [override])
     assert config_hash(cur) != config_hash(base)
-    assert policy_run_dir(cur, "cpu", "near") == policy_run_dir(base, "cpu", "near")
-    assert policy_run_dir(cur, "cpu", "far") != policy_run_dir(base, "cpu", "far")
+    assert policy_run_dir(cur, "cpu", "near", M2H) == policy_run_dir(base, "cpu", "near", M2H)
+    assert policy_run_dir(cur, "cpu", "far", M2H) != policy_run_dir(base, "cpu", "far", M2H)
     for learner in ("novelty", "avnav", "novision"):  # no near run of any learner reads it
-        assert policy_run_dir(cur, "cpu", "near", learner) == policy_run_dir(
-            base, "cpu", "near", learner
+        assert policy_run_dir(cur, "cpu", "near", L[learner]) == policy_run_dir(
+            base, "cpu", "near", L[learner]
         )
-        assert policy_run_dir(cur, "cpu", "far", learner) != policy_run_dir(
-            base, "cpu", "far", learner
+        assert policy_run_dir(cur, "cpu", "far", L[learner]) != policy_run_dir(
+            base, "cpu", "far", L[learner]
         )
 
 

@@ -12,7 +12,8 @@ import scipy.stats
 import soundfile as sf
 from PIL import Image
 
-from m2h_jax.eval import breakdowns, media, plots, report, stats
+from m2h_jax.eval import breakdowns, media, report, stats
+from m2h_jax.report import plots
 
 # --------------------------------------------------------------------------------------------
 # stats

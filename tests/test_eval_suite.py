@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
-from m2h_jax.agents.policies import Agent
+from m2h_jax.agents.policies import Composite, Policy, heuristic
 from m2h_jax.config import load_config
 from m2h_jax.eval import suite as S
 from m2h_jax.rl import cyclic, learners
@@ -28,9 +28,9 @@ def methods(world):  # noqa: F811
     st = cyclic.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
     net = spec.net
     return [
-        S.Method("Move2Hear", Agent("move2hear", net), {"pi": st.policy.params}, st.refiner, spec),
-        S.Method("Stand In-Place", Agent("stand", net), {}, st.refiner, spec),
-        S.Method("DoA", Agent("doa", net), {}, st.refiner, spec),
+        S.Method("move2hear", Policy(net), {"pi": st.policy.params}, st.refiner, spec),
+        S.Method("stand", heuristic("stand", net), {}, st.refiner, spec),
+        S.Method("doa", heuristic("doa", net), {}, st.refiner, spec),
     ]
 
 
@@ -157,7 +157,7 @@ def test_distance_to_the_nearest_distractor_by_hand(world):  # noqa: F811
     st = cyclic.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
     geo = np.asarray(banks.scenes.geodesic)
     for kind in ("random", "stand"):
-        out, _ = ev.run_episodes(jax.random.PRNGKey(11), spec, Agent(kind, NET), {}, st.refiner,
+        out, _ = ev.run_episodes(jax.random.PRNGKey(11), spec, heuristic(kind, NET), {}, st.refiner,
                                  seps, banks, 4)  # fmt: skip
         out = jax.device_get(out)
         sc, nodes, src = out["scene"], out["node"], out["src_nodes"]
@@ -201,7 +201,7 @@ def test_missing_run_hint_repeats_the_flags(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     cfg = load_config(None, SMOKE + ["ppo.nav_entropy_coef=0.01"])
     with pytest.raises(S.MissingRun) as e:
-        S.restore_policy(cfg, "smoke", "far", "novelty", None, None,
+        S.restore_policy(cfg, "smoke", "far", learners.LEARNERS["novelty"], None, None,
                          train_flags=" --set ppo.nav_entropy_coef=0.01")  # fmt: skip
     msg = str(e.value)
     assert msg.endswith(
@@ -233,7 +233,7 @@ def test_oracle_nav_walks_the_shortest_path_then_hands_over(world):  # noqa: F81
     st = cyclic.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
     T = spec.env.max_steps
     params = {"pi_N": st.policy.params, "pi_Q": st.policy.params}
-    main = S.Method(S.MAIN, Agent("composite", NET, switch_step=T), params, st.refiner, spec)
+    main = S.Method("move2hear", Composite(NET, switch_step=T), params, st.refiner, spec)
     main.fingerprint = S.fingerprint(params, st.refiner.params)
     om = S.oracle_nav_method(main)
     assert om.params.keys() == {"pi_Q"} and om.refiner is main.refiner
@@ -255,7 +255,7 @@ def test_learned_baselines_restore_under_their_own_config(monkeypatch):
     calls = []
 
     def fake_restore(cfg, preset, task, learner, seps, banks, run_dir=None, train_flags=""):
-        calls.append((task, learner, cfg.nav.init_from, train_flags))
+        calls.append((task, learner.name, cfg.nav.init_from, train_flags))
         st = SimpleNamespace(policy=SimpleNamespace(params={"w": np.ones(2)}),
                              refiner=SimpleNamespace(params={"r": np.ones(1)}))  # fmt: skip
         return st, SimpleNamespace(net=NET), Path("/nonexistent/run")  # no budget: 0 steps

@@ -31,6 +31,7 @@ from m2h_jax.banks import (
 )
 from m2h_jax.config import load_config
 from m2h_jax.errors import ConfigError
+from m2h_jax.rl.learners import MOVE2HEAR
 from m2h_jax.runlog import Checkpoints
 from m2h_jax.training import loop
 
@@ -65,7 +66,7 @@ def _refused(capsys, rc: int, *needles: str) -> str:
 def test_run_dir_records_config_and_a_changed_resume_is_refused(tmp_path, capsys):
     cfg = runs.resolve_config("smoke", "near")
     run_dir = tmp_path / "near-run"
-    current = runs.run_config(cfg, "near")
+    current = runs.run_config(cfg, "near", MOVE2HEAR)
     runs.record_run(run_dir, current, {"world": "w", "acoustics": "a", "sounds": "s"})
     (run_dir / "ckpt").mkdir()
     # What the run directory records: the resolved config, versions, git revision, banks.
@@ -86,7 +87,7 @@ def test_run_dir_records_config_and_a_changed_resume_is_refused(tmp_path, capsys
 
     # A key that leaves the math alone passes; a named key is allowed (and recorded).
     cfg2 = runs.resolve_config("smoke", "near", None, ["ppo.eval_every=4", "ppo.lr=3e-4"])
-    new = runs.run_config(cfg2, "near")
+    new = runs.run_config(cfg2, "near", MOVE2HEAR)
     with pytest.raises(ConfigError, match=r"ppo.lr \(0.0001 -> 0.0003\)"):
         runs.check_resume(run_dir, new)
     changes = runs.check_resume(run_dir, new, ("ppo.lr",))

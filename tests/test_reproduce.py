@@ -11,11 +11,13 @@ import sys
 import numpy as np
 import pytest
 
-from m2h_jax.agents.policies import describe
 from m2h_jax.config import load_config
 from m2h_jax.eval import cli as eval_cli
 from m2h_jax.eval import report
 from m2h_jax.eval import reproduce as R
+from m2h_jax.report.names import name
+from m2h_jax.rl.learners import LEARNERS as L
+from m2h_jax.rl.learners import baselines
 from m2h_jax.runs import PRESETS, policy_run_dir, task_config_path
 from m2h_jax.runs import separator_run_dir as default_run_dir
 from m2h_jax.train import build_parser
@@ -37,7 +39,7 @@ def _run_dir(step: R.Step) -> str:
     if getattr(args, "stage", None) == "pretrain":
         return str(default_run_dir(_config(args), args.preset))
     learner = getattr(args, "learner", "move2hear")
-    return str(policy_run_dir(_config(args), args.preset, args.env, learner))
+    return str(policy_run_dir(_config(args), args.preset, args.env, L[learner]))
 
 
 @pytest.mark.parametrize("plan", sorted(R.PLANS))
@@ -67,7 +69,7 @@ def _reads(step: R.Step) -> set[str]:
     args = _parse(step)
     cfg = _config(args)
     reads = {str(default_run_dir(cfg, args.preset))}
-    near = str(policy_run_dir(cfg, args.preset, "near"))
+    near = str(policy_run_dir(cfg, args.preset, "near", L["move2hear"]))
     if step.module == "m2h_jax.train":
         if cfg.nav.init_from is not None:
             reads.add(cfg.nav.init_from)
@@ -85,7 +87,7 @@ def _reads(step: R.Step) -> set[str]:
         kinds.add("novision")
     for kind in kinds:
         c = cfg if kind == "novision" else bcfg
-        reads.add(str(policy_run_dir(c, args.preset, args.env, kind)))
+        reads.add(str(policy_run_dir(c, args.preset, args.env, L[kind])))
     return reads
 
 
@@ -94,13 +96,12 @@ def _heuristic_reads(step: R.Step) -> set[str]:
     Move2Hear's f_R where they do not: round 11's plan has none)."""
     if step.module != "m2h_jax.eval":
         return set()
-    from m2h_jax.config.training import HEURISTIC_BASELINES as BASELINES
-
     args = _parse(step)
     cfg = _config(args)
-    kinds = [k for k in BASELINES[args.env] if not args.methods or k in args.methods
-             or describe(k) in args.methods]  # fmt: skip
-    return {str(policy_run_dir(cfg, args.preset, args.env, k)) for k in kinds}
+    kinds = [r.name for r in baselines(args.env, learned=False)]
+    kinds = [k for k in kinds if not args.methods or k in args.methods
+             or name(k) in args.methods]  # fmt: skip
+    return {str(policy_run_dir(cfg, args.preset, args.env, L[k])) for k in kinds}
 
 
 @pytest.mark.parametrize("plan", sorted(R.PLANS))
@@ -129,9 +130,8 @@ def test_tables_plan_budgets_and_seeds():
     """Issue 27: every policy and every heuristic baseline's f_R at >= 1 M env steps (the
     same number of refiner updates as Move2Hear's), two Move2Hear seeds per task, each far
     seed composed with the same seed's pi_Q."""
-    from m2h_jax.agents import baseline_refiner as br
-    from m2h_jax.config.training import HEURISTIC_BASELINES as BASELINES
     from m2h_jax.rl import learners
+    from m2h_jax.training import baseline_refiner as br
 
     steps = [s for s in R.TABLES if s.name != "separators" and s.module == "m2h_jax.train"]
     m2h_updates = {s.updates() for s in steps if "-m2h-" in s.name}
@@ -143,7 +143,7 @@ def test_tables_plan_budgets_and_seeds():
         spec = learners.spec_from_config(cfg, args.env, cfg.nets)
         assert step.updates() * spec.rollout * spec.num_envs >= 1_000_000, step.name
         assert step.updates() in m2h_updates, step.name  # the same budget for every policy
-        if args.learner in BASELINES[args.env]:
+        if args.learner in {r.name for r in baselines(args.env, learned=False)}:
             assert br.refiner_env_steps(spec, step.updates()) >= 1_000_000, step.name
             heuristic.add((args.env, args.learner))
     seeds = {s.name: _config(_parse(s)).ppo.seed for s in steps if "-m2h-" in s.name}

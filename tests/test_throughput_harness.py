@@ -29,13 +29,14 @@ def test_spec_mismatch_names_each_differing_field():
 
 
 def test_the_documented_sets_pin_this_tree_to_f81d6f4s_run_name():
+    from m2h_jax.rl.learners import MOVE2HEAR
     from m2h_jax.runs import policy_run_dir
 
     cfg = side._config("cpu", PIN_F81D6F4)
     # near-cpu-66b9ec84: the name f81d6f4's own code gives its cpu preset (read off a worktree
     # of f81d6f4 on 2026-12-22); the spec hash compares exactly this name and the world shapes.
-    assert policy_run_dir(cfg, "cpu", "near").name == "near-cpu-66b9ec84"
-    assert policy_run_dir(side._config("cpu"), "cpu", "near").name != "near-cpu-66b9ec84"
+    assert policy_run_dir(cfg, "cpu", "near", MOVE2HEAR).name == "near-cpu-66b9ec84"
+    assert policy_run_dir(side._config("cpu"), "cpu", "near", MOVE2HEAR).name != "near-cpu-66b9ec84"
     flat = side.flat_config("cpu", PIN_F81D6F4)
     assert flat["acoustics.source_directivity"] == "'omni'"
     assert flat["pretrain.detach_binaural"] == "False"

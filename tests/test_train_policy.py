@@ -8,7 +8,9 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +18,7 @@ import numpy as np
 import pytest
 
 from m2h_jax.config import load_config
-from m2h_jax.nets import preset
+from m2h_jax.nets import NoveltyPolicy, preset
 from m2h_jax.rl import cyclic, learners, rollout
 from m2h_jax.rl import pretrain as pt
 
@@ -77,6 +79,44 @@ def test_quality_reward_telescopes(world):
     assert bool(trs.episode_start[0].all()) and not bool(trs.episode_start[1:].any())
 
 
+@dataclass(frozen=True)
+class QuietLearner(learners.Learner):
+    """A learner of this test's own: the views-only network of Novelty, rewarded after each
+    step with minus f_R's loss on the new observation (-L^R_{t+1})."""
+
+    kind: ClassVar[str] = "quiet"
+    label: ClassVar[str] = "quiet"
+
+    def module(self, net):
+        return NoveltyPolicy(net)
+
+    def inputs(self, carry):
+        return {"rgb": carry.rgb}
+
+    def reward(self, ctx, terminal_coef):
+        return -ctx.loss_after
+
+
+def test_a_learner_of_ones_own_trains_through_the_same_driver(world, tmp_path):
+    """train_policy takes a Recipe, so a learner defined outside m2h_jax trains, validates and
+    checkpoints like the registry's, in a run folder named after it."""
+    from m2h_jax.runs import policy_run_dir
+    from m2h_jax.training.policy import train_policy
+
+    banks, seps = world
+    cfg = load_config(None, [*SMOKE, "ppo.updates=2"])
+    mine = learners.Recipe("quiet", near=QuietLearner)
+    state, spec, history = train_policy(cfg, "near", tmp_path / "run", False, seps, banks,
+                                        banks, progress=False, learner=mine)  # fmt: skip
+    assert isinstance(spec.learner, QuietLearner) and int(state.update) == 2
+    assert [h["update"] for h in history] == [0, 2]
+    # The return of -L^R per step is negative; the quality reward's telescopes to L_0 - 11 L_T.
+    assert all(np.isfinite(h["heard"]["return"]) and h["heard"]["return"] < 0 for h in history)
+    assert (tmp_path / "run" / "ckpt" / "2").is_dir()
+    assert policy_run_dir(cfg, "smoke", "near", mine).name.startswith("quiet-near-smoke-")
+    assert mine.tasks() == ("near",) and not mine.reads_nav("far")
+
+
 def test_chunk_compiles_once_and_smoke_trains(world, tmp_path):
     from m2h_jax.training.policy import train_policy
 
@@ -133,7 +173,8 @@ def test_resume_equals_uninterrupted_and_nan_keeps_checkpoint(world, tmp_path, m
     monkeypatch.setattr(cyclic, "make_chunk", poisoned)
     cfg6 = load_config(None, [*SMOKE, "ppo.updates=6"])
     with pytest.raises(FloatingPointError, match="last good checkpoint"):
-        tp.train_policy(cfg6, "near", tmp_path / "b", True, seps, banks, banks, False)
+        tp.train_policy(cfg6, "near", tmp_path / "b", True, seps, banks, banks, False,
+                        allow_changes=("ppo.updates",))  # (it sets the lr decay)
     ck = Checkpoints(tmp_path / "b" / "ckpt")
     assert ck.latest_step() == 4
     ck.close()
@@ -251,8 +292,8 @@ def test_nav_aux_head_far_only_and_trains(world):
     spec = learners.spec_from_config(cfg, "far", NET)
     assert (spec.aux_coef, spec.aux_dim) == (0.5, 2)
     assert learners.spec_from_config(cfg, "near", NET).aux_dim == 0
-    assert learners.spec_from_config(cfg, "far", NET, "novelty").aux_dim == 0
-    assert learners.spec_from_config(cfg, "far", NET, "avnav").aux_dim == 2
+    assert learners.spec_from_config(cfg, "far", NET, learners.LEARNERS["novelty"]).aux_dim == 0
+    assert learners.spec_from_config(cfg, "far", NET, learners.LEARNERS["avnav"]).aux_dim == 2
     assert learners.spec_from_config(load_config(None, SMOKE), "far", NET).aux_dim == 0
 
     state = cyclic.init_train_state(jax.random.PRNGKey(1), spec, seps, banks)
@@ -300,7 +341,7 @@ def test_warm_start_copies_weights_not_optimizer(world, tmp_path):
     source without a checkpoint or with other networks is a ConfigError naming the key."""
     from m2h_jax.config import ConfigError
     from m2h_jax.runlog import Checkpoints
-    from m2h_jax.training.policy import warm_start
+    from m2h_jax.training.warm_start import warm_start
 
     banks, seps = world
     cfg = load_config(None, SMOKE + ["ppo.rollout=4", "ppo.far_steps=8", "ppo.near_steps=4"])
@@ -361,11 +402,12 @@ def test_warm_started_run_begins_where_its_source_ended(world, tmp_path):
 def test_warm_start_source_only_for_far_runs():
     """nav.init_from (alias ppo.nav_init_from) is a "far" option: every near-target run (whose
     folders ignore the key) starts from random weights; far pi_N and far learners use it."""
-    from m2h_jax.training.policy import warm_start_source
+    from m2h_jax.training import warm_start
 
     nav = load_config(None, ["ppo.nav_init_from=runs/far-cpu-x"]).nav
+    L = learners.LEARNERS
     for learner in ("move2hear", "avnav", "novelty"):
-        assert warm_start_source(nav, "far", learner) == Path("runs/far-cpu-x")
+        assert warm_start.source(nav, "far", L[learner]) == Path("runs/far-cpu-x")
     for learner in ("move2hear", "novision", "novelty", "avnav"):
-        assert warm_start_source(nav, "near", learner) is None
-    assert warm_start_source(load_config().nav, "far", "move2hear") is None
+        assert warm_start.source(nav, "near", L[learner]) is None
+    assert warm_start.source(load_config().nav, "far", L["move2hear"]) is None

@@ -19,7 +19,7 @@ import soundfile as sf
 from PIL import Image
 from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
-from m2h_jax.agents.policies import Agent
+from m2h_jax.agents.policies import Policy, heuristic
 from m2h_jax.config import load_config
 from m2h_jax.eval import parts as P
 from m2h_jax.eval import suite as S
@@ -53,8 +53,8 @@ def page(world, tmp_path_factory):  # noqa: F811
     spec = learners.spec_from_config(cfg, "near", NET)
     st = cyclic.init_train_state(jax.random.PRNGKey(3), spec, seps, banks)
     methods = [
-        S.Method(S.MAIN, Agent("move2hear", NET), {"pi": st.policy.params}, st.refiner, spec),
-        S.Method("Stand In-Place", Agent("stand", NET), {}, st.refiner, spec),
+        S.Method("move2hear", Policy(NET), {"pi": st.policy.params}, st.refiner, spec),
+        S.Method("stand", heuristic("stand", NET), {}, st.refiner, spec),
     ]
     args = argparse.Namespace(env="near", split="test", preset="smoke",
                               media_episodes=EPISODES)  # fmt: skip

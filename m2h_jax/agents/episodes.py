@@ -17,11 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from m2h_jax import dsp
-from m2h_jax.agents.policies import Agent, act, init_memory
+from m2h_jax.agents.policies import Agent
 from m2h_jax.env import core
 from m2h_jax.env.types import SOUNDS, Banks, sound_split
 from m2h_jax.rl import refiner as fr
-from m2h_jax.rl.learners import LearnerSpec, make_learner
+from m2h_jax.rl.learners import LearnerSpec
 from m2h_jax.rl.pretrain import SeparatorState, scale_to_rms
 from m2h_jax.rl.refiner import RefinerBatch, RefinerState
 from m2h_jax.rl.rollout import EnvCarry, env_step, reset_carry
@@ -79,7 +79,7 @@ def run_episodes(
     k_reset, k_run = jax.random.split(key)
     carry = reset_carry(k_reset, spec, seps, refiner, banks, n_envs)
     start_state = carry.env_state
-    memory = init_memory(agent, n_envs)
+    memory = agent.init_memory(n_envs)
 
     def observe(c: EnvCarry) -> dict:
         o = {"L_R": c.sep.loss_r, "si_sdr_step": _step_sdr(c), "node": c.env_state.node,
@@ -92,7 +92,7 @@ def run_episodes(
         k, t = xs
         carry, memory = c
         k_act, k_env = jax.random.split(k)
-        action, memory = act(agent, k_act, params, memory, carry, t, banks)
+        action, memory = agent.act(k_act, params, memory, carry, t, banks)
         prev = carry.sep
         obs = observe(carry)
         carry, _, _ = env_step(k_env, spec, seps, refiner, banks, carry, action)
@@ -210,9 +210,8 @@ def val_line(rec: dict) -> str:
 def agent_spec(spec: LearnerSpec, agent: Agent) -> LearnerSpec:
     """The spec an agent's episodes run under: the AV Navigator needs its learner's carry
     (mixture, Stop flag); every other agent keeps the spec's (views, reward)."""
-    if agent.kind != "avnav" or spec.kind == "avnav":
-        return spec
-    return dataclasses.replace(spec, learner=make_learner("avnav", vision=spec.learner.vision))
+    learner = agent.episode_learner(spec.learner)
+    return spec if learner is spec.learner else dataclasses.replace(spec, learner=learner)
 
 
 def make_refiner_adapter(spec: LearnerSpec, agent: Agent):

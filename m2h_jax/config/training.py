@@ -152,14 +152,6 @@ class PPOConfig:
             )
 
 
-# The heuristic baselines of the paper's tables per task (DoA is near-target only): the
-# --learner names that train one's own f_R (m2h_jax.agents.baseline_refiner), and the rows
-# the evaluation runs (m2h_jax.eval.suite).
-HEURISTIC_BASELINES = {"near": ("stand", "rotate", "doa", "random", "proximity"),
-                       "far": ("stand", "rotate", "random", "proximity")}  # fmt: skip
-HEURISTIC_LEARNERS = HEURISTIC_BASELINES["near"]
-
-
 @dataclass(frozen=True)
 class NavConfig:
     """Research options of the far-target learners (not in the paper; docs/results/history.md,
@@ -203,14 +195,14 @@ class NavConfig:
             _require(0 <= lo <= hi, "start_range", "must satisfy 0 <= lo <= hi (or null)")
         _require(self.lr is None or self.lr > 0, "lr", "must be > 0 (or null: ppo.lr)")
 
-    def for_run(self, env: str, learner: str) -> NavConfig:
-        """The options a run of `env` and --learner `learner` reads; the others at their
-        defaults. pi_Q (near, move2hear / novision) and a heuristic baseline's f_R run
-        (HEURISTIC_LEARNERS, no policy) read none."""
-        if learner in HEURISTIC_LEARNERS:
+    def for_run(self, env: str, reads: bool) -> NavConfig:
+        """The options a run of `env` reads, the others at their defaults. `reads`: whether
+        its learner reads the section at all (rl.learners.Recipe.reads_nav: not pi_Q, not a
+        heuristic baseline's f_R run); far-target runs then read every option, near-target
+        ones the "learners" options."""
+        if not reads:
             return NavConfig()
-        pi_q = env == "near" and learner in ("move2hear", "novision")
-        keep = lambda f: env == "far" or (f.metadata["scope"] == "learners" and not pi_q)
+        keep = lambda f: env == "far" or f.metadata["scope"] == "learners"
         return dataclasses.replace(self, **{f.name: f.default for f in dataclasses.fields(self)
                                             if not keep(f)})  # fmt: skip
 

@@ -8,12 +8,17 @@ import numpy as np
 from flax import struct
 
 from m2h_jax.banks import SPLITS, SceneBank, SoundBank
+from m2h_jax.config import Config, PPOConfig, WorldConfig
 from m2h_jax.constants import MOVE_FORWARD as MOVE_FORWARD  # "X as X": re-exports
 from m2h_jax.constants import NUM_ACTIONS as NUM_ACTIONS
 from m2h_jax.constants import NUM_CLASSES, NUM_HEADINGS
 from m2h_jax.constants import NUM_TARGET_CLASSES as NUM_TARGET_CLASSES
+from m2h_jax.constants import SOUNDS as SOUNDS
 from m2h_jax.constants import TURN_LEFT as TURN_LEFT
 from m2h_jax.constants import TURN_RIGHT as TURN_RIGHT
+
+# The defaults of the episode rules are the config's (env_params builds them from a config).
+_PPO, _WORLD = PPOConfig(), WorldConfig()
 
 
 @struct.dataclass
@@ -29,13 +34,15 @@ class EnvParams:
     """
 
     task: Literal["near", "far", "passive"] = struct.field(pytree_node=False, default="near")
-    num_sources: int = struct.field(pytree_node=False, default=2)
-    max_steps: int = struct.field(pytree_node=False, default=20)
+    num_sources: int = struct.field(pytree_node=False, default=_PPO.num_sources)
+    max_steps: int = struct.field(pytree_node=False, default=_PPO.near_steps)
     sound_split: int = struct.field(pytree_node=False, default=0)
     noise_snr_db: float | None = struct.field(pytree_node=False, default=None)
     reward: Literal["none", "nav"] = struct.field(pytree_node=False, default="none")
-    min_source_separation: float = struct.field(pytree_node=False, default=8.0)
-    far_start_range: tuple[float, float] = struct.field(pytree_node=False, default=(4.0, 12.0))
+    min_source_separation: float = struct.field(pytree_node=False,
+                                                default=_WORLD.min_source_separation)
+    far_start_range: tuple[float, float] = struct.field(pytree_node=False,
+                                                        default=tuple(_WORLD.far_start_range))
     # Which sources the far start keeps within far_start_range: "every" (ours) or "target"
     # (the other reading of the paper's "4 to 12 m from other sources"; distractors anywhere).
     far_start_from: Literal["every", "target"] = struct.field(pytree_node=False, default="every")
@@ -59,11 +66,8 @@ class EnvParams:
             raise ValueError(f"EnvParams.reward: expected 'none' or 'nav', got {self.reward!r}")
 
 
-# Heard and unheard, one meaning everywhere (paper Sec. 4; issue 41): heard episodes draw the
-# train clips (on whichever scenes), unheard ones the clips of the scenes' own split -- the val
-# clips on val scenes, the test clips on test scenes. Every tool that reports on a split says
-# which of the two it used, with `describe_sounds`.
-SOUNDS: tuple[str, ...] = ("heard", "unheard")
+# Every tool that reports on a split says which sounds it used (constants.SOUNDS), with
+# `describe_sounds`.
 
 
 def sound_split(sounds: str, scenes: str) -> int:
@@ -81,12 +85,27 @@ def describe_sounds(sounds: str, scenes: str) -> str:
     return f"{scenes} scenes, {sounds} sounds ({clips} clips)"
 
 
+def env_params(cfg: Config, task: str, **kw) -> EnvParams:
+    """The episode rules of `task` from a config: T from `ppo.near_steps` / `ppo.far_steps`
+    (none for "passive"), k from `ppo.num_sources`, and the source separation and far start
+    range the world's scenes were accepted under; `kw` overrides (sound_split, reward, ...)."""
+    rules = dict(task=task, num_sources=cfg.ppo.num_sources,
+                 min_source_separation=cfg.world.min_source_separation,
+                 far_start_range=tuple(cfg.world.far_start_range))  # fmt: skip
+    steps = {"near": cfg.ppo.near_steps, "far": cfg.ppo.far_steps}
+    if task in steps:
+        rules["max_steps"] = steps[task]
+    return EnvParams(**{**rules, **kw})
+
+
 def near_params(**kw) -> EnvParams:
-    return EnvParams(task="near", max_steps=20, **kw)
+    """Near-target episodes under the default config (tests, examples)."""
+    return env_params(Config(), "near", **kw)
 
 
 def far_params(**kw) -> EnvParams:
-    return EnvParams(task="far", max_steps=100, **kw)
+    """Far-target episodes under the default config."""
+    return env_params(Config(), "far", **kw)
 
 
 @struct.dataclass

@@ -53,16 +53,16 @@ from tqdm import tqdm
 from m2h_jax import dsp
 from m2h_jax.acoustics.bake import acoustics_hash, scene_inputs, source_positions
 from m2h_jax.agents.episodes import score_mixture
-from m2h_jax.agents.policies import Agent, heuristic_actions, init_memory
+from m2h_jax.agents.policies import heuristic
 from m2h_jax.config import ConfigError, add_config_args
 from m2h_jax.data import load_env_banks
 from m2h_jax.env import core
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState, describe_sounds, sound_split
 from m2h_jax.errors import M2HError, report
 from m2h_jax.eval.diagnostics import cue_probe, oracle, walks
-from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
 from m2h_jax.paths import data_dir, enable_compile_cache
+from m2h_jax.report.plots import finish_axes, new_figure, save_figure
 from m2h_jax.rl.learners import spec_from_config
 from m2h_jax.rl.pretrain import SeparatorState, separate
 from m2h_jax.runlog import atomic_write_json
@@ -201,19 +201,19 @@ def make_agent_runner(net: NetConfig, env: EnvParams, kinds: tuple[str, ...], n_
     """jit: (key, seps, banks) -> {kind: f_M's SI-SDR [n_envs] at the last step} for heuristic
     agents on the same `n_envs` episodes (the reset key is shared; each agent acts with its
     own key stream)."""
-    agents = {kd: Agent(kind=kd, net=net) for kd in kinds}
+    agents = {kd: heuristic(kd, net) for kd in kinds}
 
     def last_step(agent, key, obs, state, seps, banks):
         def body(c, k):
             obs, state, memory = c
             k_act, k_env = jax.random.split(k)
-            action, memory = heuristic_actions(agent, k_act, memory, state, banks)
+            action, memory = agent.rule(k_act, memory, state, banks)
             obs, state, _, _, _ = jax.vmap(core.step, in_axes=(0, 0, 0, None, None))(
                 jax.random.split(k_env, n_envs), state, action, env, banks)  # fmt: skip
             return (obs, state, memory), None
 
         keys = jax.random.split(key, env.max_steps)
-        (obs, state, _), _ = jax.lax.scan(body, (obs, state, init_memory(agent, n_envs)), keys)
+        (obs, state, _), _ = jax.lax.scan(body, (obs, state, agent.init_memory(n_envs)), keys)
         return final_scores(net, seps, obs, state)["f_M"]
 
     def run(key, seps, banks):

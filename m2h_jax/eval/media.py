@@ -33,7 +33,7 @@ import soundfile as sf
 from PIL import Image, ImageDraw
 
 from m2h_jax.constants import SAMPLE_RATE
-from m2h_jax.eval.plots import new_figure, save_figure
+from m2h_jax.report.plots import new_figure, save_figure
 from m2h_jax.sounds import synth
 from m2h_jax.viz import wave_from_magnitude  # iSTFT(polar(mag, GT phase)), as pretraining's
 from m2h_jax.world.floorplan import floorplan_from_arrays

@@ -15,14 +15,17 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from m2h_jax.agents.policies import Agent
+from m2h_jax.agents.policies import heuristic
 from m2h_jax.config import ConfigError, load_config
 from m2h_jax.data import load_env_banks, scene_room_kinds
 from m2h_jax.env.types import SOUNDS, describe_sounds, sound_split
-from m2h_jax.eval import breakdowns, plots, report
+from m2h_jax.eval import breakdowns, report
 from m2h_jax.eval import suite as S
 from m2h_jax.eval.media import EpisodeRecord, save_episode_media
 from m2h_jax.eval.viewer import write_viewer
+from m2h_jax.report import plots
+from m2h_jax.report.names import name
+from m2h_jax.rl.learners import MOVE2HEAR
 from m2h_jax.runs import PRESETS, policy_run_dir, task_config_path
 from m2h_jax.training.separators import load_separators
 
@@ -188,7 +191,7 @@ def load_evaluation(args) -> Evaluation:
             m.spec = m.spec.with_env(far_start_from=rule)
             m.fingerprint += f"-from-{rule}"
     banks = jax.device_put(load_env_banks(cfg, args.split, progress))
-    run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env)
+    run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env, MOVE2HEAR)
     suffix = "" if rule == "every" else f"-from-{rule}"
     default_out = run_dir / "eval" / f"{args.env}-{args.split}{suffix}"
     out = args.out or default_out
@@ -292,8 +295,8 @@ def far_ablation_rows(ev: Evaluation, cond: str, rows: dict, oracle_rows: dict) 
     """Far-target Table 3 rows w/o pi_N (T_N = 0) and w/o pi_Q (T_N = T) into `rows`, and the
     privileged shortest-path pi_N bound into `oracle_rows` (and the summary)."""
     label, split = LABELS[cond], ev.split_of(cond)
-    for name, sw in (("w/o pi_N", 0), ("w/o pi_Q", ev.T)):
-        rows[name] = ev.run(f"ablation-{cond}-sw{sw}", ev.main_method, ev.extra_eps,
+    for ident, sw in (("no_pi_n", 0), ("no_pi_q", ev.T)):
+        rows[name(ident)] = ev.run(f"ablation-{cond}-sw{sw}", ev.main_method, ev.extra_eps,
                             sound_split=split, switch_step=sw)  # fmt: skip
     # Not an ablation: the bound a perfect pi_N would reach (same pi_Q and f_R).
     om = S.oracle_nav_method(ev.main_method)
@@ -375,12 +378,11 @@ def nav_suite(ev: Evaluation) -> None:
     t0 = time.perf_counter()
     base = ev.main_method
     net = base.spec.net
-    nav_methods = [S.Method("Random", Agent("random", net), {}, base.refiner, base.spec),
-                   S.Method("Move Forward", Agent("forward", net), {}, base.refiner,
-                            base.spec),
-                   *[m for m in ev.methods if m.name == "AV Navigator"],
-                   dataclasses.replace(S.method_variant(base, switch_step=ev.T),
-                                       name="Move2Hear (pi_N)")]
+    trained = {m.id: m for m in ev.methods}
+    nav_methods = [*(S.Method(h, heuristic(h, net), {}, base.refiner, base.spec)
+                     for h in ("random", "forward")),
+                   *[trained[i] for i in ("avnav",) if i in trained],
+                   dataclasses.replace(S.method_variant(base, switch_step=ev.T), id="pi_n")]
     nav_tables = {}
     for c in ev.conds:
         label, split = LABELS[c], ev.split_of(c)
@@ -390,7 +392,7 @@ def nav_suite(ev: Evaluation) -> None:
             res[m.name] = {"spl": report.spl_terms(r["success"], r["start_distance"],
                                                    r["path_length"]),
                            "success": r["success"]}  # fmt: skip
-        nav_tables[label] = report.results_table(res, "Move2Hear (pi_N)", ("spl", "success"))
+        nav_tables[label] = report.results_table(res, name("pi_n"), ("spl", "success"))
     report.write_tables(ev.out, "navigation", nav_tables, metrics=("spl", "success"),
                         title="AV navigation with distractors (success: ending on the "
                         "target's node)")  # fmt: skip

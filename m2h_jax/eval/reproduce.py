@@ -45,7 +45,7 @@ import time
 from pathlib import Path
 
 from m2h_jax import published
-from m2h_jax.config.training import HEURISTIC_BASELINES
+from m2h_jax.rl.learners import LEARNERS, baselines
 from m2h_jax.runs import policy_run_dir, resolve_config, separator_run_dir
 
 POLL_S = 5.0  # seconds between checks on running steps
@@ -143,7 +143,7 @@ def run_dir_of(args: tuple[str, ...]) -> str:
     flags, cfg = _flags_config(args)
     if flags.stage == "pretrain":
         return str(separator_run_dir(cfg, flags.preset))
-    return str(policy_run_dir(cfg, flags.preset, flags.env, flags.learner))
+    return str(policy_run_dir(cfg, flags.preset, flags.env, LEARNERS[flags.learner]))
 
 
 _RUN_DIRS: dict[str, str] = {}  # step name -> run folder, filled as the steps are defined
@@ -223,6 +223,8 @@ STEPS: tuple[Step, ...] = (
 M1 = "--set ppo.updates=3126 --set ppo.eval_every=312 --set ppo.ckpt_every=48"
 SEED1 = "--set ppo.seed=1"
 _TABLES_FAR = f"{M1} {LR1}"
+# The heuristic baselines' --learner names per task (their own f_R runs).
+_HEURISTIC = {t: [r.name for r in baselines(t, learned=False)] for t in ("near", "far")}
 _TABLES_EVAL = "--episodes 256 --seeds 3 --batch 64"
 _TABLES_EVAL_FAR = "--episodes 256 --seeds 3 --batch 32"
 _TABLES_EXTRA = ("--methods stand proximity --extra-methods 'Stand In-Place' 'Proximity Prior' "
@@ -245,10 +247,10 @@ TABLES: tuple[Step, ...] = (
            f"--env far --learner avnav {M1} --set ppo.nav_entropy_coef=0.01"),
     *(_train(f"near-{k}-fr", f"Table 1 {k}'s own f_R (Move2Hear's refiner budget)",
              f"--env near --learner {k} {M1}")
-      for k in HEURISTIC_BASELINES["near"]),
+      for k in _HEURISTIC["near"]),
     *(_train(f"far-{k}-fr", f"Table 2 {k}'s own f_R (Move2Hear's refiner budget)",
              f"--env far --learner {k} {M1}")
-      for k in HEURISTIC_BASELINES["far"]),
+      for k in _HEURISTIC["far"]),
     _train("near-novision-1m", "Table 3 near w/o vision", f"--env near --learner novision {M1}"),
     _train("far-novision-1m", "Table 3 far w/o vision",
            f"--env far --learner novision {_TABLES_FAR}"),
@@ -259,7 +261,7 @@ TABLES: tuple[Step, ...] = (
     _eval("eval-near-s0", "eval/near-test/ablations_near.md", "Table 1, Table 3 near",
           f"--env near {M1} {_TABLES_EVAL} --suites main ablations",
           ("near-m2h-s0", "near-novelty-1m", "near-novision-1m",
-           *(f"near-{k}-fr" for k in HEURISTIC_BASELINES["near"])),
+           *(f"near-{k}-fr" for k in _HEURISTIC["near"])),
           "| w/o vision"),
     _eval("eval-near-s1", "eval/near-test/table_near.md", "Table 1, Move2Hear seed 1",
           f"--env near {M1} {SEED1} {_TABLES_EVAL} --methods Move2Hear --suites main",
@@ -267,7 +269,7 @@ TABLES: tuple[Step, ...] = (
     _eval("eval-far-s0", "eval/far-test/ablations_far.md", "Table 2, Table 3 far",
           f"--env far {_TABLES_FAR} {_TABLES_EVAL_FAR} --suites main ablations {_TABLES_BASE}",
           ("far-m2h-s0", "near-m2h-s0", "far-novelty-1m", "far-avnav-1m", "far-novision-1m",
-           *(f"far-{k}-fr" for k in HEURISTIC_BASELINES["far"])),
+           *(f"far-{k}-fr" for k in _HEURISTIC["far"])),
           "| w/o vision"),
     _eval("eval-far-s1", "eval/far-test/table_far.md", "Table 2, Move2Hear seed 1",
           f"--env far {_TABLES_FAR} {SEED1} {_TABLES_EVAL_FAR} --methods Move2Hear --suites main",
@@ -279,7 +281,7 @@ TABLES: tuple[Step, ...] = (
           f"--env far {_TABLES_FAR} {_TABLES_EVAL_FAR} --suites main --far-start-from target "
           f"{_TABLES_BASE}",
           ("far-m2h-s0", "near-m2h-s0", "far-novelty-1m", "far-avnav-1m",
-           *(f"far-{k}-fr" for k in HEURISTIC_BASELINES["far"]))),
+           *(f"far-{k}-fr" for k in _HEURISTIC["far"]))),
     _eval("eval-far-s1-target", "eval/far-test-from-target/table_far.md",
           "Table 2 from the target alone, Move2Hear seed 1",
           f"--env far {_TABLES_FAR} {SEED1} {_TABLES_EVAL_FAR} --methods Move2Hear --suites main "

@@ -30,28 +30,28 @@ import jax
 import numpy as np
 
 from m2h_jax import published
-from m2h_jax.agents import baseline_refiner as br
 from m2h_jax.agents import episodes as ev
-from m2h_jax.agents.policies import Agent, describe
-from m2h_jax.config.training import HEURISTIC_BASELINES
+from m2h_jax.agents.policies import Composite, OracleNav, Policy, heuristic
 from m2h_jax.env import core
+from m2h_jax.report.names import identifier, name
+from m2h_jax.rl.learners import LEARNERS, MOVE2HEAR, Recipe
 from m2h_jax.runs import policy_run_dir
-from m2h_jax.training.baseline_refiner import load_finished_baseline
+from m2h_jax.training.baseline_refiner import load_finished_baseline, refiner_env_steps
 from m2h_jax.training.policy import load_finished
 
-LEARNED = {"near": ("novelty",), "far": ("novelty", "avnav")}
-MAIN = "Move2Hear"
+MAIN = name("move2hear")
 
 
 @dataclass
 class Method:
-    """One evaluated agent: its Agent, parameter sets, its own f_R and the spec it runs under.
+    """One evaluated agent: its identifier (its row's name is looked up, report.names), its
+    Agent, parameter sets, its own f_R and the spec it runs under.
 
     `adapt` (heuristic baselines) turns the given f_R into the agent's own on first use, so an
     evaluation whose results are cached never pays for it. `fingerprint` identifies the weights
     (it keys the result cache: a retrained run invalidates its cached results)."""
 
-    name: str
+    id: str
     agent: Any
     params: dict
     refiner: Any
@@ -65,6 +65,10 @@ class Method:
     # for a heuristic), and the env steps its f_R was trained on.
     env_steps: int = 0
     refiner_env_steps: int = 0
+
+    @property
+    def name(self) -> str:
+        return name(self.id)
 
     def ready(self) -> Method:
         if self.adapt is not None:
@@ -108,22 +112,23 @@ def run_env_steps(run_dir: Path) -> int:
     return steps + (run_env_steps(Path(source)) if source else 0)
 
 
-def check_run_dir(run_dir: Path, task: str, learner: str = "move2hear") -> None:
+def check_run_dir(run_dir: Path, task: str, learner: Recipe = MOVE2HEAR) -> None:
     """A run folder given by hand must hold a finished run of this task and learner."""
     f = Path(run_dir) / "final_eval.json"
     if not f.is_file():
         raise MissingRun(f"{run_dir}: not a finished policy run (no final_eval.json)")
     info = json.loads(f.read_text())
-    got_task, got_learner = info.get("task"), info.get("learner", "move2hear")
-    if (got_task, got_learner) != (task, learner):
+    # Records before the learner field were Move2Hear's.
+    got_task, got_learner = info.get("task"), info.get("learner", MOVE2HEAR.name)
+    if (got_task, got_learner) != (task, learner.name):
         raise MissingRun(
             f"{run_dir}: a {got_learner} {got_task}-target run, but --env {task} needs a "
-            f"{learner} {task}-target run" + (f" (use --env {got_task})" if
-                                               got_learner == learner else "")
+            f"{learner.name} {task}-target run" + (f" (use --env {got_task})" if
+                                                    got_learner == learner.name else "")
         )  # fmt: skip
 
 
-def restore_policy(cfg, preset: str, task: str, learner: str, seps, train_banks,
+def restore_policy(cfg, preset: str, task: str, learner: Recipe, seps, train_banks,
                    run_dir: Path | None = None, train_flags: str = ""):  # fmt: skip
     """The final TrainState of a finished run, its spec and run dir (MissingRun if absent).
     `run_dir` overrides the folder the config names (checked for task and learner);
@@ -133,13 +138,59 @@ def restore_policy(cfg, preset: str, task: str, learner: str, seps, train_banks,
     run_dir = Path(run_dir) if run_dir is not None else policy_run_dir(cfg, preset, task, learner)
     done = load_finished(cfg, task, run_dir, seps, train_banks, learner)
     if done is None:
-        flag = "" if learner == "move2hear" else f" --learner {learner}"
         raise MissingRun(
-            f"{run_dir}: no finished {learner} {task}-target run (ppo.updates="
-            f"{cfg.ppo.updates}); train it with: python -m m2h_jax.train --env {task}{flag} "
-            f"--preset {preset}{train_flags}"
+            f"{run_dir}: no finished {learner.name} {task}-target run (ppo.updates="
+            f"{cfg.ppo.updates}); train it with: python -m m2h_jax.train --env {task}"
+            f"{learner.train_flag} --preset {preset}{train_flags}"
         )
     return done[0], done[1], run_dir
+
+
+def _main_method(cfg, preset: str, task: str, seps, train_banks, switch_step: int | None,
+                 run_dir: Path | None, train_flags: str) -> Method:
+    """Move2Hear: pi_Q near; far the composite (pi_N for T_N steps, then pi_Q) with the f_R
+    trained on far-target episodes (MissingRun if a run is not finished)."""
+    pe = cfg.policy_eval
+    near, near_spec, near_run = restore_policy(cfg, preset, "near", MOVE2HEAR, seps,
+                                               train_banks, run_dir if task == "near" else None,
+                                               train_flags)  # fmt: skip
+    if task == "near":
+        main = Method("move2hear", Policy(near_spec.net, MOVE2HEAR, "near", pe.deterministic),
+                      {"pi": near.policy.params}, near.refiner, near_spec)  # fmt: skip
+        main.env_steps = main.refiner_env_steps = run_env_steps(near_run)
+    else:
+        far, far_spec, far_run = restore_policy(cfg, preset, "far", MOVE2HEAR, seps,
+                                                train_banks, run_dir)  # fmt: skip
+        t_n = pe.switch_step if switch_step is None else switch_step
+        agent = Composite(far_spec.net, MOVE2HEAR, t_n, pe.deterministic)
+        main = Method("move2hear", agent, {"pi_N": far.policy.params,
+                                           "pi_Q": near.policy.params}, far.refiner, far_spec)
+        # pi_N's budget (pi_Q's is the near run's); its f_R trained on far-target episodes.
+        main.env_steps = main.refiner_env_steps = run_env_steps(far_run)
+    main.fingerprint = fingerprint(main.params, main.refiner.params)
+    return main
+
+
+def learned_baselines(cfg, preset: str, task: str, seps, train_banks, wanted, train_flags: str,
+                      deterministic: bool) -> tuple[list[Method], list[str]]:  # fmt: skip
+    """The learned baselines of `task`'s table (rl.learners.LEARNERS: those with a policy),
+    each with the f_R it trained; a missing run is skipped with its message."""
+    methods, skipped = [], []
+    for r in LEARNERS.values():
+        if not (r.trains_policy and task in r.baseline_in and wanted(r.name)):
+            continue
+        try:
+            st, spec, run = restore_policy(cfg, preset, task, r, seps, train_banks,
+                                           train_flags=train_flags)  # fmt: skip
+        except MissingRun as e:
+            skipped.append(str(e))
+            continue
+        agent = Policy(spec.net, r, task, deterministic)
+        steps = run_env_steps(run)
+        methods.append(Method(r.name, agent, {"pi": st.policy.params}, st.refiner, spec,
+                              fingerprint=fingerprint(st.policy.params, st.refiner.params),
+                              env_steps=steps, refiner_env_steps=steps))  # fmt: skip
+    return methods, skipped
 
 
 def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[str, ...] = (),
@@ -151,6 +202,7 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
     """The methods of `task`'s table in the paper's order; returns (methods, skipped messages).
 
     Move2Hear is required (MissingRun); a missing learned baseline is skipped with a message.
+    `only`: the baselines to include (identifiers or display names; Move2Hear always).
     `refiner_updates` / `switch_step` override `policy_eval` (evaluation-only settings, so the
     runs are still found under the config they were trained with). `run_dir`: the Move2Hear
     run of `task` to evaluate (default: the one the config names). `train_flags`: see
@@ -159,55 +211,25 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
     (default: `cfg` / `train_flags`)."""
     pe = cfg.policy_eval
     n_adapt = pe.baseline_refiner_updates if refiner_updates is None else refiner_updates
-    t_n = pe.switch_step if switch_step is None else switch_step
-    near_dir = run_dir if task == "near" else None
-    near, near_spec, near_run = restore_policy(cfg, preset, "near", "move2hear", seps,
-                                               train_banks, near_dir, train_flags)  # fmt: skip
-    if task == "near":
-        main = Method(MAIN, Agent("move2hear", near_spec.net, deterministic=pe.deterministic),
-                      {"pi": near.policy.params}, near.refiner, near_spec)  # fmt: skip
-        main.env_steps = main.refiner_env_steps = run_env_steps(near_run)
-    else:
-        far, far_spec, far_run = restore_policy(cfg, preset, "far", "move2hear", seps,
-                                                train_banks, run_dir)  # fmt: skip
-        agent = Agent("composite", far_spec.net, switch_step=t_n,
-                      deterministic=pe.deterministic)  # fmt: skip
-        main = Method(MAIN, agent, {"pi_N": far.policy.params, "pi_Q": near.policy.params},
-                      far.refiner, far_spec)  # fmt: skip
-        # pi_N's budget (pi_Q's is the near run's); its f_R trained on far-target episodes.
-        main.env_steps = main.refiner_env_steps = run_env_steps(far_run)
-    main.fingerprint = fingerprint(main.params, main.refiner.params)
-    methods, skipped = [main], []
-    wanted = lambda kind: not only or kind in only or describe(kind) in only
-    for kind in LEARNED[task]:
-        if not wanted(kind):
-            continue
-        try:
-            st, spec, run = restore_policy(
-                baseline_cfg or cfg, preset, task, kind, seps, train_banks,
-                train_flags=train_flags if baseline_flags is None else baseline_flags,
-            )  # fmt: skip
-        except MissingRun as e:
-            skipped.append(str(e))
-            continue
-        agent = Agent(kind, spec.net, deterministic=pe.deterministic)
-        steps = run_env_steps(run)
-        methods.append(Method(describe(kind), agent, {"pi": st.policy.params}, st.refiner, spec,
-                              fingerprint=fingerprint(st.policy.params, st.refiner.params),
-                              env_steps=steps, refiner_env_steps=steps))  # fmt: skip
+    main = _main_method(cfg, preset, task, seps, train_banks, switch_step, run_dir, train_flags)
+    wanted_ids = {identifier(o) for o in only}
+    wanted = lambda ident: not only or ident in wanted_ids
+    methods, skipped = learned_baselines(
+        baseline_cfg or cfg, preset, task, seps, train_banks, wanted,
+        train_flags if baseline_flags is None else baseline_flags, pe.deterministic,
+    )  # fmt: skip
     methods += heuristic_methods(cfg, preset, task, main, seps, train_banks, n_adapt, wanted,
                                  progress)  # fmt: skip
-    # Table order: the paper's (baselines first, Move2Hear last).
-    order = ["Stand In-Place", "Rotate In-Place", "DoA", "Random", "Proximity Prior", "Novelty",
-             "AV Navigator", MAIN]  # fmt: skip
-    methods.sort(key=lambda m: order.index(m.name) if m.name in order else len(order))
-    return methods, skipped
+    # Table order: the paper's, the registry's (baselines first, Move2Hear last).
+    order = list(LEARNERS)
+    methods = sorted(methods, key=lambda m: order.index(m.id) if m.id in order else len(order))
+    return [*methods, main], skipped
 
 
-def baseline_refiner_dir(cfg, preset: str, task: str, kind: str) -> Path:
+def baseline_refiner_dir(cfg, preset: str, task: str, learner: Recipe) -> Path:
     """The run folder of a heuristic baseline's own f_R (`python -m m2h_jax.train --learner
-    KIND`, m2h_jax.training.baseline_refiner)."""
-    return policy_run_dir(cfg, preset, task, kind)
+    NAME`, m2h_jax.training.baseline_refiner)."""
+    return policy_run_dir(cfg, preset, task, learner)
 
 
 def heuristic_methods(cfg, preset: str, task: str, main: Method, seps, train_banks,
@@ -217,29 +239,29 @@ def heuristic_methods(cfg, preset: str, task: str, main: Method, seps, train_ban
     Move2Hear's adapted for `n_adapt` updates on its own train episodes (0: not adapted)."""
     key = jax.random.PRNGKey(cfg.policy_eval.seed + 2)
     base_spec, out = main.spec, []
-    for kind in HEURISTIC_BASELINES[task]:
-        if not wanted(kind):
+    for r in LEARNERS.values():
+        if r.trains_policy or task not in r.baseline_in or not wanted(r.name):
             continue
-        agent = Agent(kind, base_spec.net)
-        run = baseline_refiner_dir(cfg, preset, task, kind)
-        own = load_finished_baseline(cfg, task, kind, run)
+        agent = heuristic(r.name, base_spec.net)
+        run = baseline_refiner_dir(cfg, preset, task, r)
+        own = load_finished_baseline(cfg, task, r, run)
         if own is not None:
             if progress:
-                print(f"  {describe(kind)}: its own f_R from {run}")
-            steps = br.refiner_env_steps(base_spec, cfg.ppo.updates)  # all of them are done
-            out.append(Method(describe(kind), agent, {}, own, base_spec,
+                print(f"  {name(r.name)}: its own f_R from {run}")
+            steps = refiner_env_steps(base_spec, cfg.ppo.updates)  # all of them are done
+            out.append(Method(r.name, agent, {}, own, base_spec,
                               fingerprint=fingerprint(own.params, extra=f"own:{run}"),
                               refiner_source=f"own: {run}", refiner_env_steps=steps))
             continue
 
-        def adapt(r, agent=agent):
-            r = ev.adapt_refiner(base_spec, agent, r, seps, train_banks, key, n_adapt)
+        def adapt(refiner, agent=agent):
+            refiner = ev.adapt_refiner(base_spec, agent, refiner, seps, train_banks, key, n_adapt)
             if progress:
-                print(f"  adapted f_R of {describe(agent.kind)} ({n_adapt} updates on its "
-                      "own train episodes)")  # fmt: skip
-            return r
+                print(f"  adapted f_R of {name(agent.id)} ({n_adapt} updates on its own "
+                      "train episodes)")  # fmt: skip
+            return refiner
 
-        out.append(Method(describe(kind), agent, {}, main.refiner, base_spec,
+        out.append(Method(r.name, agent, {}, main.refiner, base_spec,
                           adapt if n_adapt else None,
                           fingerprint(main.refiner.params, extra=f"adapt{n_adapt}"),
                           f"adapted: {n_adapt} updates from Move2Hear's (no finished {run})",
@@ -253,8 +275,9 @@ def novision_method(cfg, preset: str, task: str, seps, train_banks, main: Method
                     train_flags: str = "") -> Method:  # fmt: skip
     """Table 3's "w/o vision": Move2Hear trained and run with blank views (`--learner
     novision`; far: its pi_N with its own near pi_Q). MissingRun if not trained."""
+    novision = LEARNERS["novision"]
     try:
-        near, near_spec, _ = restore_policy(cfg, preset, "near", "novision", seps,
+        near, near_spec, _ = restore_policy(cfg, preset, "near", novision, seps,
                                             train_banks, train_flags=train_flags)  # fmt: skip
     except MissingRun as e:
         if task == "near":
@@ -264,12 +287,12 @@ def novision_method(cfg, preset: str, task: str, seps, train_banks, main: Method
     if task == "near":
         params, st, spec = {"pi": near.policy.params}, near, near_spec
     else:
-        st, spec, _ = restore_policy(cfg, preset, "far", "novision", seps, train_banks,
+        st, spec, _ = restore_policy(cfg, preset, "far", novision, seps, train_banks,
                                      train_flags=train_flags)  # fmt: skip
         params = {"pi_N": st.policy.params, "pi_Q": near.policy.params}
-    run = policy_run_dir(cfg, preset, task, "novision")
+    run = policy_run_dir(cfg, preset, task, novision)
     steps = run_env_steps(run)
-    return dataclasses.replace(main, name="w/o vision", params=params, refiner=st.refiner,
+    return dataclasses.replace(main, id="novision", params=params, refiner=st.refiner,
                                spec=spec, fingerprint=fingerprint(params, st.refiner.params),
                                env_steps=steps, refiner_env_steps=steps)  # fmt: skip
 
@@ -278,10 +301,10 @@ def oracle_nav_method(main: Method) -> Method:
     """Far-target "oracle pi_N": the composite with pi_N replaced by the shortest path to the
     target (m2h_jax.agents.heuristics.shortest_path; privileged), then the same pi_Q and f_R.
     Not a baseline: the bound on what a better pi_N could add to the composite."""
-    agent = Agent("oracle_nav", main.agent.net, switch_step=main.agent.switch_step,
-                  deterministic=main.agent.deterministic)  # fmt: skip
+    agent = OracleNav(main.agent.net, main.agent.recipe, main.agent.switch_step,
+                      main.agent.deterministic)  # fmt: skip
     params = {"pi_Q": main.params["pi_Q"]}
-    return dataclasses.replace(main, name=describe("oracle_nav"), agent=agent, params=params,
+    return dataclasses.replace(main, id="oracle_nav", agent=agent, params=params,
                                fingerprint=fingerprint(params, main.refiner.params,
                                                        extra="oracle_nav"))  # fmt: skip
 

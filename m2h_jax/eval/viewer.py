@@ -25,7 +25,7 @@ from urllib.parse import quote
 import numpy as np
 
 from m2h_jax.eval.media import EpisodeMedia, EpisodeRecord
-from m2h_jax.eval.plots import plot_step_curves
+from m2h_jax.report.plots import plot_step_curves
 from m2h_jax.runlog import atomic_write_text
 from m2h_jax.sounds import synth
 

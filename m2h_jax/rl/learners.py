@@ -23,8 +23,12 @@ Novelty's visit counts) is carried in `EnvCarry`'s optional fields `mix`, `stopp
 (kept by those names so that checkpoints of earlier versions restore); the learner alone
 fills and reads them.
 
-To add a learner: subclass `Learner` here (its inputs, module, reward and, if any, memory) and
-list it in `LEARNERS` and `kind_of`.
+The command line's `--learner NAME` is `LEARNERS[NAME]`, a `Recipe`: the policy learner it
+trains on each task (Move2Hear: pi_Q near, pi_N far), or none for a heuristic baseline's own
+f_R run. Training, the run folders, the evaluation, the agents and reproduce read every fact
+about a learner from its recipe. To add a learner: subclass `Learner` (its inputs, module,
+reward and, if any, memory) and add a `Recipe` to `LEARNERS`; a recipe of one's own, passed to
+`training.policy.train_policy`, trains through the same driver without being listed.
 """
 
 from __future__ import annotations
@@ -43,17 +47,14 @@ from m2h_jax import dsp
 from m2h_jax.config import Config, PPOConfig
 from m2h_jax.constants import NOOP
 from m2h_jax.env import rewards
-from m2h_jax.env.types import NUM_ACTIONS, EnvParams
+from m2h_jax.env.types import NUM_ACTIONS, EnvParams, env_params
 from m2h_jax.nets import AVNavigatorPolicy, Move2HearPolicy, NetConfig, NoveltyPolicy
 from m2h_jax.nets.encoders import binaural_input, monaural_input
 from m2h_jax.rl import ppo
 
-Kind = Literal["quality", "nav", "novelty", "avnav"]
 STOP = NUM_ACTIONS  # the AV Navigator's fourth action
 AUX_DIM = 2  # the auxiliary head's (cos, sin) of the target's egocentric azimuth
-# The command line's --learner names (one learner per task each): move2hear is pi_Q near and
-# pi_N far; novision the same with blank views.
-LEARNERS = ("move2hear", "novelty", "avnav", "novision")
+TASKS = ("near", "far")
 
 
 @dataclass(frozen=True)
@@ -74,12 +75,18 @@ class StepContext:
 class Learner:
     """A policy kind. Subclasses set `kind`, the module and inputs, and the reward."""
 
-    kind: ClassVar[Kind]
+    kind: ClassVar[str]  # identifier (the module table above)
+    label: ClassVar[str]  # how messages name the policy
     input_names: ClassVar[tuple[str, ...]] = ("rgb",)  # the module's arguments after h0
     n_actions: ClassVar[int] = NUM_ACTIONS
     env_reward: ClassVar[str] = "none"  # EnvParams.reward: "nav" when the reward needs it
     default_entropy: ClassVar[float] = 0.2  # paper: 0.01 for pi_Q, 0.2 otherwise
     supports_aux: ClassVar[bool] = False
+    # Reads the nav section (NavConfig.for_run): every far learner, and the near ones but pi_Q.
+    reads_nav: ClassVar[bool] = True
+    # Its episodes must carry its memory and action filter even when another spec runs them
+    # (the AV Navigator's Stop): agents.policies.Policy.episode_learner.
+    own_carry: ClassVar[bool] = False
     aux_dim: int = 0  # > 0: the GRU state also regresses the target's direction (training)
     vision: bool = True  # False: blank views (Table 3, "w/o vision")
 
@@ -163,8 +170,10 @@ class Move2HearLearner(Learner):
 class QualityLearner(Move2HearLearner):
     """pi_Q: the quality reward on near-target episodes."""
 
-    kind: ClassVar[Kind] = "quality"
+    kind: ClassVar[str] = "quality"
+    label: ClassVar[str] = "pi_Q"
     default_entropy: ClassVar[float] = 0.01
+    reads_nav: ClassVar[bool] = False
 
     def reward(self, ctx, terminal_coef):
         return rewards.quality(ctx.loss_before, ctx.loss_after, ctx.done, terminal_coef)
@@ -174,7 +183,8 @@ class QualityLearner(Move2HearLearner):
 class NavLearner(Move2HearLearner):
     """pi_N: the navigation reward on far-target episodes."""
 
-    kind: ClassVar[Kind] = "nav"
+    kind: ClassVar[str] = "nav"
+    label: ClassVar[str] = "pi_N"
     env_reward: ClassVar[str] = "nav"
     supports_aux: ClassVar[bool] = True
 
@@ -186,7 +196,8 @@ class NavLearner(Move2HearLearner):
 class NoveltyLearner(Learner):
     """Novelty: E_V-only policy, count reward over the episode's node visits."""
 
-    kind: ClassVar[Kind] = "novelty"
+    kind: ClassVar[str] = "novelty"
+    label: ClassVar[str] = "novelty"
 
     def module(self, net):
         return NoveltyPolicy(net)
@@ -213,7 +224,9 @@ class AVNavLearner(Learner):
     """AV Navigator: E_V + an encoder of the mixture and target class, a fourth action Stop;
     after Stop the agent holds its pose, gets no reward, and its actions are ignored."""
 
-    kind: ClassVar[Kind] = "avnav"
+    kind: ClassVar[str] = "avnav"
+    label: ClassVar[str] = "avnav"
+    own_carry: ClassVar[bool] = True
     input_names: ClassVar[tuple[str, ...]] = ("rgb", "mix", "target_class")
     n_actions: ClassVar[int] = NUM_ACTIONS + 1
     env_reward: ClassVar[str] = "nav"
@@ -253,24 +266,92 @@ class AVNavLearner(Learner):
         return {"success": jnp.mean(carry.stopped & (es.node == es.src_nodes[:, 0]))}
 
 
-KINDS: dict[str, type[Learner]] = {
-    "quality": QualityLearner, "nav": NavLearner, "novelty": NoveltyLearner,
-    "avnav": AVNavLearner,
-}  # fmt: skip
+@dataclass(frozen=True)
+class Recipe:
+    """What one `--learner` name trains: an entry of `LEARNERS` (or a user's own, passed to
+    training.policy.train_policy). `near` / `far`: the policy learner of each task (None: the
+    task has none); a recipe with neither is a heuristic baseline's own f_R run (the agent
+    of the same name, m2h_jax.agents.policies.HEURISTICS). `baseline_in`: the tasks whose
+    evaluation tables list it among the baselines (paper §4)."""
+
+    name: str
+    near: type[Learner] | None = None
+    far: type[Learner] | None = None
+    vision: bool = True  # False: blank views (Table 3, "w/o vision")
+    baseline_in: tuple[str, ...] = ()
+    # The --learner default: its run folders carry no learner name (runs/<env>-<preset>-...).
+    default: bool = False
+    # Its finished runs end with the table against Stand In-Place and Random (far: the
+    # composite with its near run's pi_Q; training.final_table).
+    final_table: bool = False
+
+    @property
+    def trains_policy(self) -> bool:
+        return self.near is not None or self.far is not None
+
+    def tasks(self) -> tuple[str, ...]:
+        """The tasks it trains on: those with a policy, or a baseline's tables."""
+        if not self.trains_policy:
+            return self.baseline_in
+        return tuple(t for t in TASKS if self._cls(t) is not None)
+
+    def _cls(self, task: str) -> type[Learner] | None:
+        return self.near if task == "near" else self.far
+
+    def learner(self, task: str, aux_dim: int = 0) -> Learner:
+        """Its policy learner on `task` (an auxiliary head of `aux_dim` where it has one)."""
+        cls = self._cls(task)
+        if cls is None:
+            raise ValueError(f"learner {self.name}: no {task}-target policy")
+        return cls(aux_dim=aux_dim if cls.supports_aux else 0, vision=self.vision)
+
+    def reads_nav(self, task: str) -> bool:
+        """Whether its `task` runs read the nav section (NavConfig.for_run)."""
+        cls = self._cls(task)
+        return cls is not None and cls.reads_nav
+
+    def run_name(self, env: str) -> str:
+        """Its run folder's name before the preset (runs.policy_run_dir)."""
+        return env if self.default else f"{self.name}-{env}"
+
+    def hash_extra(self, env: str) -> str:
+        """What its run folder's hash adds to the config (runs.policy_run_dir)."""
+        return env if self.default else f"{env}/{self.name}"
+
+    @property
+    def train_flag(self) -> str:
+        """The train command's flag that names it (none for the default)."""
+        return "" if self.default else f" --learner {self.name}"
 
 
-def kind_of(learner: str, task: str) -> Kind:
-    """The policy kind a --learner name trains on a task (pi_Q near, pi_N far for Move2Hear)."""
-    if learner not in LEARNERS:
-        raise ValueError(f"learner: expected one of {LEARNERS}, got {learner!r}")
-    if learner in ("move2hear", "novision"):
-        return "quality" if task == "near" else "nav"
-    return learner  # type: ignore[return-value]
+def _baseline(name: str, tasks: tuple[str, ...] = TASKS) -> Recipe:
+    return Recipe(name, baseline_in=tasks)
 
 
-def make_learner(kind: Kind, aux_dim: int = 0, vision: bool = True) -> Learner:
-    cls = KINDS[kind]
-    return cls(aux_dim=aux_dim if cls.supports_aux else 0, vision=vision)
+# In the order of the paper's tables (baselines first; Move2Hear, then its ablation).
+LEARNERS: dict[str, Recipe] = {r.name: r for r in (
+    _baseline("stand"), _baseline("rotate"), _baseline("doa", ("near",)), _baseline("random"),
+    _baseline("proximity"),
+    Recipe("novelty", NoveltyLearner, NoveltyLearner, baseline_in=TASKS),
+    Recipe("avnav", AVNavLearner, AVNavLearner, baseline_in=("far",)),
+    Recipe("move2hear", QualityLearner, NavLearner, default=True, final_table=True),
+    Recipe("novision", QualityLearner, NavLearner, vision=False),
+)}  # fmt: skip
+MOVE2HEAR = LEARNERS["move2hear"]  # the paper's: pi_Q near, pi_N far
+
+
+def baselines(task: str, learned: bool) -> tuple[Recipe, ...]:
+    """The baselines of `task`'s tables in table order: the learned ones (a policy of their
+    own) or the heuristic ones (their own f_R only)."""
+    return tuple(r for r in LEARNERS.values()
+                 if task in r.baseline_in and r.trains_policy == learned)  # fmt: skip
+
+
+def get(name: str) -> Recipe:
+    """`LEARNERS[name]`, or a ValueError listing the names."""
+    if name not in LEARNERS:
+        raise ValueError(f"learner: expected one of {', '.join(LEARNERS)}, got {name!r}")
+    return LEARNERS[name]
 
 
 # --------------------------------------------------------------------------------------------
@@ -298,7 +379,7 @@ class LearnerSpec:
         assert self.env.max_steps % self.ppo.rollout == 0, "episodes must end at rollout ends"
 
     @property
-    def kind(self) -> Kind:
+    def kind(self) -> str:
         return self.learner.kind
 
     @property
@@ -331,22 +412,15 @@ class LearnerSpec:
 
 
 def spec_from_config(
-    cfg: Config, task: Literal["near", "far"], net: NetConfig, learner: str = "move2hear"
+    cfg: Config, task: Literal["near", "far"], net: NetConfig, learner: Recipe = MOVE2HEAR
 ) -> LearnerSpec:
     """pi_Q trains on near-target episodes, pi_N on far-target ones (paper §3.2); the learned
-    baselines `learner="novelty"` / `"avnav"` on the task's episodes; `"novision"` is Move2Hear
-    with blank views (the paper's Table 3 ablation "w/o vision")."""
+    baselines (novelty, avnav) on the task's episodes; novision is Move2Hear with blank views
+    (the paper's Table 3 ablation "w/o vision"). A heuristic baseline's f_R run reads
+    Move2Hear's spec (training.baseline_refiner)."""
     p = cfg.ppo
-    kind = kind_of(learner, task)
-    cls = KINDS[kind]
-    # The episode rules come from the world config that the scenes were accepted under.
-    env = EnvParams(
-        task=task, max_steps=p.near_steps if task == "near" else p.far_steps,
-        reward=cls.env_reward, num_sources=p.num_sources,
-        min_source_separation=cfg.world.min_source_separation,
-        far_start_range=tuple(cfg.world.far_start_range),
-    )  # fmt: skip
-    nav = cfg.nav.for_run(task, learner)  # what this run reads of the research options
+    nav = cfg.nav.for_run(task, learner.reads_nav(task))  # what this run reads of the options
+    cls = type(learner.learner(task))
     # Paper: 0.01 for pi_Q, 0.2 for pi_N; ppo.entropy_coef sets both, nav.entropy_coef pi_N's.
     ent = p.entropy_coef if p.entropy_coef is not None else cls.default_entropy
     if nav.entropy_coef is not None:
@@ -354,8 +428,8 @@ def spec_from_config(
     aux = nav.aux_coef if cls.supports_aux else 0.0
     lr = nav.lr if nav.lr is not None else p.lr
     return LearnerSpec(
-        net=net, env=env, ppo=p, entropy_coef=ent, lr=lr, aux_coef=aux,
-        learner=make_learner(kind, AUX_DIM if aux > 0 else 0, learner != "novision"),
+        net=net, env=env_params(cfg, task, reward=cls.env_reward), ppo=p, entropy_coef=ent,
+        lr=lr, aux_coef=aux, learner=learner.learner(task, AUX_DIM if aux > 0 else 0),
     )  # fmt: skip
 
 

@@ -50,9 +50,9 @@ from m2h_jax.env.core import direction_labels
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState
 from m2h_jax.eval.diagnostics import walks
 from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
-from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
 from m2h_jax.paths import enable_compile_cache
+from m2h_jax.report.plots import finish_axes, new_figure, save_figure
 from m2h_jax.rl.pretrain import separate
 from m2h_jax.runs import PRESETS
 

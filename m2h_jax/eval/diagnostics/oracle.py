@@ -37,9 +37,9 @@ from m2h_jax.data import load_env_banks
 from m2h_jax.env import core
 from m2h_jax.env.types import Banks, EnvParams, describe_sounds, sound_split
 from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
-from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
 from m2h_jax.paths import enable_compile_cache
+from m2h_jax.report.plots import finish_axes, new_figure, save_figure
 from m2h_jax.rl.pretrain import SeparatorState, separate
 from m2h_jax.runs import PRESETS
 

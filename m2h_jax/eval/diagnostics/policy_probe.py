@@ -48,14 +48,15 @@ from m2h_jax.env.types import (
 from m2h_jax.eval import suite
 from m2h_jax.eval.diagnostics.cue_probe import DISTANCE_BINS, in_bin
 from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
-from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.paths import enable_compile_cache
+from m2h_jax.report.plots import finish_axes, new_figure, save_figure
 from m2h_jax.rl import ppo
-from m2h_jax.rl.learners import LearnerSpec
+from m2h_jax.rl.learners import LEARNERS, MOVE2HEAR, LearnerSpec
 from m2h_jax.rl.rollout import env_step, policy_apply, policy_apply_aux, reset_carry
 from m2h_jax.runs import PRESETS
 
-LEARNERS = ("move2hear", "novision", "avnav")
+# The learners whose far-target policy may carry the auxiliary direction head (nav.aux_coef).
+PROBED = [n for n, r in LEARNERS.items() if r.far is not None and r.far.supports_aux]
 
 
 def target_side(azimuth: chex.Array) -> chex.Array:
@@ -186,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
         "the auxiliary direction head's accuracy where the run has one. Needs the finished "
         "far run that the config names (python -m m2h_jax.train --env far).",
     )
-    p.add_argument("--learner", choices=LEARNERS, default="move2hear",
+    p.add_argument("--learner", choices=PROBED, default=MOVE2HEAR.name,
                    help="whose far-target policy: Move2Hear's pi_N, its w/o-vision ablation, "
                    "or the AV Navigator")  # fmt: skip
     p.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
@@ -213,7 +214,7 @@ def run(args) -> dict:
     train_banks = jax.device_put(load_env_banks(cfg, "train", not args.no_progress))
     try:
         state, spec, run_dir = suite.restore_policy(
-            cfg, args.preset, "far", args.learner, seps, train_banks, args.run_dir,
+            cfg, args.preset, "far", LEARNERS[args.learner], seps, train_banks, args.run_dir,
             suite.train_flags(args.config, args.overrides),
         )  # fmt: skip
     except suite.MissingRun as e:

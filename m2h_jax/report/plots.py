@@ -1,8 +1,9 @@
-"""The paper's evaluation figures as PNGs (matplotlib Agg via ``Figure``; no pyplot, no JAX).
+"""Every figure of the project as PNGs (matplotlib Agg via ``Figure``; no pyplot, no JAX): the
+paper's evaluation figures, the training curves, and (report.scene) the top-down plans.
 
-Each function draws one figure of ``size`` inches at ``dpi`` (so the PNG is exactly
-``size * dpi`` pixels), writes it atomically (temporary file + ``os.replace``) and returns the
-path. Inputs are plain summaries computed by the evaluation driver.
+Each function draws one figure, writes it atomically (temporary file + ``os.replace``) and
+returns the path; the evaluation's are ``size`` inches at ``dpi`` (so the PNG is exactly
+``size * dpi`` pixels). Inputs are plain summaries computed by the drivers.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
+
+from m2h_jax.constants import SOUNDS
 
 Size = tuple[float, float]
 MeanStd = tuple[float, float]
@@ -213,3 +216,50 @@ def plot_switch_time(
                        label=f"best T^N = {t[best]:g} ({label})")  # fmt: skip
     finish_axes(ax, "policy switch time T^N (steps)", ylabel, title)
     return save_figure(fig, path, dpi)
+
+
+def plot_policy_curve(path: str | Path, history: Sequence[Mapping], baselines: Mapping[str, float],
+                      title: str) -> Path:  # fmt: skip
+    """A policy run's curve.png: val SI-SDR over training, heard and unheard (solid / dashed),
+    of M''_T and of f_M alone (M~_T); the baselines' final heard values as dotted lines."""
+    fig = Figure(figsize=(6, 4))
+    ax = fig.subplots()
+    xs = [h["env_steps"] for h in history]
+    for s, ls in zip(SOUNDS, ("-", "--"), strict=True):
+        ax.plot(xs, [h[s]["si_sdr"] for h in history], "o" + ls, color="C0",
+                label=f"Move2Hear M''_T ({s})")  # fmt: skip
+        ax.plot(xs, [h[s]["si_sdr_passive"] for h in history], "x" + ls, color="C1",
+                label=f"f_M alone M~_T ({s})")  # fmt: skip
+    for i, (name, v) in enumerate(baselines.items()):
+        ax.axhline(v, color=f"C{i + 2}", ls=":", label=f"{name} (heard)")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("final-step SI-SDR (dB)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path, 110)
+
+
+def plot_pretrain_curve(path: str | Path, history: Sequence[Mapping], batch_size: int) -> Path:
+    """A pretraining run's curve.png: val SI-SDR of f_M (and the mixture's, at random poses
+    and at the near-target start) over the pretraining steps."""
+    fig = Figure(figsize=(6.4, 4))
+    ax = fig.subplots()
+    steps = [h["step"] for h in history]
+    for i, (key, label) in enumerate((("si_sdr", "f_M, random poses"),
+                                      ("mixture_si_sdr", "mixture, random poses"),
+                                      ("near_si_sdr", "f_M, near-target start"),
+                                      ("near_mixture_si_sdr", "mixture, near-target start"))):
+        for s, style in zip(SOUNDS, ("o-", "x--"), strict=True):  # heard solid, unheard dashed
+            if key in history[0].get(s, {}):
+                ax.plot(steps, [h[s][key] for h in history], style, color=f"C{i}", ms=3,
+                        label=f"{label} ({s})")  # fmt: skip
+    ax.set_xlabel(f"pretraining step (batch {batch_size})")
+    ax.set_ylabel("val SI-SDR (dB)")
+    ax.set_title("passive pretraining of f_B, f_M (val scenes; heard: train clips, unheard: "
+                 "val clips)", fontsize=9)  # fmt: skip
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_figure(fig, path, 110)
