@@ -15,11 +15,15 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import platform
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.machine import machine_info  # noqa: E402
 
 
 def _job(args):
@@ -102,13 +106,7 @@ def main() -> None:
         json.dumps(
             {
                 "benchmark": "acoustics",
-                "machine": {
-                    "cpus": os.cpu_count(),
-                    "platform": platform.platform(),
-                    "processor": platform.processor(),
-                    "jax_device": str(jax.devices()[0]),
-                    "load_avg_1m": os.getloadavg()[0],
-                },
+                "machine": machine_info(),
                 "scenes": len(jobs),
                 "pairs": pairs,
                 "bake_wall_s": round(wall, 1),

@@ -1,4 +1,5 @@
-"""What every benchmark's JSON line says about the machine it ran on."""
+"""What every benchmark's JSON line says about the machine it ran on: `machine_info()`, the one
+helper every benchmark reports through."""
 
 from __future__ import annotations
 
@@ -14,12 +15,15 @@ def cpu_name() -> str:
                 return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return platform.processor() or "unknown"
+    return platform.processor() or platform.machine() or "unknown"
 
 
-def machine_info() -> dict:
-    """CPU model, core count, load average and versions (figures are noisy under load)."""
-    info = {"cpu": cpu_name(), "cores": os.cpu_count(), "python": platform.python_version()}
+def machine_info(**extra) -> dict:
+    """CPU model, core count, platform, Python, the 1-min load average (figures are noisy
+    under load) and JAX's version, backend and devices; `extra` adds a benchmark's own
+    fields (e.g. the load when it started)."""
+    info = {"cpu": cpu_name(), "cores": os.cpu_count(), "platform": platform.platform(),
+            "python": platform.python_version()}  # fmt: skip
     try:
         info["load_average_1min"] = round(os.getloadavg()[0], 2)
     except OSError:
@@ -27,7 +31,8 @@ def machine_info() -> dict:
     try:
         import jax
 
-        info["jax"] = jax.__version__
+        info.update(jax=jax.__version__, jax_backend=jax.default_backend(),
+                    devices=[str(d) for d in jax.devices()])  # fmt: skip
     except ImportError:
         pass
-    return info
+    return {**info, **extra}

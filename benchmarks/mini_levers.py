@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -20,6 +19,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import train_throughput as tt  # noqa: E402
+
+from benchmarks.machine import machine_info  # noqa: E402
 
 TAPS = ("nets.conv_taps=smallest",)
 CONTROLLER = ("nets.refiner_width=16", "nets.enc_channels=[8,16,8]", "nets.embed=128",
@@ -64,8 +65,8 @@ def main() -> int:
                          [r["fraction_of_matmul_peak"] for r in runs[name]])),
                      "runs": [round(r["env_steps_per_s"], 1) for r in runs[name]],
                      "peaks_gflops": [round(r["peak_gflops"]) for r in runs[name]]})  # fmt: skip
-    print(json.dumps({"benchmark": "mini_levers", "cpus": os.cpu_count(),
-                      "load_average": os.getloadavg(), "rounds": args.rounds, "rows": rows}))
+    print(json.dumps({"benchmark": "mini_levers", "machine": machine_info(),
+                      "rounds": args.rounds, "rows": rows}))
     return 0
 
 

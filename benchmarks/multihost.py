@@ -9,7 +9,7 @@ Two processes on one machine share its cores and talk through gloo over loopback
 ratio measures the multi-process machinery's overhead and whatever parallelism the cores
 leave (a one-process XLA run already uses every core for its intra-op threads); on two
 hosts each process gets its own cores. Compile time is reported apart. Uses the small
-synthetic world of tests/conftest.py (no bake).
+synthetic world of m2h_jax.data.synthetic_banks (no bake).
 """
 
 from __future__ import annotations
@@ -27,13 +27,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 _WORKER = r"""
 import json, sys, time
-sys.path.insert(0, {root!r}); sys.path.insert(0, {tests!r})
+sys.path.insert(0, {root!r})
 import jax
 if len(sys.argv) > 1:
     from m2h_jax import distributed
     distributed.initialize(f"127.0.0.1:{{sys.argv[1]}}", 2, int(sys.argv[2]))
 import numpy as np
-import conftest
 from benchmarks.train_throughput import world
 from m2h_jax.config import load_config
 from m2h_jax.rl import cyclic, learners, pretrain as pt, sharding
@@ -75,7 +74,7 @@ def _result(out: str) -> dict:
 
 
 def run(preset: str, num_envs: int, chunks: int, timeout: float = 1800) -> dict:
-    code = _WORKER.format(root=str(ROOT), tests=str(ROOT / "tests"), preset=preset,
+    code = _WORKER.format(root=str(ROOT), preset=preset,
                           num_envs=num_envs, chunks=chunks)  # fmt: skip
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     env.pop("XLA_FLAGS", None)

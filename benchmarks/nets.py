@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from collections.abc import Callable
@@ -288,8 +287,7 @@ def main() -> None:
         "compile_s": compile_s,
         "torch": torch_version,
         "note": torch_note,
-        "machine": {**machine_info(), "load_average_1min_at_start": round(load_start, 2),
-                    "platform": platform.platform(), "backend": jax.default_backend()},
+        "machine": machine_info(load_average_1min_at_start=round(load_start, 2)),
         "rounds": args.rounds, "reps": args.reps,
     }))
 

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.machine import machine_info  # noqa: E402
 
 
 def main() -> None:
@@ -40,8 +42,7 @@ def main() -> None:
         "clips_per_s": round(n / total, 1),
         "bank_mb": round(size / 2**20, 1),
         "workers": workers,
-        "machine": {"cpu_count": os.cpu_count(), "processor": platform.processor(),
-                    "python": platform.python_version()},
+        "machine": machine_info(),
     }))
 
 

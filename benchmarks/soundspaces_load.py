@@ -18,14 +18,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.machine import machine_info  # noqa: E402
 
 
 def stft_log1p(w: np.ndarray) -> np.ndarray:
@@ -162,10 +164,7 @@ def main() -> None:
                 "peak_rss_MiB_after_load": round(rss1 / 1024, 1),
                 "fidelity": fid,
                 "extrapolated_per_scene_at_this_L": extrap,
-                "machine": {
-                    "cpu": platform.processor() or platform.machine(),
-                    "cores": os.cpu_count(),
-                },
+                "machine": machine_info(),
             }
         )
     )

@@ -25,8 +25,12 @@ from pathlib import Path
 
 
 def _load(tree: Path):
-    """The tree's train_throughput module, with the tree first on the path."""
-    sys.path[:0] = [str(tree), str(tree / "tests")]
+    """The tree's train_throughput module, with the tree first on the path (and, for a
+    revision before issue 42, whose benchmark built its world from the tests' fixture, that
+    revision's tests/)."""
+    old = not (tree / "m2h_jax" / "data.py").is_file() or "synthetic_banks" not in (
+        tree / "m2h_jax" / "data.py").read_text()
+    sys.path[:0] = [str(tree), *([str(tree / "tests")] if old else [])]
     spec = importlib.util.spec_from_file_location(
         "tree_train_throughput", tree / "benchmarks" / "train_throughput.py"
     )

@@ -13,8 +13,8 @@ time per update can be split among them, and the networks alone at the same shap
 (`nets_alone`: no env, mixing, STFT, losses or Adam), whose sum bounds an update of the same
 math from below on this machine's kernels.
 
-Uses a small synthetic world (2 scenes, dense RIRs as in tests/conftest.py) so it needs no bake;
-the nets, env batch and PPO settings are the preset's.
+Uses a small synthetic world (m2h_jax.data.synthetic_banks: 2 scenes, dense RIRs) so it needs
+no bake; the nets, env batch and PPO settings are the preset's.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -35,9 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT))
 from benchmarks.flops import matmul_flops  # noqa: E402
+from benchmarks.machine import machine_info  # noqa: E402
 
 
 def matmul_peak(n: int = 2048, reps: int = 5) -> float:
@@ -51,9 +50,10 @@ def matmul_peak(n: int = 2048, reps: int = 5) -> float:
 
 
 def world(render: int):
-    import conftest
+    """The synthetic world's banks with `render` x `render` views (upscaled, nearest)."""
+    from m2h_jax.data import synthetic_banks
 
-    banks = conftest.banks.__wrapped__()
+    banks = jax.device_put(synthetic_banks())
     s = np.asarray(banks.scenes.rgb)
     rep_h, rep_w = -(-render // s.shape[-3]), -(-render // s.shape[-2])
     rgb = s.repeat(rep_h, -3).repeat(rep_w, -2)[..., :render, :render, :]
@@ -344,13 +344,7 @@ def main() -> int:
     args = p.parse_args()
     args.presets = ",".join(n for a in args.presets for n in a.split(",") if n)
     sets = tuple(args.set)
-    machine = {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(),
-        "jax_backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
-    }
+    machine = machine_info()
     if args.against:
         if args.rounds < 1:
             p.error("--rounds must be >= 1")

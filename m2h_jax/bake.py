@@ -19,11 +19,11 @@ from m2h_jax.banks import SPLITS, load_scene_bank
 from m2h_jax.config import ConfigError
 from m2h_jax.errors import M2HError, report
 from m2h_jax.paths import data_dir as data_root
+from m2h_jax.report.scene import save_scene_png
 from m2h_jax.runs import add_global_args, global_config, hoist_global_flags
 from m2h_jax.sounds.cli import add_sounds_parser
 from m2h_jax.world.floorplan import floorplan_from_arrays
 from m2h_jax.world.mesh import build_mesh, export_mesh
-from m2h_jax.world.plot import save_scene_png
 from m2h_jax.world.scene import ensure_world, parse_scene, world_dir
 
 

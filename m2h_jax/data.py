@@ -10,16 +10,17 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import numpy as np
 
 from m2h_jax.acoustics.bake import ensure_acoustics
 from m2h_jax.acoustics.dense import DenseRIRBank
-from m2h_jax.banks import load_acoustic_bank, load_scene_bank, read_bank_meta
-from m2h_jax.config import Config
+from m2h_jax.banks import SoundBank, load_acoustic_bank, load_scene_bank, read_bank_meta
+from m2h_jax.config import Config, load_config
 from m2h_jax.env.types import Banks, make_banks
 from m2h_jax.paths import data_dir
 from m2h_jax.sounds.build import default_bank_path, load_or_build
 from m2h_jax.world.importers.soundspaces import load_soundspaces
-from m2h_jax.world.scene import ensure_world
+from m2h_jax.world.scene import assemble_bank, bake_scene, ensure_world
 
 _SOUNDS: dict[tuple, Any] = {}
 
@@ -66,3 +67,38 @@ def scene_room_kinds(cfg: Config, split: str) -> list[list[str]] | None:
         return None
     path = ensure_world(cfg, data_dir(), (split,), progress=False)[split]
     return read_bank_meta(path)["meta"]["room_kinds"]
+
+
+# The synthetic world's config: two tiny apartments with 16 x 12 views (no cache is touched).
+SYNTHETIC_WORLD = (
+    "world.min_footprint=[10, 12]",
+    "world.max_footprint=[11, 13]",
+    "world.max_rooms=5",
+    "render.width=16",
+    "render.height=12",
+)
+
+
+def synthetic_banks(rir_length: int = 48) -> Banks:
+    """Env banks baked in memory, for tests and benchmarks: the two train scenes of
+    SYNTHETIC_WORLD, sparse random binaural RIRs (a few taps per pose and source, distinct
+    ears; a DenseRIRBank of `rir_length` samples) and 108 tonal + noise clips (3 per class and
+    split), at the bank's clip power. Host arrays; deterministic."""
+    cfg = load_config(None, list(SYNTHETIC_WORLD))
+    scenes = assemble_bank([bake_scene(cfg, "train", i) for i in range(2)])
+    s, n = scenes.node_mask.shape
+    rng = np.random.default_rng(0)
+    rir = np.zeros((s, n, 4, n, 2, rir_length), np.float32)
+    taps = rng.integers(0, rir_length, size=(s, n, 4, n, 2, 3))
+    gains = rng.uniform(-1, 1, size=taps.shape).astype(np.float32)
+    np.put_along_axis(rir, taps, gains, axis=-1)
+    m = 12 * 3 * 3
+    label = np.repeat(np.arange(12), 9).astype(np.int32)
+    split = np.tile(np.repeat(np.arange(3), 3), 12).astype(np.int32)
+    t = np.arange(16000) / 16000
+    clips = np.sin(2 * np.pi * rng.uniform(100, 2000, (m, 1)) * t)
+    clips = clips + 0.3 * rng.standard_normal((m, 16000))
+    clips = (clips * np.sqrt(1.2 / np.mean(clips**2, 1, keepdims=True))).astype(np.float32)
+    sounds = SoundBank(clips=clips, label=label, split=split,
+                       recording=np.arange(m, dtype=np.int32))  # fmt: skip
+    return make_banks(scenes, DenseRIRBank(rir=rir), sounds)

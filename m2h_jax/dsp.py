@@ -125,6 +125,13 @@ def polar(mag: chex.Array, phase: chex.Array) -> chex.Array:
     return mag * jnp.exp(1j * phase.astype(jnp.float32)).astype(jnp.complex64)
 
 
+def wave_from_magnitude(mag: chex.Array, phase: chex.Array) -> np.ndarray:
+    """The waveform of a magnitude spectrogram heard with a given phase, iSTFT(polar(mag,
+    phase)), on the host. With the GT mono phase this is how the paper's evaluation turns
+    f_M's / f_R's estimate (M~, M'') and the true target M^G into audio (SI-SDR, WAVs)."""
+    return np.asarray(istft(polar(mag, phase)))
+
+
 def log1p_mag(spec: chex.Array) -> chex.Array:
     """``log(1 + |S|)``, the networks' input contrast (paper supplement, "Audio Spectrogram")."""
     return jnp.log1p(jnp.abs(spec))

@@ -1,4 +1,5 @@
-"""Run-directory plumbing for the drivers: checkpoints, TensorBoard, atomic JSON (not jitted).
+"""Run-directory plumbing for the drivers: the run lock, checkpoints, TensorBoard (not jitted;
+the atomic file writes every module shares are m2h_jax.files).
 
 Checkpoints are orbax `CheckpointManager` steps (each written to a temporary folder and
 renamed, so a run killed mid-save keeps its previous checkpoint). Restores go into the
@@ -9,8 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import json
-import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -19,25 +18,6 @@ import jax
 import numpy as np
 
 from m2h_jax.errors import ConfigError
-
-
-def atomic_write_text(path: Path, text: str) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
-
-
-def atomic_write_json(path: Path, obj: Any) -> Path:
-    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_plain) + "\n")
-
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, np.generic | np.ndarray) or hasattr(x, "__array__"):
-        return np.asarray(x).tolist()
-    raise TypeError(f"not JSON serialisable: {type(x)}")
 
 
 @contextlib.contextmanager

@@ -29,6 +29,7 @@ from m2h_jax.config import (
     load_config,
     to_dict,
 )
+from m2h_jax.files import atomic_write_text
 
 # Presets: config overrides applied below --config and --set.
 PRESETS: dict[str, tuple[str, ...]] = {
@@ -309,8 +310,6 @@ def record_run(run_dir: Path, current: dict, banks: dict, allow: tuple[str, ...]
     """Write the config this session trains with (config.yaml) and append the session to
     run.json: package versions, git revision, the bank hashes read, config changes
     accepted on resume (free keys and --allow-change). Both written atomically."""
-    from m2h_jax.runlog import atomic_write_text  # (jax) only when a run starts
-
     run_dir = Path(run_dir)
     info_path = run_dir / RUN_INFO
     info = json.loads(info_path.read_text()) if info_path.is_file() else {"sessions": []}

@@ -1,5 +1,5 @@
 """Open an episode viewer page (``<eval out>/media/index.html``) in headless Chromium and save
-a screenshot: the real-browser check of m2h_jax.eval.viewer.
+a screenshot: the real-browser check of m2h_jax.report.viewer.
 
     python scripts/viewer_screenshot.py runs/<run>/eval/near-test/media/index.html shot.png
 

@@ -12,8 +12,8 @@ import scipy.stats
 import soundfile as sf
 from PIL import Image
 
-from m2h_jax.eval import breakdowns, media, report, stats
-from m2h_jax.report import plots
+from m2h_jax.report import breakdowns, media, plots, stats
+from m2h_jax.report import tables as report
 
 # --------------------------------------------------------------------------------------------
 # stats
@@ -362,9 +362,9 @@ def _record(scenes, with_views: bool) -> media.EpisodeRecord:
         si_sdr_per_step=np.linspace(1.0, 4.0, len(nodes)),
         mix_start=(0.3 * rng.standard_normal((2, 16000))).astype(np.float32),
         mix_end=(0.6 * rng.standard_normal((2, 16000))).astype(np.float32),
-        pred_mag=(mag * rng.uniform(0.5, 1.5, mag.shape)).astype(np.float32),
-        target_mag=mag.astype(np.float32),
-        target_phase=phase.astype(np.float32),
+        pred_wave=dsp.wave_from_magnitude(
+            (mag * rng.uniform(0.5, 1.5, mag.shape)).astype(np.float32), phase),
+        target_wave=dsp.wave_from_magnitude(mag.astype(np.float32), phase),
         views=views,
     )
 
@@ -372,7 +372,6 @@ def _record(scenes, with_views: bool) -> media.EpisodeRecord:
 def test_episode_media(tmp_path, banks):
     import jax
 
-    from m2h_jax import dsp
 
     scenes = jax.tree.map(np.asarray, banks.scenes)  # SceneBank of NumPy arrays
     assert isinstance(scenes.node_xy, np.ndarray)
@@ -388,8 +387,7 @@ def test_episode_media(tmp_path, banks):
     assert start.T == pytest.approx(out.mix_gain * rec.mix_start, abs=2 / 32768)
     assert end.T == pytest.approx(out.mix_gain * rec.mix_end, abs=2 / 32768)
 
-    pred_ref = np.asarray(dsp.istft(dsp.polar(rec.pred_mag, rec.target_phase)))
-    true_ref = np.asarray(dsp.istft(dsp.polar(rec.target_mag, rec.target_phase)))
+    pred_ref, true_ref = rec.pred_wave, rec.target_wave
     pred, sr = sf.read(out.pred_wav, dtype="float64")
     true, _ = sf.read(out.target_wav, dtype="float64")
     assert sr == 16000 and pred.shape == true.shape == (16000,)
@@ -427,9 +425,8 @@ def test_episode_record_checks():
             si_sdr_per_step=np.zeros(3),
             mix_start=np.zeros((2, 8)),
             mix_end=np.zeros((2, 8)),
-            pred_mag=np.zeros((4, 2)),
-            target_mag=np.zeros((4, 2)),
-            target_phase=np.zeros((4, 2)),
+            pred_wave=np.zeros(8),
+            target_wave=np.zeros(8),
         )
 
 
@@ -506,7 +503,7 @@ def test_start_distance_tables_hand_case():
 def test_wilcoxon_matches_scipy_with_ties_and_zeros():
     """Our signed-rank p (normal approximation, zeros dropped, tie-corrected) equals SciPy's
     method="approx" on rounded data full of ties and zeros."""
-    from m2h_jax.eval.stats import wilcoxon_pvalue
+    from m2h_jax.report.stats import wilcoxon_pvalue
 
     rng = np.random.default_rng(3)
     for shift in (0.0, 0.15, 0.4):
@@ -522,9 +519,9 @@ def test_paired_test_by_hand_and_tables(tmp_path):
     around the mean; shapes must match. paired_tables signs a lower-is-better metric so that
     a positive gain means the reference is better, and a spread-only difference (same mean)
     gives no paired significance."""
-    from m2h_jax.eval import breakdowns as report_mod
-    from m2h_jax.eval.breakdowns import paired_tables
-    from m2h_jax.eval.stats import paired_test
+    from m2h_jax.report import breakdowns as report_mod
+    from m2h_jax.report.breakdowns import paired_tables
+    from m2h_jax.report.stats import paired_test
 
     a = np.array([[1.0, 2.0, 3.0, np.nan], [4.0, 5.0, 6.0, 7.0]])
     b = np.array([[0.5, 2.5, 1.0, 0.0], [4.0, 3.0, 6.5, 5.0]])

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from m2h_jax import nets
-from m2h_jax.nets import layers
+from m2h_jax.nets import convt, layers, modules
 
 CFG = nets.preset("smoke")
 # rbg keys: XLA:CPU compiles threefry (the default PRNG) very slowly, and init draws many arrays.
@@ -78,19 +78,19 @@ def _check_fast_vs_plain(fast, plain, x: jax.Array, w: jax.Array) -> None:
 @pytest.mark.parametrize("vjp", ["small", "large"])
 def test_conv_transpose_fast_equals_plain(h: int, w: int, vjp: str) -> None:
     x, k = _normal((3, h, w, 6)), _normal((4, 4, 6, 5))
-    assert layers.conv_transpose4x4s2_plain(x, k).shape == (3, 2 * h, 2 * w, 5)
-    fast = {"small": layers._convT_small, "large": layers._convT_large}[vjp]
-    _check_fast_vs_plain(fast, layers.conv_transpose4x4s2_plain, x, k)
+    assert convt.conv_transpose4x4s2_plain(x, k).shape == (3, 2 * h, 2 * w, 5)
+    fast = {"small": convt._convT_small, "large": convt._convT_large}[vjp]
+    _check_fast_vs_plain(fast, convt.conv_transpose4x4s2_plain, x, k)
     # the public entry point picks one of the two by map size
     _check_fast_vs_plain(
-        layers.conv_transpose4x4s2_fast, layers.conv_transpose4x4s2_plain, x, k
+        convt.conv_transpose4x4s2_fast, convt.conv_transpose4x4s2_plain, x, k
     )
 
 
 def test_conv_transpose_taps_skip_only_cropped_products() -> None:
-    assert len(layers._convT_taps(1, 1)) == 4  # a 1x1 map reaches the output by 4 taps
-    assert len(layers._convT_taps(2, 2)) == 16
-    rows = {(t[0], t[4], t[5]) for t in layers._convT_taps(3, 3)}
+    assert len(convt._convT_taps(1, 1)) == 4  # a 1x1 map reaches the output by 4 taps
+    assert len(convt._convT_taps(2, 2)) == 16
+    rows = {(t[0], t[4], t[5]) for t in convt._convT_taps(3, 3)}
     assert rows == {(0, 0, 2), (1, 0, 3), (2, 0, 3), (3, 1, 3)}
 
 
@@ -102,8 +102,8 @@ def test_conv_transpose_matches_torch() -> None:
     ref = torch.nn.functional.conv_transpose2d(
         torch.from_numpy(x.transpose(0, 3, 1, 2)), torch.from_numpy(w), stride=2, padding=1
     ).numpy().transpose(0, 2, 3, 1)
-    kernel = jnp.asarray(layers.torch_convT_to_flax(w))
-    ours = layers.conv_transpose4x4s2_fast(jnp.asarray(x), kernel)
+    kernel = jnp.asarray(convt.torch_convT_to_flax(w))
+    ours = convt.conv_transpose4x4s2_fast(jnp.asarray(x), kernel)
     assert _rel_err(ours, ref) < 1e-5
 
 
@@ -238,7 +238,7 @@ def test_fused_batch_norm_act_equals_flax(slope: float) -> None:
 
         @nn.compact
         def __call__(self, x: jax.Array) -> jax.Array:
-            return layers.batch_norm_act(self.train, 0.9, 1e-5, slope, self.impl, "bn")(x)
+            return modules.batch_norm_act(self.train, 0.9, 1e-5, slope, self.impl, "bn")(x)
 
     for impl in ("fast", "plain"):  # one variable tree, the one flax's BatchNorm makes
         tree = jax.tree.map(jnp.shape, Net(impl, True).init(KEY, x))

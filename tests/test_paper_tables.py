@@ -13,7 +13,7 @@ import pytest
 from scipy import stats
 
 from m2h_jax.eval import paper_tables as P
-from m2h_jax.eval import report
+from m2h_jax.report import tables as report
 
 PAPER_TEX = Path(__file__).resolve().parents[2] / "shared" / "paper" / "move2hear_iccv21.tex"
 

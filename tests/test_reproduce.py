@@ -13,8 +13,8 @@ import pytest
 
 from m2h_jax.config import load_config
 from m2h_jax.eval import cli as eval_cli
-from m2h_jax.eval import report
 from m2h_jax.eval import reproduce as R
+from m2h_jax.report import tables as report
 from m2h_jax.report.names import name
 from m2h_jax.rl.learners import LEARNERS as L
 from m2h_jax.rl.learners import baselines

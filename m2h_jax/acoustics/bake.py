@@ -20,7 +20,6 @@ import hashlib
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -78,13 +77,48 @@ def default_tables(cfg: AcousticsConfig) -> Tables:
     )
 
 
-@dataclass
-class ScenePaths:
-    """All kept paths of one scene's pairs, before packing into fixed-size tables."""
+def _image_candidates(geom: Geometry, prx: np.ndarray, psx: np.ndarray, ri: np.ndarray,
+                      sj: np.ndarray, room_r: np.ndarray, room_s: np.ndarray,
+                      cfg: AcousticsConfig, tab: Tables) -> tuple[list, list]:  # fmt: skip
+    """Image-source candidates of every pair, grouped by (receiver room, source room): the
+    walls of both rooms only with `cfg.prune_by_room`. Returns (paths, legs) per group."""
+    cands, legs = [], []
+    all_planes = list(range(len(geom.p_c)))
+    for ra in np.unique(room_r):
+        for rb in np.unique(room_s):
+            sel = np.flatnonzero((room_r[ri] == ra) & (room_s[sj] == rb))
+            if len(sel) == 0:
+                continue
+            if cfg.prune_by_room:
+                planes = sorted(set(geom.room_planes(int(ra))) | set(geom.room_planes(int(rb))))
+            else:
+                planes = all_planes
+            seqs = enumerate_sequences(planes, cfg.max_order)
+            if not seqs:
+                continue
+            p, la, lb, lz, lm = reflection_candidates(geom, prx[sel], psx[sel], sel, seqs, tab)
+            cands.append(p)
+            legs.append((la, lb, lz, lm))
+    return cands, legs
 
-    paths: Paths
-    n: int
-    stats: dict
+
+def _diffracted(geom: Geometry, rx: np.ndarray, sx: np.ndarray, prx: np.ndarray,
+                psx: np.ndarray, ri: np.ndarray, sj: np.ndarray, blocked: np.ndarray,
+                box_hit: np.ndarray, cfg: AcousticsConfig, tab: Tables) -> Paths:  # fmt: skip
+    """First-order diffraction at door jambs and furniture corners (visibility of each edge
+    from every receiver and source node at mid height)."""
+    jambs = door_jambs(geom)
+    corners = box_corners(geom)
+    z_mid = np.full(len(jambs.xy), (cfg.ear_height + cfg.source_height) / 2)
+    vr_j = node_edge_visibility(geom, rx, jambs.xy, z_mid, -np.ones(len(z_mid), int), tab)
+    vs_j = node_edge_visibility(geom, sx, jambs.xy, z_mid, -np.ones(len(z_mid), int), tab)
+    cxy = corners.reshape(-1, 2)
+    cz = np.full(len(cxy), (cfg.ear_height + cfg.source_height) / 2)
+    own = np.repeat(np.arange(len(corners)), 4)
+    vr_c = node_edge_visibility(geom, rx, cxy, cz, own, tab)
+    vs_c = node_edge_visibility(geom, sx, cxy, cz, own, tab)
+    return diffraction_paths(geom, prx, psx, ri, sj, blocked, box_hit, vr_j, vs_j, vr_c, vs_c,
+                             jambs, corners, tab, cfg.min_distance)  # fmt: skip
 
 
 def compute_pair_paths(
@@ -108,24 +142,7 @@ def compute_pair_paths(
         geom, prx, psx, tab, cfg.min_distance, transmission=cfg.transmission
     )
     t1 = time.perf_counter()
-    # Image sources, grouped by (receiver room, source room).
-    cands, legs = [], []
-    all_planes = list(range(len(geom.p_c)))
-    for ra in np.unique(room_r):
-        for rb in np.unique(room_s):
-            sel = np.flatnonzero((room_r[ri] == ra) & (room_s[sj] == rb))
-            if len(sel) == 0:
-                continue
-            if cfg.prune_by_room:
-                planes = sorted(set(geom.room_planes(int(ra))) | set(geom.room_planes(int(rb))))
-            else:
-                planes = all_planes
-            seqs = enumerate_sequences(planes, cfg.max_order)
-            if not seqs:
-                continue
-            p, la, lb, lz, lm = reflection_candidates(geom, prx[sel], psx[sel], sel, seqs, tab)
-            cands.append(p)
-            legs.append((la, lb, lz, lm))
+    cands, legs = _image_candidates(geom, prx, psx, ri, sj, room_r, room_s, cfg, tab)
     t2 = time.perf_counter()
     if cands:
         pc = Paths.concat(cands)
@@ -136,35 +153,7 @@ def compute_pair_paths(
     t3 = time.perf_counter()
     parts = [direct, refl]
     if cfg.diffraction:
-        jambs = door_jambs(geom)
-        corners = box_corners(geom)
-        z_mid = np.full(len(jambs.xy), (cfg.ear_height + cfg.source_height) / 2)
-        vr_j = node_edge_visibility(geom, rx, jambs.xy, z_mid, -np.ones(len(z_mid), int), tab)
-        vs_j = node_edge_visibility(geom, sx, jambs.xy, z_mid, -np.ones(len(z_mid), int), tab)
-        cxy = corners.reshape(-1, 2)
-        cz = np.full(len(cxy), (cfg.ear_height + cfg.source_height) / 2)
-        own = np.repeat(np.arange(len(corners)), 4)
-        vr_c = node_edge_visibility(geom, rx, cxy, cz, own, tab)
-        vs_c = node_edge_visibility(geom, sx, cxy, cz, own, tab)
-        parts.append(
-            diffraction_paths(
-                geom,
-                prx,
-                psx,
-                ri,
-                sj,
-                blocked,
-                box_hit,
-                vr_j,
-                vs_j,
-                vr_c,
-                vs_c,
-                jambs,
-                corners,
-                tab,
-                cfg.min_distance,
-            )
-        )
+        parts.append(_diffracted(geom, rx, sx, prx, psx, ri, sj, blocked, box_hit, cfg, tab))
     t4 = time.perf_counter()
     paths = Paths.concat(parts)
     paths.pair = paths.pair.astype(np.int64)

@@ -117,13 +117,14 @@ def measure(h: np.ndarray, fs: int = SAMPLE_RATE) -> dict:
     }
 
 
+FULL_SCALE = 0.999  # a WAV's peak at "full scale" (write_wav refuses what would clip)
+
+
 def cmd_show(args) -> int:
     import jax
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import soundfile as sf
+    from m2h_jax.report.media import pair_gain, write_wav
+    from m2h_jax.report.scene import save_level_map
 
     split, idx = parse_scene(args.scene)
     cfg, scenes, record, bank, _ = _load(args, split)
@@ -135,49 +136,29 @@ def cmd_show(args) -> int:
     rir = jax.jit(jax.vmap(synth.binaural_rir, in_axes=(None, None, 0, None, None)))
     h_all = np.asarray(rir(bank, idx, np.arange(n), 0, src))  # [n, 2, L]
     level = 10 * np.log10(np.mean(np.sum(h_all**2, axis=-1), axis=-1))
-    args.out.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(8, 8 * fp.depth / max(fp.width, 1)))
-    sc = ax.scatter(xy[:, 0], xy[:, 1], c=level, s=170, marker="s", cmap="inferno")
-    for w in fp.walls:
-        ax.plot([w.x0, w.x1], [w.y0, w.y1], color="cyan" if w.z0 > 0 else "w", lw=2)
-    for b in fp.boxes:
-        ax.add_patch(
-            plt.Rectangle(
-                (b.xmin, b.ymin), b.xmax - b.xmin, b.ymax - b.ymin, fill=False, ec="lime", lw=1
-            )
-        )
-    ax.plot(*xy[src], "c*", ms=18, mec="k")
     # Where the bake put the source (beside its node by acoustics.source_offset) and, for a
     # directional one, which way it faces.
     seed = tuple(record["meta"]["scene_seeds"][idx])
     sx = source_positions(fp, xy.astype(np.float64), cfg.acoustics, seed)[src]
-    ax.plot(*sx[:2], "o", color="w", ms=6, mec="k")
-    if cfg.acoustics.source_directivity != "omni":
-        f = directivity.source_facings(n, seed)[src]
-        ax.annotate("", xy=sx[:2] + 1.2 * f[:2], xytext=sx[:2],
-                    arrowprops={"arrowstyle": "->", "color": "w", "lw": 2})  # fmt: skip
+    facing = (directivity.source_facings(n, seed)[src]
+              if cfg.acoustics.source_directivity != "omni" else None)  # fmt: skip
     nodes = args.nodes if args.nodes is not None else _default_nodes(xy, a["node_room"][:n], src)
-    for k in nodes:
-        ax.annotate(str(k), xy[k], color="cyan", ha="center", va="center", fontsize=8)
-    ax.set_facecolor("0.3")
-    ax.set_aspect("equal")
-    fig.colorbar(sc, label="received level (dB re 1/r at 1 m)")
-    ax.set_title(f"{args.scene}: source node {src} ({cfg.acoustics.source_directivity}, "
-                 f"{cfg.acoustics.source_offset:g} m beside its node)")  # fmt: skip
-    png = args.out / f"level_{args.scene}_src{src}.png"
-    fig.savefig(png, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    title = (f"{args.scene}: source node {src} ({cfg.acoustics.source_directivity}, "
+             f"{cfg.acoustics.source_offset:g} m beside its node)")  # fmt: skip
+    png = save_level_map(args.out / f"level_{args.scene}_src{src}.png", fp, xy, level, src,
+                         sx, facing, nodes, title)  # fmt: skip
     clip = demo_clip()
-    sf.write(args.out / "dry.wav", np.tile(clip, 3) / 8, SAMPLE_RATE)
+    # The signals at 1/8 of full scale (lowered where that would clip), the RIRs at full scale.
+    quiet = lambda x: min(1 / 8, pair_gain(x, peak=FULL_SCALE))  # noqa: E731
+    write_wav(args.out / "dry.wav", np.tile(clip, 3), quiet(clip))
     report = {"png": str(png), "source": src, "nodes": {}}
     for k in nodes:
         for hd in args.headings:
             spec = synth.binaural_rir_spectrum(bank, idx, int(k), int(hd), src)
             h = np.fft.irfft(np.asarray(spec), CLIP_SAMPLES)
             y = np.fft.irfft(np.fft.rfft(clip)[None] * np.asarray(spec), CLIP_SAMPLES)
-            sf.write(args.out / f"node{k}_h{hd}.wav", np.tile(y, 3).T / 8, SAMPLE_RATE)
-            rir_wav = h.T / max(np.abs(h).max(), 1e-9)
-            sf.write(args.out / f"rir_node{k}_h{hd}.wav", rir_wav, SAMPLE_RATE)
+            write_wav(args.out / f"node{k}_h{hd}.wav", np.tile(y, 3), quiet(y))
+            write_wav(args.out / f"rir_node{k}_h{hd}.wav", h, pair_gain(h, peak=FULL_SCALE))
             m = measure(h)
             m["room"] = int(a["node_room"][k])
             m["distance_m"] = float(np.linalg.norm(xy[k] - xy[src]))

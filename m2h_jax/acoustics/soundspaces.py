@@ -216,6 +216,61 @@ def _db(fraction: float) -> float | None:
     return None if fraction <= 0 else round(10 * float(np.log10(fraction)), 2)
 
 
+def _cached_report(scene_path: Path, rir_path: Path, key: str) -> dict | None:
+    """The report of an import whose two files carry this input's key (None: import again)."""
+    if not (scene_path.exists() and rir_path.exists()):
+        return None
+    try:
+        if (read_bank_meta(scene_path).get("config_hash") == key
+                and read_bank_meta(rir_path).get("config_hash") == key):  # fmt: skip
+            return read_bank_meta(scene_path)["meta"]["report"]
+    except ValueError:
+        pass
+    return None
+
+
+def _rir_length(files: SceneFiles, node_ids: np.ndarray, spec, opts: ImportOptions):
+    """(RIR length in samples, a multiple of 64 within one period, and how it was chosen)."""
+    if opts.length is not None:
+        length, how = int(opts.length), "fixed"
+    elif opts.energy_db is None:
+        length, how = PERIOD, "none (folded to 1 s)"
+    else:
+        need = pilot_length(
+            files.rir_dir, node_ids, spec.sample_rate, opts.energy_db, opts.pilot_pairs
+        )
+        length, how = need, f"energy decay -{opts.energy_db:g} dB (pilot of {opts.pilot_pairs})"
+    return int(min(max(-(-length // 64) * 64, 64), PERIOD)), how
+
+
+def _import_report(scene: str, g, view_report: dict, length: int, how: str, spec,
+                   opts: ImportOptions, rir: np.ndarray, lost: np.ndarray, bad: dict,
+                   seconds: float) -> dict:  # fmt: skip
+    """What an import reports: the graph's and views' facts, the RIRs' length, size and the
+    energy their truncation lost, and the silent files."""
+    pairs = lost.size
+    thr = 10 ** (-(opts.energy_db or 60.0) / 10)
+    return {
+        "scene": scene,
+        **g.report,
+        **view_report,
+        "rir_length": length,
+        "rir_length_ms": round(1000 * length / spec.sample_rate, 2),
+        "truncation": how,
+        "rir_dtype": opts.dtype,
+        "rir_bytes": int(rir.nbytes),
+        "pairs": int(pairs),
+        "pairs_over_threshold": int(np.sum(lost > thr)),
+        "lost_energy_max_db": _db(float(lost.max(initial=0.0))),
+        "lost_energy_mean_db": _db(float(lost.mean()) if pairs else 0.0),
+        "empty_rirs": len(bad["empty"]),
+        "unreadable_rirs": len(bad["unreadable"]),
+        "missing_rirs": len(bad["missing"]),
+        "bad_rir_examples": (bad["empty"] + bad["unreadable"] + bad["missing"])[:5],
+        "seconds": round(seconds, 2),
+    }
+
+
 def import_scene(
     root: Path,
     scene: str,
@@ -236,17 +291,9 @@ def import_scene(
     key = import_hash(files, opts)
     dest = Path(out) / scene
     scene_path, rir_path_ = dest / "scene.npz", dest / "rir.npz"
-    if not rebuild and scene_path.exists() and rir_path_.exists():
-        try:
-            if (
-                read_bank_meta(scene_path).get("config_hash") == key
-                and read_bank_meta(rir_path_).get("config_hash") == key
-            ):
-                report = read_bank_meta(scene_path)["meta"]["report"]
-                log(f"{scene}: cached ({dest})")
-                return report
-        except ValueError:
-            pass
+    if not rebuild and (report := _cached_report(scene_path, rir_path_, key)) is not None:
+        log(f"{scene}: cached ({dest})")
+        return report
     t0 = time.perf_counter()
     g = build_graph(read_graph(files.graph), read_points(files.points, spec), str(files.graph))
     n = len(g.node_ids)
@@ -254,16 +301,7 @@ def import_scene(
         rgb, depth, view_report = read_views(files.observations, g.node_ids, opts.depth)
     else:
         rgb, depth, view_report = np.zeros((n, NUM_HEADINGS, 1, 1, 3), np.uint8), None, {}
-    if opts.length is not None:
-        length, how = int(opts.length), "fixed"
-    elif opts.energy_db is None:
-        length, how = PERIOD, "none (folded to 1 s)"
-    else:
-        need = pilot_length(
-            files.rir_dir, g.node_ids, spec.sample_rate, opts.energy_db, opts.pilot_pairs
-        )
-        length, how = need, f"energy decay -{opts.energy_db:g} dB (pilot of {opts.pilot_pairs})"
-    length = int(min(max(-(-length // 64) * 64, 64), PERIOD))
+    length, how = _rir_length(files, g.node_ids, spec, opts)
     nbytes = n * NUM_HEADINGS * n * 2 * length * np.dtype(opts.dtype).itemsize
     if nbytes > opts.max_gb * 2**30:
         raise SoundSpacesError(
@@ -273,33 +311,14 @@ def import_scene(
     rir, lost, bad = read_rirs(
         files.rir_dir, g.node_ids, spec.sample_rate, length, opts.dtype, workers
     )
-    pairs = lost.size
     n_missing = len(bad["missing"])
-    if n_missing > opts.max_missing_fraction * pairs:
+    if n_missing > opts.max_missing_fraction * lost.size:
         raise SoundSpacesError(
-            f"{files.rir_dir}: {n_missing} of {pairs} RIR files are missing (e.g. "
+            f"{files.rir_dir}: {n_missing} of {lost.size} RIR files are missing (e.g. "
             f"{bad['missing'][:2]}): mismatched node sets between graph.pkl and the RIRs?"
         )
-    thr = 10 ** (-(opts.energy_db or 60.0) / 10)
-    report = {
-        "scene": scene,
-        **g.report,
-        **view_report,
-        "rir_length": length,
-        "rir_length_ms": round(1000 * length / spec.sample_rate, 2),
-        "truncation": how,
-        "rir_dtype": opts.dtype,
-        "rir_bytes": int(rir.nbytes),
-        "pairs": int(pairs),
-        "pairs_over_threshold": int(np.sum(lost > thr)),
-        "lost_energy_max_db": _db(float(lost.max(initial=0.0))),
-        "lost_energy_mean_db": _db(float(lost.mean()) if pairs else 0.0),
-        "empty_rirs": len(bad["empty"]),
-        "unreadable_rirs": len(bad["unreadable"]),
-        "missing_rirs": n_missing,
-        "bad_rir_examples": (bad["empty"] + bad["unreadable"] + bad["missing"])[:5],
-        "seconds": round(time.perf_counter() - t0, 2),
-    }
+    report = _import_report(scene, g, view_report, length, how, spec, opts, rir, lost, bad,
+                            time.perf_counter() - t0)  # fmt: skip
     meta = {
         "scene_names": [scene],
         "source": "soundspaces",

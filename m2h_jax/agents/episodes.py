@@ -54,6 +54,51 @@ def score_mixture(mix_spec: chex.Array, target_mag: chex.Array, target_phase: ch
     return dsp.separation_metrics(mag, target_mag, target_phase, stft_kind="orig")
 
 
+def _episode_results(carry: EnvCarry, start_state, nodes: chex.Array, banks: Banks) -> dict:
+    """The final-step metrics [N] of M''_T, of M~_T (w/o f_R) and of the unprocessed mixture,
+    and the episode facts the breakdowns read (classes, sources, distances to the target and
+    to the nearest distractor, navigation) from the final carry and the trajectory `nodes`
+    [T + 1, N]."""
+    es = carry.env_state
+    pred = dsp.separation_metrics(carry.sep.refined, es.target_mono_mag, es.target_mono_phase,
+                                  stft_kind="orig")  # fmt: skip
+    passive = dsp.separation_metrics(carry.sep.mono, es.target_mono_mag, es.target_mono_phase,
+                                     stft_kind="orig")  # fmt: skip
+    mixture = mixture_metrics(es, banks)
+    sc = banks.scenes
+    xy = sc.node_xy[es.scene[:, None], es.src_nodes]  # [N, k, 2]
+    pair = jnp.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
+    k = xy.shape[1]
+    pair = jnp.where(jnp.eye(k, dtype=bool)[None], jnp.inf, pair)
+    moved = (nodes[1:] != nodes[:-1]).astype(jnp.float32)  # 1 m per move
+    # Geodesic distance to the nearest distractor (sources 1..k-1), at the start and the end:
+    # an agent that follows the loudest sound rather than the target ends near a distractor.
+    to_distractor = lambda node: jnp.min(
+        sc.geodesic[es.scene[:, None], node[:, None], es.src_nodes[:, 1:]], axis=1)
+    return dict(
+        si_sdr=pred["si_sdr"],
+        stft_distance=pred["stft_distance"],
+        si_sdr_passive=passive["si_sdr"],
+        stft_distance_passive=passive["stft_distance"],
+        si_sdr_mixture=mixture["si_sdr"],
+        stft_distance_mixture=mixture["stft_distance"],
+        scene=es.scene,
+        src_nodes=es.src_nodes,
+        src_classes=es.src_classes,
+        src_clips=es.src_clips,
+        min_source_distance=jnp.min(pair, axis=(1, 2)),
+        start_distance=start_state.start_distance,
+        distance_to_target=sc.geodesic[es.scene, es.node, es.src_nodes[:, 0]],
+        start_distance_to_distractor=to_distractor(start_state.node),
+        distance_to_distractor=to_distractor(es.node),
+        path_length=jnp.sum(moved, axis=0),
+        # Success (supp. AV navigation): the episode ends on the target's node (an agent with
+        # Stop holds its pose after stopping, so this is "stopped at the target" for it).
+        success=(es.node == es.src_nodes[:, 0]).astype(jnp.float32),
+        return_=carry.ep_return,
+    )
+
+
 def run_episodes(
     key: chex.PRNGKey,
     spec: LearnerSpec,
@@ -105,43 +150,7 @@ def run_episodes(
     last = observe(carry)
     out = jax.tree.map(lambda a, b: jnp.concatenate([a, b[None]], 0), obs, last)
     es = carry.env_state
-    pred = dsp.separation_metrics(carry.sep.refined, es.target_mono_mag, es.target_mono_phase,
-                                  stft_kind="orig")  # fmt: skip
-    passive = dsp.separation_metrics(carry.sep.mono, es.target_mono_mag, es.target_mono_phase,
-                                     stft_kind="orig")  # fmt: skip
-    mixture = mixture_metrics(es, banks)
-    sc = banks.scenes
-    xy = sc.node_xy[es.scene[:, None], es.src_nodes]  # [N, k, 2]
-    pair = jnp.linalg.norm(xy[:, :, None] - xy[:, None], axis=-1)
-    k = xy.shape[1]
-    pair = jnp.where(jnp.eye(k, dtype=bool)[None], jnp.inf, pair)
-    moved = (out["node"][1:] != out["node"][:-1]).astype(jnp.float32)  # 1 m per move
-    # Geodesic distance to the nearest distractor (sources 1..k-1), at the start and the end:
-    # an agent that follows the loudest sound rather than the target ends near a distractor.
-    to_distractor = lambda node: jnp.min(
-        sc.geodesic[es.scene[:, None], node[:, None], es.src_nodes[:, 1:]], axis=1)
-    out.update(
-        si_sdr=pred["si_sdr"],
-        stft_distance=pred["stft_distance"],
-        si_sdr_passive=passive["si_sdr"],
-        stft_distance_passive=passive["stft_distance"],
-        si_sdr_mixture=mixture["si_sdr"],
-        stft_distance_mixture=mixture["stft_distance"],
-        scene=es.scene,
-        src_nodes=es.src_nodes,
-        src_classes=es.src_classes,
-        src_clips=es.src_clips,
-        min_source_distance=jnp.min(pair, axis=(1, 2)),
-        start_distance=start_state.start_distance,
-        distance_to_target=sc.geodesic[es.scene, es.node, es.src_nodes[:, 0]],
-        start_distance_to_distractor=to_distractor(start_state.node),
-        distance_to_distractor=to_distractor(es.node),
-        path_length=jnp.sum(moved, axis=0),
-        # Success (supp. AV navigation): the episode ends on the target's node (an agent with
-        # Stop holds its pose after stopping, so this is "stopped at the target" for it).
-        success=(es.node == es.src_nodes[:, 0]).astype(jnp.float32),
-        return_=carry.ep_return,
-    )
+    out.update(_episode_results(carry, start_state, out["node"], banks))
     if record:
         out.update(
             mix_start=_mixture_wave(start_state, banks),

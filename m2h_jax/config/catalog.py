@@ -44,6 +44,11 @@ SPEAKERS: tuple[Speaker, ...] = (
 assert len(SPEAKERS) == 10
 
 
+def class_names() -> list[str]:
+    """The 12 sound classes' names (speakers 0-9, music, background): a bank's `classes`."""
+    return [f"speaker{i}_{s.name}" for i, s in enumerate(SPEAKERS)] + ["music", "background"]
+
+
 @dataclass(frozen=True)
 class Instrument:
     """A General-MIDI program with the register (MIDI notes) it plays in and its style.

@@ -60,12 +60,12 @@ from m2h_jax.env import core
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState, describe_sounds, sound_split
 from m2h_jax.errors import M2HError, report
 from m2h_jax.eval.diagnostics import cue_probe, oracle, walks
+from m2h_jax.files import atomic_write_json
 from m2h_jax.nets import NetConfig
 from m2h_jax.paths import data_dir, enable_compile_cache
 from m2h_jax.report.plots import finish_axes, new_figure, save_figure
 from m2h_jax.rl.learners import spec_from_config
 from m2h_jax.rl.pretrain import SeparatorState, separate
-from m2h_jax.runlog import atomic_write_json
 from m2h_jax.runs import PRESETS, resolve_config, separator_run_dir
 from m2h_jax.training.separators import ensure_separators, load_separators
 from m2h_jax.world.scene import ensure_world, world_hash

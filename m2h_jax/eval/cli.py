@@ -29,7 +29,7 @@ from m2h_jax.config import ConfigError, add_config_args
 from m2h_jax.errors import M2HError, report
 from m2h_jax.eval import parts as P
 from m2h_jax.eval.parts import SUITES
-from m2h_jax.runlog import atomic_write_json
+from m2h_jax.files import atomic_write_json
 from m2h_jax.runs import PRESETS
 
 

@@ -29,9 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from m2h_jax import published
-from m2h_jax.eval import reproduce, stats
-from m2h_jax.eval.report import Row, format_pvalue, tables_from_json
-from m2h_jax.runlog import atomic_write_json, atomic_write_text
+from m2h_jax.eval import reproduce
+from m2h_jax.files import atomic_write_json, atomic_write_text
+from m2h_jax.report import stats
+from m2h_jax.report.tables import Row, format_pvalue, tables_from_json
 
 Paper = dict[str, tuple[float, float, float, float]]  # row -> heard SI-SDR, STFT, unheard ...
 

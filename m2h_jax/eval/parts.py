@@ -15,16 +15,17 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
+from m2h_jax import dsp
 from m2h_jax.agents.policies import heuristic
 from m2h_jax.config import ConfigError, load_config
 from m2h_jax.data import load_env_banks, scene_room_kinds
 from m2h_jax.env.types import SOUNDS, describe_sounds, sound_split
-from m2h_jax.eval import breakdowns, report
 from m2h_jax.eval import suite as S
-from m2h_jax.eval.media import EpisodeRecord, save_episode_media
-from m2h_jax.eval.viewer import write_viewer
-from m2h_jax.report import plots
+from m2h_jax.report import breakdowns, plots
+from m2h_jax.report import tables as report
+from m2h_jax.report.media import EpisodeRecord, save_episode_media
 from m2h_jax.report.names import name
+from m2h_jax.report.viewer import write_viewer
 from m2h_jax.rl.learners import MOVE2HEAR
 from m2h_jax.runs import PRESETS, policy_run_dir, task_config_path
 from m2h_jax.training.separators import load_separators
@@ -422,9 +423,14 @@ def switch_suite(ev: Evaluation) -> None:
     ev.timed("switch", t0)
 
 
+def _heard(mag: np.ndarray, phase: np.ndarray) -> np.ndarray:
+    """A magnitude as heard with the GT mono phase (the paper's evaluation; the WAVs)."""
+    return dsp.wave_from_magnitude(np.asarray(mag, np.float32), np.asarray(phase))
+
+
 def media_suite(ev: Evaluation) -> None:
     """WAVs, trajectory PNGs and view GIFs of the first --media-episodes of every method, and
-    the page that shows them side by side (media/index.html, m2h_jax.eval.viewer)."""
+    the page that shows them side by side (media/index.html, m2h_jax.report.viewer)."""
     t0 = time.perf_counter()
     n = ev.args.media_episodes
     scenes = jax.device_get(ev.banks.scenes)
@@ -440,8 +446,9 @@ def media_suite(ev: Evaluation) -> None:
                 headings=rec["heading"][:, i], src_nodes=rec["src_nodes"][i],
                 src_classes=rec["src_classes"][i], si_sdr_per_step=rec["si_sdr_step"][:, i],
                 mix_start=rec["mix_start"][i], mix_end=rec["mix_end"][i],
-                pred_mag=rec["pred_mag"][i], target_mag=rec["target_mag"][i],
-                target_phase=rec["target_phase"][i], views=rec["rgb"][:, i],
+                pred_wave=_heard(rec["pred_mag"][i], rec["target_phase"][i]),
+                target_wave=_heard(rec["target_mag"][i], rec["target_phase"][i]),
+                views=rec["rgb"][:, i],
             )  # fmt: skip
             episodes[m.name].append(
                 (r, save_episode_media(folder, r, scenes, prefix=f"ep{i}", room_kinds=kinds))

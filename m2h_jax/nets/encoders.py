@@ -15,7 +15,8 @@ import jax.numpy as jnp
 
 from m2h_jax import dsp
 from m2h_jax.config.nets import NetConfig
-from m2h_jax.nets.layers import Conv, kaiming_normal
+from m2h_jax.nets.layers import kaiming_normal
+from m2h_jax.nets.modules import Conv
 
 
 class ConvEncoder(nn.Module):

@@ -26,6 +26,9 @@
   Other gradients are those of matmuls, pads and slices: all fast on XLA:CPU. BatchNorm in train
   mode with its activation is one op with the closed-form backward (:class:`BatchNormAct`).
 
+This module holds the choice, the initialisers and the convolutions; the transposed conv (3.)
+is m2h_jax.nets.convt, the Flax modules that use them m2h_jax.nets.modules.
+
 Kernels are HWIO ``[kh, kw, C_in, C_out]`` in both formulations (one parameter layout). The
 transposed conv kernel follows ``nn.ConvTranspose(padding=((2, 2), (2, 2)),
 transpose_kernel=False)``, which equals torch ``ConvTranspose2d(k=4, s=2, p=1)`` with the torch
@@ -40,7 +43,6 @@ from collections.abc import Callable, Sequence
 from typing import Literal
 
 import chex
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -59,7 +61,7 @@ from m2h_jax.config.nets import (  # noqa: F401  (re-exported: the gains live wi
 # its product is smaller than gather's columns (nets.conv_taps; the same function either way).
 TapMode = Literal["auto", "smallest", "gather", "scatter", "im2col"]
 AUTO_MODES = ("auto", "smallest")
-_DN = ("NHWC", "HWIO", "NHWC")
+DN_NHWC = ("NHWC", "HWIO", "NHWC")
 Initializer = Callable[..., jax.Array]
 
 # Output maps at least this many pixels use the scatter form (measured crossover on XLA:CPU);
@@ -71,12 +73,6 @@ SCATTER_MIN_OUT_PIXELS = 64
 IM2COL_MAX_OUT_PIXELS = 16
 # The scatter conv's backward runs over batch chunks when its gradient matrix would pass this.
 D_MAX_BYTES = 1 << 30
-# Transposed convs on at most this many input pixels take the per-tap backward; larger ones
-# the space-to-depth backward.
-TAPS_VJP_MAX_IN_PIXELS = 4
-# Transposed convs on at most this many input pixels slice each tap's input rows; larger ones
-# multiply the whole input and slice the product.
-CROP_MAX_IN_PIXELS = 16
 
 
 # ----------------------------------------------------------------------------- the choice
@@ -293,315 +289,12 @@ def conv2d_fast(
     return _taps_conv(xp, k, ho, wo, mode)
 
 
-def _convT_taps(h: int, w: int) -> list[tuple[int, int, int, int, int, int, int, int]]:
-    """Taps of the 4x4 stride-2 transposed conv on an ``h x w`` map that reach the output.
-
-    With the stored (unflipped) kernel, input row ``i`` feeds output row ``2i + 2 - ky``: output
-    phase ``ky % 2``, phase row ``m = i + s`` with ``s = 1 - (ky + ky % 2) / 2`` (1, 0, 0, -1).
-    Per tap: ``(ky, kx, sy, sx, iy0, iy1, ix0, ix1)`` with the input rows ``[iy0, iy1)`` and
-    columns ``[ix0, ix1)`` that land inside the output (the rest would be cropped: not computed).
-    """
-
-    def rng(t: int, n: int) -> tuple[int, int, int]:
-        sh = 1 - (t + t % 2) // 2
-        return sh, max(0, -sh), n - max(0, sh)
-
-    out = []
-    for ky in range(4):
-        sy, iy0, iy1 = rng(ky, h)
-        for kx in range(4):
-            sx, ix0, ix1 = rng(kx, w)
-            if iy1 > iy0 and ix1 > ix0:
-                out.append((ky, kx, sy, sx, iy0, iy1, ix0, ix1))
-    return out
-
-
-def _convT_forward(x: chex.Array, k: chex.Array) -> chex.Array:
-    """Forward of :func:`conv_transpose4x4s2_fast`: one ``[M, C] @ [C, O]`` matmul per tap on
-    the input rows it uses, each read straight from the HWIO kernel (a contiguous ``[C, O]``
-    block: no kernel relayout, which dominates on the small maps where kernels are large), and
-    one fused sum that shifts each tap's product into its output phase and interleaves the
-    phases (XLA:CPU concatenates slowly)."""
-    b, h, w, c = x.shape
-    o = k.shape[-1]
-    out = None
-    crop = h * w <= CROP_MAX_IN_PIXELS
-    for ky, kx, sy, sx, iy0, iy1, ix0, ix1 in _convT_taps(h, w):
-        if crop:  # slice the input (small maps: saves the border's multiplies)
-            xc = x if (iy1 - iy0, ix1 - ix0) == (h, w) else x[:, iy0:iy1, ix0:ix1]
-            z = xc.reshape(-1, c) @ k[ky, kx]
-        else:  # slice the product (large maps: no input copy)
-            z = (x.reshape(-1, c) @ k[ky, kx]).reshape(b, h, w, o)[:, iy0:iy1, ix0:ix1]
-        z = z.reshape(b, iy1 - iy0, 1, ix1 - ix0, 1, o)
-        py, px = ky % 2, kx % 2
-        z = jnp.pad(z, ((0, 0), (iy0 + sy, h - iy1 - sy), (py, 1 - py),
-                        (ix0 + sx, w - ix1 - sx), (px, 1 - px), (0, 0)))
-        out = z if out is None else out + z
-    return out.reshape(b, 2 * h, 2 * w, o)
-
-
-@jax.custom_vjp
-def _convT_small(x: chex.Array, k: chex.Array) -> chex.Array:
-    return _convT_forward(x, k)
-
-
-def _convT_small_fwd(x: chex.Array, k: chex.Array) -> tuple[chex.Array, tuple]:
-    return _convT_forward(x, k), (x, k)
-
-
-def _convT_small_bwd(res: tuple[chex.Array, chex.Array], dy: chex.Array) -> tuple:
-    """Per-tap adjoint (small maps): ``dk[t] = x_t^T dy_t`` and ``dx += dy_t k[t]^T`` with
-    ``dy_t`` the output rows tap ``t`` wrote; ``dk`` is assembled from contiguous blocks."""
-    x, k = res
-    b, h, w, c = x.shape
-    o = k.shape[-1]
-    dyr = dy.reshape(b, h, 2, w, 2, o)
-    dx = None
-    zero = jnp.zeros((c, o), k.dtype)
-    dk = [[zero] * 4 for _ in range(4)]
-    for ky, kx, sy, sx, iy0, iy1, ix0, ix1 in _convT_taps(h, w):
-        dz = dyr[:, iy0 + sy : iy1 + sy, ky % 2, ix0 + sx : ix1 + sx, kx % 2].reshape(-1, o)
-        xc = x[:, iy0:iy1, ix0:ix1].reshape(-1, c)
-        dk[ky][kx] = xc.T @ dz
-        t = (dz @ k[ky, kx].T).reshape(b, iy1 - iy0, ix1 - ix0, c)
-        t = jnp.pad(t, ((0, 0), (iy0, h - iy1), (ix0, w - ix1), (0, 0)))
-        dx = t if dx is None else dx + t
-    return dx, jnp.stack([jnp.stack(r) for r in dk])
-
-
-_convT_small.defvjp(_convT_small_fwd, _convT_small_bwd)
-
-
-@jax.custom_vjp
-def _convT_large(x: chex.Array, k: chex.Array) -> chex.Array:
-    return _convT_forward(x, k)
-
-
-def _convT_large_fwd(x: chex.Array, k: chex.Array) -> tuple[chex.Array, tuple]:
-    return _convT_forward(x, k), (x, k)
-
-
-def _convT_large_bwd(res: tuple[chex.Array, chex.Array], dy: chex.Array) -> tuple:
-    """Gather-form adjoint (larger maps): the output rows every input pixel fed, one tap-shifted
-    slice of dy's phases per tap, side by side (``cols [M, 16 O]``); then
-    ``dx = cols @ k^T`` and ``dk = x^T @ cols``, two matmuls sharing one operand."""
-    x, k = res
-    b, h, w, c = x.shape
-    o = k.shape[-1]
-    dyp = jnp.pad(dy.reshape(b, h, 2, w, 2, o), ((0, 0), (1, 1), (0, 0), (1, 1), (0, 0), (0, 0)))
-    cols = []
-    for ky in range(4):
-        sy = 1 - (ky + ky % 2) // 2
-        for kx in range(4):
-            sx = 1 - (kx + kx % 2) // 2
-            cols.append(dyp[:, 1 + sy : 1 + sy + h, ky % 2, 1 + sx : 1 + sx + w, kx % 2])
-    cols = jnp.concatenate(cols, -1).reshape(-1, 16 * o)
-    dx = (cols @ k.transpose(0, 1, 3, 2).reshape(16 * o, c)).reshape(b, h, w, c)
-    dk = (x.reshape(-1, c).T @ cols).reshape(c, 4, 4, o).transpose(1, 2, 0, 3)
-    return dx, dk
-
-
-_convT_large.defvjp(_convT_large_fwd, _convT_large_bwd)
-
-
-def conv_transpose4x4s2_fast(x: chex.Array, k: chex.Array) -> chex.Array:
-    """``nn.ConvTranspose(k, (4, 4), (2, 2), ((2, 2), (2, 2)))``: ``[B,H,W,C] -> [B,2H,2W,O]``.
-
-    Sub-pixel form: each of the 4 output phases sums 4 taps' stride-1 products of the input,
-    interleaved by a fused pad-and-sum (:func:`_convT_forward`); products that only fall on the
-    cropped border are not computed (on a 1x1 map 12 of the 16 taps). The backward is written
-    by hand (custom VJP): per tap on small maps, else two matmuls on a gather of dy.
-    """
-    chex.assert_rank([x, k], 4)
-    chex.assert_equal(k.shape[:2], (4, 4))
-    if x.shape[1] * x.shape[2] <= TAPS_VJP_MAX_IN_PIXELS:
-        return _convT_small(x, k)
-    return _convT_large(x, k)
-
-
 def conv2d_plain(x: chex.Array, k: chex.Array, stride: int = 1, padding: int = 0) -> chex.Array:
     return lax.conv_general_dilated(
-        x, k, (stride, stride), ((padding, padding), (padding, padding)), dimension_numbers=_DN
+        x, k, (stride, stride), ((padding, padding), (padding, padding)), dimension_numbers=DN_NHWC
     )
-
-
-def conv_transpose4x4s2_plain(x: chex.Array, k: chex.Array) -> chex.Array:
-    return lax.conv_transpose(x, k, (2, 2), ((2, 2), (2, 2)), dimension_numbers=_DN)
-
-
-def torch_convT_to_flax(w: np.ndarray) -> np.ndarray:
-    """torch ``ConvTranspose2d`` weight ``[in, out, kh, kw]`` -> our HWIO kernel (flipped)."""
-    return np.ascontiguousarray(np.transpose(w, (2, 3, 0, 1))[::-1, ::-1])
 
 
 def torch_conv_to_flax(w: np.ndarray) -> np.ndarray:
     """torch ``Conv2d`` weight ``[out, in, kh, kw]`` -> HWIO kernel."""
     return np.ascontiguousarray(np.transpose(w, (2, 3, 1, 0)))
-
-
-# ----------------------------------------------------------------------------- modules
-
-
-class _Kernel(nn.Module):
-    """Holds a conv kernel (and bias) under the same names ``nn.Conv`` uses."""
-
-    shape: tuple[int, ...]
-    kernel_init: Initializer
-    use_bias: bool = False
-
-    @nn.compact
-    def __call__(self) -> tuple[jax.Array, jax.Array | None]:
-        k = self.param("kernel", self.kernel_init, self.shape)
-        b = self.param("bias", nn.initializers.zeros, (self.shape[-1],)) if self.use_bias else None
-        return k, b
-
-
-class Conv(nn.Module):
-    """2-D convolution (square kernel, symmetric padding), ``plain`` or ``fast``.
-
-    Parameters live at ``conv/kernel`` (and ``conv/bias``) for both implementations, exactly
-    where ``nn.Conv(name="conv")`` puts them, so one parameter tree runs either way.
-    """
-
-    features: int
-    kernel_size: int
-    stride: int = 1
-    padding: int = 0
-    use_bias: bool = True
-    gain: float = ORIG_GAIN_RELU
-    impl: Impl = "auto"
-    mode: TapMode = "auto"
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        chex.assert_rank(x, 4)
-        c = x.shape[-1]
-        init = kaiming_normal(self.gain)
-        ks = self.kernel_size
-        if choose_impl(self.impl) == "plain":
-            p = self.padding
-            return nn.Conv(
-                self.features, (ks, ks), (self.stride, self.stride), ((p, p), (p, p)),
-                use_bias=self.use_bias, kernel_init=init, name="conv",
-            )(x)
-        k, b = _Kernel((ks, ks, c, self.features), init, self.use_bias, name="conv")()
-        y = conv2d_fast(x, k, self.stride, self.padding, self.mode)
-        return y if b is None else y + b
-
-
-class ConvTranspose4x4s2(nn.Module):
-    """torch ``ConvTranspose2d(k=4, s=2, p=1)`` (doubles H and W), ``plain`` or ``fast``."""
-
-    features: int
-    use_bias: bool = False
-    gain: float = ORIG_GAIN_RELU
-    impl: Impl = "auto"
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        chex.assert_rank(x, 4)
-        c = x.shape[-1]
-        init = kaiming_normal(self.gain, transposed=True)
-        if choose_impl(self.impl) == "plain":
-            return nn.ConvTranspose(
-                self.features, (4, 4), (2, 2), ((2, 2), (2, 2)),
-                use_bias=self.use_bias, kernel_init=init, name="conv",
-            )(x)
-        k, b = _Kernel((4, 4, c, self.features), init, self.use_bias, name="conv")()
-        y = conv_transpose4x4s2_fast(x, k)
-        return y if b is None else y + b
-
-
-def batch_norm(train: bool, momentum: float, eps: float, name: str | None = None) -> nn.BatchNorm:
-    """BatchNorm over (B, H, W); ``train`` selects batch statistics (and updates running ones)."""
-    return nn.BatchNorm(use_running_average=not train, momentum=momentum, epsilon=eps, name=name)
-
-
-def _act(z: chex.Array, slope: float) -> chex.Array:
-    return nn.relu(z) if slope == 0.0 else nn.leaky_relu(z, slope)
-
-
-def _act_mask(z: chex.Array, slope: float) -> chex.Array:
-    """The activation's derivative as jax defines it (relu: 0 at 0; leaky_relu: 1 at 0)."""
-    if slope == 0.0:
-        return (z > 0).astype(z.dtype)
-    return jnp.where(z >= 0, 1.0, slope).astype(z.dtype)
-
-
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4))
-def _bn_act_train(x: chex.Array, scale: chex.Array, bias: chex.Array, eps: float, slope: float
-                  ) -> tuple[chex.Array, chex.Array, chex.Array]:
-    return _bn_act_train_fwd(x, scale, bias, eps, slope)[0]
-
-
-def _bn_act_train_fwd(x: chex.Array, scale: chex.Array, bias: chex.Array, eps: float,
-                      slope: float) -> tuple[tuple, tuple]:
-    axes = tuple(range(x.ndim - 1))
-    mean = jnp.mean(x, axes)  # flax's fast variance: E[x^2] - E[x]^2, clipped at 0
-    var = jnp.maximum(0.0, jnp.mean(jnp.square(x), axes) - jnp.square(mean))
-    mul = lax.rsqrt(var + eps) * scale
-    y = _act((x - mean) * mul + bias, slope)
-    return (y, mean, var), (x, scale, bias, mean, var)
-
-
-def _bn_act_train_bwd(eps: float, slope: float, res: tuple, cts: tuple) -> tuple:
-    """Closed-form BN backward, fused with the activation's:
-    ``g = dy * act'(z)``, ``dbias = sum g``, ``dscale = sum g x_hat``,
-    ``dx = (scale / sigma) (g - mean(g) - x_hat mean(g x_hat))`` (+ the statistics' own
-    cotangents, zero unless something differentiates the running-average update)."""
-    x, scale, bias, mean, var = res
-    dy, dmean, dvar = cts
-    axes = tuple(range(x.ndim - 1))
-    n = math.prod(x.shape[:-1])
-    rstd = lax.rsqrt(var + eps)
-    xc = x - mean
-    g = dy * _act_mask(xc * (rstd * scale) + bias, slope)
-    dbias = jnp.sum(g, axes)
-    dscale = jnp.sum(g * xc, axes) * rstd
-    dx = (scale * rstd) * (g - dbias / n - xc * (rstd * dscale / n))
-    dx = dx + (dmean / n + (2.0 / n) * dvar * xc)
-    return dx, dscale, dbias
-
-
-_bn_act_train.defvjp(_bn_act_train_fwd, _bn_act_train_bwd)
-
-
-class BatchNormAct(nn.Module):
-    """``act(nn.BatchNorm(...)(x))`` with act ReLU (``slope=0``) or LeakyReLU(slope), as one
-    fused op with a closed-form backward: the same function, the same variables (``scale``,
-    ``bias``; ``batch_stats`` ``mean``, ``var``) and the same running-statistics update as
-    flax's, so one checkpoint runs either way (:func:`batch_norm_act` picks by ``impl``)."""
-
-    train: bool
-    momentum: float
-    eps: float
-    slope: float = 0.0
-
-    @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
-        c = x.shape[-1]
-        ra_mean = self.variable("batch_stats", "mean", lambda s: jnp.zeros(s, jnp.float32), (c,))
-        ra_var = self.variable("batch_stats", "var", lambda s: jnp.ones(s, jnp.float32), (c,))
-        scale = self.param("scale", nn.initializers.ones, (c,))
-        bias = self.param("bias", nn.initializers.zeros, (c,))
-        if not self.train:
-            mul = lax.rsqrt(ra_var.value + self.eps) * scale
-            return _act((x - ra_mean.value) * mul + bias, self.slope)
-        y, mean, var = _bn_act_train(x, scale, bias, self.eps, self.slope)
-        if not self.is_initializing():
-            m = self.momentum
-            ra_mean.value = m * ra_mean.value + (1 - m) * mean
-            ra_var.value = m * ra_var.value + (1 - m) * var
-        return y
-
-
-def batch_norm_act(
-    train: bool, momentum: float, eps: float, slope: float, impl: Impl, name: str
-) -> Callable[[jax.Array], jax.Array]:
-    """``act(BatchNorm(x))`` (ReLU for ``slope=0``, else LeakyReLU): flax's BatchNorm and
-    activation for ``impl="plain"``, the fused :class:`BatchNormAct` for ``"fast"``; both keep
-    their variables under ``name``."""
-    if choose_impl(impl) == "plain":
-        bn = batch_norm(train, momentum, eps, name=name)
-        return lambda x: _act(bn(x), slope)
-    return BatchNormAct(train, momentum, eps, slope, name=name)

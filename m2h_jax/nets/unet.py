@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from m2h_jax import dsp
 from m2h_jax.config.nets import NetConfig
-from m2h_jax.nets.layers import Conv, ConvTranspose4x4s2, batch_norm_act
+from m2h_jax.nets.modules import Conv, ConvTranspose4x4s2, batch_norm_act
 
 
 class UNet(nn.Module):

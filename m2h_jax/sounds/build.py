@@ -22,11 +22,12 @@ import numpy as np
 
 from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank
 from m2h_jax.config import config_hash
+from m2h_jax.config.catalog import class_names
 from m2h_jax.config.sounds import SoundsConfig
 from m2h_jax.constants import NUM_CLASSES
 from m2h_jax.paths import data_dir
 from m2h_jax.sounds.clips import assign_splits
-from m2h_jax.sounds.synth import Cut, class_names, cut_job, recording_rng
+from m2h_jax.sounds.synth import Cut, cut_job, recording_rng
 
 # Bump when synthesis or cutting changes, so cached banks of older code are not reused.
 SYNTH_VERSION = "sounds-v1"

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from m2h_jax.constants import NUM_CLASSES, SAMPLE_RATE
+from m2h_jax.report.sound_bank import PreviewRow, save_clip_sheet
 from m2h_jax.sounds.measure import pitch_stats, spectral_stats
 
 
@@ -39,12 +40,9 @@ def class_stats(clips: np.ndarray, sr: int) -> dict[str, float]:
 def write_preview(
     bank: Any, meta: dict, out: str | Path, per_class: int = 3, stats_clips: int = 24
 ) -> dict:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import soundfile
-
+    """`per_class` clips of every class from distinct recordings as WAVs and one sheet of
+    spectrograms (report.sound_bank), and the measured stats of up to `stats_clips` clips per
+    class (and per instrument / background kind) in stats.json."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     clips = np.asarray(bank.clips)
@@ -53,23 +51,13 @@ def write_preview(
     names = meta.get("classes", [str(i) for i in range(NUM_CLASSES)])
     descs = meta.get("recordings", [])
     present = [c for c in range(len(names)) if np.any(label == c)]
-    fig, axes = plt.subplots(
-        len(present), per_class, figsize=(3.2 * per_class, 1.9 * len(present)), squeeze=False
-    )
+    rows: list[PreviewRow] = []
     stats: dict[str, Any] = {"classes": {}, "groups": {}}
-    for row, c in enumerate(present):
+    for c in present:
         picks = _pick(label, rec, c, per_class)
-        for j, i in enumerate(picks):
-            desc = descs[rec[i]] if rec[i] < len(descs) else ""
-            tag = _group(desc, c).replace("/", "_").replace(" ", "_")[:40]
-            soundfile.write(out / f"class{c:02d}_{names[c]}_{j}_{tag}.wav", clips[i] / 4, sr)
-            ax = axes[row][j]
-            ax.specgram(clips[i], NFFT=512, Fs=sr, noverlap=384, cmap="magma", vmin=-90)
-            ax.set_title(f"{c}: {names[c][:22]} | {tag[:18]}", fontsize=7)
-            ax.set_ylim(0, 8000)
-            ax.tick_params(labelsize=5)
-        for j in range(len(picks), per_class):
-            axes[row][j].axis("off")
+        tags = [_group(descs[rec[i]] if rec[i] < len(descs) else "", c) for i in picks]
+        rows.append(PreviewRow(c, names[c], [clips[i] for i in picks],
+                               [t.replace("/", "_").replace(" ", "_")[:40] for t in tags]))
         many = _pick(label, rec, c, stats_clips)
         stats["classes"][f"{c}:{names[c]}"] = class_stats(clips[many], sr) | {
             "clips": int(np.sum(label == c)),
@@ -81,8 +69,6 @@ def write_preview(
                 groups.setdefault(_group(descs[rec[i]], c), []).append(int(i))
             for g, ii in sorted(groups.items()):
                 stats["groups"][f"{c}:{g}"] = class_stats(clips[ii[:8]], sr)
-    fig.tight_layout()
-    fig.savefig(out / "spectrograms.png", dpi=110)
-    plt.close(fig)
+    save_clip_sheet(out, rows, sr, per_class)
     (out / "stats.json").write_text(json.dumps(stats, indent=1))
     return stats

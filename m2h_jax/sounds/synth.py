@@ -18,10 +18,6 @@ MUSIC_CLASS = 10
 BACKGROUND_CLASS = 11
 
 
-def class_names() -> list[str]:
-    return [f"speaker{i}_{s.name}" for i, s in enumerate(SPEAKERS)] + ["music", "background"]
-
-
 def recording_rng(seed: int, label: int, index: int, stream: int = 0) -> np.random.Generator:
     """Independent generator per (seed, class, recording): order- and worker-independent."""
     return np.random.default_rng([seed, label, index, stream])

@@ -39,13 +39,14 @@ from m2h_jax.agents.policies import Agent, Heuristic, heuristic
 from m2h_jax.config import Config, ConfigError
 from m2h_jax.data import load_env_banks
 from m2h_jax.env.types import Banks
+from m2h_jax.files import atomic_write_json
 from m2h_jax.report.names import name
 from m2h_jax.rl import learners
 from m2h_jax.rl import refiner as fr
 from m2h_jax.rl.cyclic import all_finite
 from m2h_jax.rl.learners import LearnerSpec, Recipe
 from m2h_jax.rl.pretrain import SeparatorState
-from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
+from m2h_jax.runlog import Checkpoints, run_lock
 from m2h_jax.runs import run_config
 from m2h_jax.training import driver, loop
 from m2h_jax.training.separators import bank_hashes, ensure_separators

@@ -22,7 +22,8 @@ from typing import Any
 from m2h_jax import distributed
 from m2h_jax.env.types import SOUNDS
 from m2h_jax.errors import ConfigError
-from m2h_jax.runlog import Checkpoints, atomic_write_json
+from m2h_jax.files import atomic_write_json
+from m2h_jax.runlog import Checkpoints
 from m2h_jax.training import loop
 
 Metrics = dict[str, dict[str, float]]  # {"heard" | "unheard": {metric: value}}

@@ -14,10 +14,11 @@ from m2h_jax import distributed
 from m2h_jax.agents import episodes as ev
 from m2h_jax.config import Config
 from m2h_jax.data import load_env_banks
+from m2h_jax.files import atomic_write_json
 from m2h_jax.report.names import name
 from m2h_jax.report.plots import plot_policy_curve
 from m2h_jax.rl.learners import MOVE2HEAR, Recipe
-from m2h_jax.runlog import atomic_write_json, run_lock
+from m2h_jax.runlog import run_lock
 from m2h_jax.runs import policy_run_dir
 from m2h_jax.training.final_table import BASELINES, final_table
 from m2h_jax.training.policy import load_finished, train_policy

@@ -14,20 +14,22 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from m2h_jax import distributed, published
+from m2h_jax import distributed, dsp, published
 from m2h_jax.acoustics.bake import acoustics_hash
 from m2h_jax.config import Config, ConfigError
+from m2h_jax.constants import TARGET_RMS
 from m2h_jax.data import load_env_banks
 from m2h_jax.env import core
 from m2h_jax.env.types import SOUNDS, env_params, sound_split
+from m2h_jax.files import atomic_write_json
+from m2h_jax.report.media import SeparationSamples, save_separation_samples
 from m2h_jax.report.plots import plot_pretrain_curve
 from m2h_jax.rl import pretrain as pt
 from m2h_jax.rl import sharding
-from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
+from m2h_jax.runlog import Checkpoints, run_lock
 from m2h_jax.runs import run_config, separator_run_dir
 from m2h_jax.sounds.build import bank_hash
 from m2h_jax.training import driver, loop
-from m2h_jax.viz import save_separation_samples
 from m2h_jax.world.scene import world_hash
 
 
@@ -63,8 +65,28 @@ def _pretrain_evaluator(cfg: Config, env_val, val_banks):
     return metrics
 
 
+def separation_samples(batch, mono_pred, n: int) -> SeparationSamples:
+    """The first `n` examples of a val batch on the host, with the waveforms and SI-SDRs the
+    samples' PNG and WAVs show: the mixture is the binaural mixture's mean channel scaled like
+    M^G (RMS 1.2), heard as a passive listener would, and every waveform uses the GT mono phase
+    (the paper's evaluation)."""
+    mix = np.asarray(batch.mix_bin_mag).mean(-1)
+    mix = mix * TARGET_RMS / np.sqrt(np.mean(mix**2, axis=(-2, -1), keepdims=True))
+    gt, phase = np.asarray(batch.target_mono_mag), np.asarray(batch.target_mono_phase)
+    pred = np.asarray(mono_pred)
+    true_wave = np.asarray(dsp.istft(dsp.polar(gt, phase)))
+    si_sdr = np.asarray(dsp.si_sdr(np.asarray(dsp.istft(dsp.polar(pred, phase))), true_wave))
+    base = np.asarray(dsp.si_sdr(np.asarray(dsp.istft(dsp.polar(mix, phase))), true_wave))
+    n = min(n, len(gt))
+    waves = {name: np.stack([dsp.wave_from_magnitude(m[i], phase[i]) for i in range(n)])
+             for name, m in (("mixture", mix), ("predicted", pred), ("true", gt))}  # fmt: skip
+    return SeparationSamples(mix=mix[:n], pred=pred[:n], true=gt[:n], waves=waves,
+                             classes=np.asarray(batch.target_class)[:n], si_sdr=si_sdr[:n],
+                             mixture_si_sdr=base[:n])  # fmt: skip
+
+
 def _samples(cfg: Config, run_dir: Path, state, env_val, val_banks) -> dict | None:
-    """`pretrain.samples` val examples drawn and written (m2h_jax.viz): computed on every
+    """`pretrain.samples` val examples drawn and written (report.media): computed on every
     process (one jitted program), written by process 0."""
     pc = cfg.pretrain
     key = jax.random.fold_in(jax.random.PRNGKey(pc.seed), 1000)
@@ -73,7 +95,7 @@ def _samples(cfg: Config, run_dir: Path, state, env_val, val_banks) -> dict | No
     if not distributed.is_primary():
         return None
     b, mono = sharding.to_host((b, mono))
-    return save_separation_samples(run_dir / "samples", b, mono, pc.samples)
+    return save_separation_samples(run_dir / "samples", separation_samples(b, mono, pc.samples))
 
 
 def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True,

@@ -10,8 +10,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from m2h_jax.config import ConfigError, load_config
+from m2h_jax.files import atomic_write_json, atomic_write_text
 from m2h_jax.rl.learners import spec_from_config
-from m2h_jax.runlog import atomic_write_json, atomic_write_text
 from m2h_jax.runs import PRESETS, task_config_path
 from m2h_jax.training.separators import load_separators
 

@@ -76,8 +76,9 @@ class SceneGraph:
     report: dict = field(default_factory=dict)
 
 
-def build_graph(graph, points: Mapping[int, np.ndarray], where: str) -> SceneGraph:
-    """Keep the largest component; next_node by the orig MoveForward rule; BFS geodesics."""
+def _positions(graph, points: Mapping[int, np.ndarray], where: str) -> dict[int, np.ndarray]:
+    """Every graph node's habitat position: its own "point" where it has one (checked against
+    points.txt to 1 mm), else points.txt's."""
     ids_all = [int(k) for k in graph.nodes]
     missing = [k for k in ids_all if k not in points]
     if missing:
@@ -101,6 +102,13 @@ def build_graph(graph, points: Mapping[int, np.ndarray], where: str) -> SceneGra
             f"{where}: graph node points differ from points.txt (habitat frame) by up to "
             f"{worst:.3f} m: wrong points.txt or dataset height offset"
         )
+    return pos
+
+
+def _largest_component(graph, where: str) -> tuple[list[int], list[int]]:
+    """(the node ids of the largest connected component, sorted; the other components'
+    sizes, largest first)."""
+    ids_all = [int(k) for k in graph.nodes]
     index = {k: i for i, k in enumerate(ids_all)}
     rows, cols = [], []
     for a, b in graph.edges():
@@ -115,11 +123,15 @@ def build_graph(graph, points: Mapping[int, np.ndarray], where: str) -> SceneGra
     keep = sorted(k for k in ids_all if labels[index[k]] == main)
     if len(keep) < 2:
         raise SoundSpacesError(f"{where}: the graph's largest component has {len(keep)} node")
+    return keep, dropped
+
+
+def _moves(graph, keep: list[int], pos: dict) -> tuple[np.ndarray, int, int]:
+    """next_node [n, 4] by the orig MoveForward rule (the first neighbour in adjacency order
+    in each heading's direction), the off-axis edge ends and the edge ends not 1 m long."""
     ours = {k: i for i, k in enumerate(keep)}
-    n = len(keep)
-    hab = np.stack([pos[k] for k in keep])
     want = {heading_to_orig_orientation(h): h for h in range(NUM_HEADINGS)}
-    next_node = np.tile(np.arange(n, dtype=np.int32)[:, None], (1, NUM_HEADINGS))
+    next_node = np.tile(np.arange(len(keep), dtype=np.int32)[:, None], (1, NUM_HEADINGS))
     off_axis, bad_length = 0, 0
     for i, k in enumerate(keep):
         done = set()
@@ -134,6 +146,17 @@ def build_graph(graph, points: Mapping[int, np.ndarray], where: str) -> SceneGra
             elif h not in done:
                 next_node[i, h] = ours[int(nb)]
                 done.add(h)
+    return next_node, off_axis, bad_length
+
+
+def build_graph(graph, points: Mapping[int, np.ndarray], where: str) -> SceneGraph:
+    """Keep the largest component; next_node by the orig MoveForward rule; BFS geodesics."""
+    pos = _positions(graph, points, where)
+    keep, dropped = _largest_component(graph, where)
+    ours = {k: i for i, k in enumerate(keep)}
+    n = len(keep)
+    hab = np.stack([pos[k] for k in keep])
+    next_node, off_axis, bad_length = _moves(graph, keep, pos)
     e_r, e_c = [], []
     for a, b in graph.edges():
         if int(a) in ours and int(b) in ours:
@@ -151,7 +174,7 @@ def build_graph(graph, points: Mapping[int, np.ndarray], where: str) -> SceneGra
         next_node=next_node,
         geodesic=geodesic,
         report={
-            "graph_nodes": m,
+            "graph_nodes": len(graph.nodes),
             "points": len(points),
             "nodes": n,
             "dropped_components": dropped,

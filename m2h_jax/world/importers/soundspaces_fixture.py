@@ -108,40 +108,10 @@ def _rir(rng, listener, facing_az, source, length, tail_level=0.05, rt60=0.5) ->
     return out
 
 
-def write_fixture(
-    root: str | Path,
-    scene: str = "fixture_a",
-    *,
-    grid: tuple[int, int] = (6, 3),
-    origin: tuple[float, float, float] = (3.2, -7.6, 0.1),
-    observation_style: str = "dict",
-    rgba: bool = True,
-    image_size: int = 32,
-    rir_samples: int = 2400,
-    long_rir_samples: int = 17000,
-    seed: int = 0,
-) -> Fixture:
-    """Write one scene in the SoundSpaces layout; return what the tests need to know."""
+def _write_graph(meta: Path, ids: dict, nodes: list, mesh: np.ndarray) -> None:
+    """points.txt (mesh frame) and graph.pkl (habitat points, 4-neighbour edges)."""
     import networkx as nx
 
-    root = Path(root)
-    rng = np.random.default_rng(seed)
-    gx, gy = grid
-    pillar = (2, 1)
-    cells = [(i, j) for j in range(gy) for i in range(gx) if (i, j) != pillar]
-    cells.append((-1, 0))  # dead end, west of cell (0, 0)
-    island = [(gx + 4, gy + 3), (gx + 5, gy + 3)]
-    extra = [(gx + 1, 0), (0, gy + 2), (gx + 2, gy + 2)]
-    all_cells = cells + island + extra
-    order = rng.permutation(len(all_cells))
-    ids = {c: int(k) for c, k in zip(all_cells, order)}
-    ox, oy, oz = origin
-    mesh = np.zeros((len(all_cells), 3))
-    for c, k in ids.items():
-        mesh[k] = (ox + c[0], oy + c[1], oz)
-
-    meta = root / "metadata" / "mp3d" / scene
-    meta.mkdir(parents=True, exist_ok=True)
     with open(meta / "points.txt", "w") as f:
         for k, (x, y, z) in enumerate(mesh):
             f.write(f"{k}\t{x:.6f}\t{y:.6f}\t{z:.6f}\n")
@@ -151,7 +121,6 @@ def write_fixture(
         return (float(x), float(z - HEIGHT_OFFSET), float(-y))
 
     g = nx.Graph()
-    nodes = cells + island
     for c in nodes:
         g.add_node(ids[c], point=habitat(ids[c]))
     node_set = set(nodes)
@@ -162,7 +131,11 @@ def write_fixture(
     with open(meta / "graph.pkl", "wb") as f:
         pickle.dump(g, f)
 
-    # Views for every graph node (as SoundSpaces caches them), RGBA or RGB.
+
+def _write_views(root: Path, scene: str, ids: dict, nodes: list, image_size: int, rgba: bool,
+                 observation_style: str) -> None:  # fmt: skip
+    """Views for every graph node (as SoundSpaces caches them), RGBA or RGB: the top half the
+    facing's compass colour, the bottom half the node id; depth the id + rotation / 1000."""
     h = image_size
     obs: dict = {}
     for c in nodes:
@@ -186,9 +159,11 @@ def write_fixture(
         with open(obs_dir / f"{scene}.pkl", "wb") as f:
             pickle.dump(obs, f)
 
-    # RIRs for the main component (receiver_source.wav per folder angle).
-    main = [ids[c] for c in cells]
-    rir_root = root / "binaural_rirs" / "mp3d" / scene
+
+def _write_rirs(rir_root: Path, rng: np.random.Generator, mesh: np.ndarray, main: list,
+                rir_samples: int, long_rir_samples: int) -> tuple[Path, Path]:  # fmt: skip
+    """receiver_source.wav per folder angle for the main component, as SoundSpaces stores them
+    (float32 WAVs; a few long ones), plus one empty and one unreadable file: (empty, bad)."""
     for rot in ROTATIONS:
         angle = (-rot) % 360  # folder = (-rotation) % 360
         facing = np.array(habitat_facing_mesh(rot), float)
@@ -205,6 +180,45 @@ def write_fixture(
     wavfile.write(empty, SAMPLE_RATE, np.zeros((0, 2), np.float32))
     bad = rir_root / "180" / f"{r0}_{s1}.wav"
     bad.write_bytes(b"this is not a RIFF file")
+    return empty, bad
+
+
+def write_fixture(
+    root: str | Path,
+    scene: str = "fixture_a",
+    *,
+    grid: tuple[int, int] = (6, 3),
+    origin: tuple[float, float, float] = (3.2, -7.6, 0.1),
+    observation_style: str = "dict",
+    rgba: bool = True,
+    image_size: int = 32,
+    rir_samples: int = 2400,
+    long_rir_samples: int = 17000,
+    seed: int = 0,
+) -> Fixture:
+    """Write one scene in the SoundSpaces layout; return what the tests need to know."""
+    root = Path(root)
+    rng = np.random.default_rng(seed)
+    gx, gy = grid
+    pillar = (2, 1)
+    cells = [(i, j) for j in range(gy) for i in range(gx) if (i, j) != pillar]
+    cells.append((-1, 0))  # dead end, west of cell (0, 0)
+    island = [(gx + 4, gy + 3), (gx + 5, gy + 3)]
+    extra = [(gx + 1, 0), (0, gy + 2), (gx + 2, gy + 2)]
+    all_cells = cells + island + extra
+    order = rng.permutation(len(all_cells))
+    ids = {c: int(k) for c, k in zip(all_cells, order)}
+    ox, oy, oz = origin
+    mesh = np.zeros((len(all_cells), 3))
+    for c, k in ids.items():
+        mesh[k] = (ox + c[0], oy + c[1], oz)
+    meta = root / "metadata" / "mp3d" / scene
+    meta.mkdir(parents=True, exist_ok=True)
+    _write_graph(meta, ids, cells + island, mesh)
+    _write_views(root, scene, ids, cells + island, image_size, rgba, observation_style)
+    main = [ids[c] for c in cells]
+    empty, bad = _write_rirs(root / "binaural_rirs" / "mp3d" / scene, rng, mesh, main,
+                             rir_samples, long_rir_samples)  # fmt: skip
     return Fixture(
         root=root,
         scene=scene,

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from m2h_jax.eval.report import format_pvalue, metric_spec
-from m2h_jax.eval.stats import paired_test
-from m2h_jax.runlog import atomic_write_json, atomic_write_text
+from m2h_jax.files import atomic_write_json, atomic_write_text
+from m2h_jax.report.stats import paired_test
+from m2h_jax.report.tables import format_pvalue, metric_spec
 
 # --------------------------------------------------------------------------------------------
 # Paired comparison (same episodes), beside the KS columns

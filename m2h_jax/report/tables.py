@@ -29,14 +29,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from m2h_jax.eval.stats import (
+from m2h_jax.files import atomic_write_json, atomic_write_text
+from m2h_jax.report.stats import (
     KSMethod,
     KSResult,
     Summary,
     ks_2samp,
     summarize,
 )
-from m2h_jax.runlog import atomic_write_json, atomic_write_text
 
 Results = Mapping[str, Mapping[str, np.ndarray]]  # method -> metric -> [seeds, episodes]
 TableKey = str | tuple[str, str]  # column group, or (row block, column group)

@@ -5,19 +5,20 @@
 * ``<prefix>_mix_start.wav`` / ``<prefix>_mix_end.wav``: the binaural mixture heard at the
   start and final pose (stereo, 16 kHz);
 * ``<prefix>_pred.wav`` / ``<prefix>_target.wav``: the final prediction M''_T and the true
-  target M^G as waveforms (iSTFT with the GT mono phase, as the paper's evaluation, via
-  :func:`m2h_jax.viz.wave_from_magnitude`);
+  target M^G as waveforms (iSTFT with the GT mono phase, as the paper's evaluation: the
+  engine computes them, :func:`m2h_jax.dsp.wave_from_magnitude`);
 * ``<prefix>_trajectory.png``: top-down plan with the sources (target starred), the path with
   heading arrows, and each pose coloured by that step's SI-SDR;
 * ``<prefix>_views.gif`` (when the record has views): the egocentric RGB per step, captioned
   with the step and SI-SDR;
 * ``<prefix>_views_strip.png`` (when the record has views): the same frames as one static
-  contact sheet (rows of up to 7), for the episode viewer (:mod:`m2h_jax.eval.viewer`).
+  contact sheet (rows of up to 7), for the episode viewer (:mod:`m2h_jax.report.viewer`).
 
 WAV scaling: one gain per *pair* (start/end mixtures share one, prediction/target share one),
 ``0.9 / peak`` over both files and channels, so loudness differences inside a pair (moving
 toward the target; an over- or under-scaled prediction) stay audible and nothing clips. The
-gains are returned, so ``wav = gain * signal`` up to 16-bit quantisation.
+gains are returned, so ``wav = gain * signal`` up to 16-bit quantisation. `write_wav` is the
+package's one WAV writer (pretraining's samples and the acoustics preview use it too).
 """
 
 from __future__ import annotations
@@ -30,12 +31,13 @@ from typing import Any
 
 import numpy as np
 import soundfile as sf
+from matplotlib.figure import Figure
 from PIL import Image, ImageDraw
 
+from m2h_jax.config.catalog import class_names as all_class_names
 from m2h_jax.constants import SAMPLE_RATE
 from m2h_jax.report.plots import new_figure, save_figure
-from m2h_jax.sounds import synth
-from m2h_jax.viz import wave_from_magnitude  # iSTFT(polar(mag, GT phase)), as pretraining's
+from m2h_jax.report.scene import draw_floorplan
 from m2h_jax.world.floorplan import floorplan_from_arrays
 
 PEAK = 0.9
@@ -64,8 +66,8 @@ class EpisodeRecord:
 
     scene; nodes / headings [T+1] (pose after each step, step 0 = start); src_nodes /
     src_classes [k]; si_sdr_per_step [T+1]; mix_start / mix_end [2, 16000] binaural
-    waveforms; pred_mag / target_mag / target_phase [F, T'] (final M''_T, GT mono magnitude
-    and phase); views [T+1, H, W, 3] uint8 or None.
+    waveforms; pred_wave / target_wave [16000] (the final M''_T and M^G heard with the GT
+    mono phase); views [T+1, H, W, 3] uint8 or None.
     """
 
     scene: int
@@ -76,9 +78,8 @@ class EpisodeRecord:
     si_sdr_per_step: np.ndarray
     mix_start: np.ndarray
     mix_end: np.ndarray
-    pred_mag: np.ndarray
-    target_mag: np.ndarray
-    target_phase: np.ndarray
+    pred_wave: np.ndarray
+    target_wave: np.ndarray
     views: np.ndarray | None = None
 
     def __post_init__(self) -> None:
@@ -91,8 +92,8 @@ class EpisodeRecord:
         for name in ("mix_start", "mix_end"):
             if np.asarray(getattr(self, name)).ndim != 2 or np.shape(getattr(self, name))[0] != 2:
                 raise ValueError(f"EpisodeRecord: {name} must be [2, samples]")
-        if not np.shape(self.pred_mag) == np.shape(self.target_mag) == np.shape(self.target_phase):
-            raise ValueError("EpisodeRecord: pred_mag, target_mag, target_phase shapes differ")
+        if np.ndim(self.pred_wave) != 1 or np.shape(self.pred_wave) != np.shape(self.target_wave):
+            raise ValueError("EpisodeRecord: pred_wave and target_wave must be [samples] alike")
         if self.views is not None and len(np.asarray(self.views)) != steps:
             raise ValueError(f"EpisodeRecord: views must have {steps} frames")
 
@@ -126,8 +127,10 @@ def pair_gain(*signals: np.ndarray, peak: float = PEAK) -> float:
     return peak / top if top > 0 else 1.0
 
 
-def write_wav(path: str | Path, x: np.ndarray, gain: float = 1.0) -> Path:
-    """16 kHz 16-bit WAV of ``gain * x`` (``[N]`` mono or ``[C, N]``), written atomically."""
+def write_wav(path: str | Path, x: np.ndarray, gain: float = 1.0,
+              rate: int = SAMPLE_RATE) -> Path:
+    """16-bit WAV (16 kHz unless `rate`) of ``gain * x`` (``[N]`` mono or ``[C, N]``), written
+    atomically; a signal that would clip is refused (ValueError): choose the gain."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     y = np.asarray(x, np.float64) * gain
@@ -136,7 +139,7 @@ def write_wav(path: str | Path, x: np.ndarray, gain: float = 1.0) -> Path:
     if np.max(np.abs(y), initial=0.0) > 1.0:
         raise ValueError(f"write_wav: {path.name} would clip (peak {np.max(np.abs(y)):.3f})")
     tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.wav")
-    sf.write(tmp, y.astype(np.float32), SAMPLE_RATE, subtype="PCM_16", format="WAV")
+    sf.write(tmp, y.astype(np.float32), rate, subtype="PCM_16", format="WAV")
     os.replace(tmp, path)
     return path
 
@@ -151,7 +154,7 @@ def scene_floorplan(scenes: Any, scene: int, room_kinds: Sequence[str] | None = 
 
 
 def _class_names(names: Sequence[str] | None) -> Sequence[str]:
-    return names if names is not None else synth.class_names()
+    return names if names is not None else all_class_names()
 
 
 def _draw_sources(ax, node_xy: np.ndarray, src: np.ndarray, cls: np.ndarray,
@@ -228,9 +231,6 @@ def save_trajectory_png(
     """Top-down plan of the episode (as Fig. 5): sources (target = red star, distractors =
     blue crosses, with class names), the path with heading arrows, and every pose coloured by
     its step's SI-SDR (colour bar). `room_kinds`: the scene's room labels (bank metadata)."""
-    # deferred: m2h_jax.world.plot selects matplotlib's Agg backend and loads pyplot on import
-    from m2h_jax.world.plot import draw_floorplan
-
     names = _class_names(class_names)
     s = int(record.scene)
     n_valid = int(np.asarray(scenes.num_nodes)[s])
@@ -330,14 +330,11 @@ def save_episode_media(
     sheet of one episode (module docstring).
 
     ``scenes`` is a :class:`~m2h_jax.banks.SceneBank` (NumPy or device arrays); ``room_kinds``
-    its metadata's per-scene room labels. The target waveforms need :mod:`m2h_jax.dsp` (JAX)
-    for the iSTFT.
+    its metadata's per-scene room labels.
     """
     folder = Path(folder)
     mix_gain = pair_gain(record.mix_start, record.mix_end)
-    phase = np.asarray(record.target_phase)
-    pred = wave_from_magnitude(np.asarray(record.pred_mag, np.float32), phase)
-    true = wave_from_magnitude(np.asarray(record.target_mag, np.float32), phase)
+    pred, true = np.asarray(record.pred_wave), np.asarray(record.target_wave)
     target_gain = pair_gain(pred, true)
     gif_path, strip_path = None, None
     if gif and record.views is not None:
@@ -364,3 +361,46 @@ def save_episode_media(
         target_gain=target_gain,
         views_strip=strip_path,
     )
+
+
+@dataclass(frozen=True)
+class SeparationSamples:
+    """Pretraining's val examples as the driver leaves them (m2h_jax.training.separators):
+    magnitudes [n, F, T'] of the mixture (mean ear, scaled like M^G), of f_M's M~ and of the
+    true M^G, each heard with the GT mono phase (`waves`: name -> [n, 16000]), the target
+    classes [n], and the SI-SDR [n] of M~ and of the mixture."""
+
+    mix: np.ndarray
+    pred: np.ndarray
+    true: np.ndarray
+    waves: dict[str, np.ndarray]  # "mixture", "predicted", "true"
+    classes: np.ndarray
+    si_sdr: np.ndarray
+    mixture_si_sdr: np.ndarray
+
+
+def save_separation_samples(folder: str | Path, s: SeparationSamples) -> dict:
+    """PNG of |mixture| / predicted M~ / true M^G per example and their WAVs (each at 0.9 of
+    its own peak), as pretraining's samples/ folder; returns the paths and SI-SDRs."""
+    folder = Path(folder)
+    n = len(s.true)
+    fig = Figure(figsize=(11, 2.6 * n))
+    axes = fig.subplots(n, 3, squeeze=False)
+    wavs = []
+    for i in range(n):
+        panels = (("mixture (mean ear)", s.mix[i], f"  SI-SDR {s.mixture_si_sdr[i]:.1f} dB"),
+                  ("predicted M~", s.pred[i], f"  SI-SDR {s.si_sdr[i]:.1f} dB"),
+                  ("true M^G", s.true[i], ""))  # fmt: skip
+        for ax, (label, m, extra) in zip(axes[i], panels, strict=True):
+            ax.imshow(np.log1p(m), origin="lower", aspect="auto", cmap="magma",
+                      extent=(0, 1, 0, SAMPLE_RATE / 2000))  # fmt: skip
+            ax.set_title(f"#{i} class {int(s.classes[i])}: {label}{extra}", fontsize=8)
+            ax.set_xlabel("time (s)", fontsize=7)
+            ax.set_ylabel("kHz", fontsize=7)
+        for name in ("mixture", "predicted", "true"):
+            x = s.waves[name][i]
+            wavs.append(str(write_wav(folder / f"sample{i}_{name}.wav", x, pair_gain(x))))
+    fig.tight_layout()
+    png = save_figure(fig, folder / "spectrograms.png", 100)
+    return {"png": str(png), "wavs": wavs, "si_sdr": np.asarray(s.si_sdr).tolist(),
+            "mixture_si_sdr": np.asarray(s.mixture_si_sdr).tolist()}  # fmt: skip

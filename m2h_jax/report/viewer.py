@@ -24,10 +24,10 @@ from urllib.parse import quote
 
 import numpy as np
 
-from m2h_jax.eval.media import EpisodeMedia, EpisodeRecord
+from m2h_jax.config.catalog import class_names as all_class_names
+from m2h_jax.files import atomic_write_text
+from m2h_jax.report.media import EpisodeMedia, EpisodeRecord
 from m2h_jax.report.plots import plot_step_curves
-from m2h_jax.runlog import atomic_write_text
-from m2h_jax.sounds import synth
 
 # The four sounds of one episode: (EpisodeMedia field, label on the page).
 AUDIO = (
@@ -121,7 +121,7 @@ def write_viewer(
     the same draw (as ``Runner.record`` gives them); the page links the media by paths relative
     to ``folder``. Returns the page's path."""
     folder = Path(folder)
-    names = class_names if class_names is not None else synth.class_names()
+    names = class_names if class_names is not None else all_class_names()
     methods = list(episodes)
     counts = {len(v) for v in episodes.values()}
     if len(counts) > 1:
