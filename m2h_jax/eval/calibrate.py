@@ -231,17 +231,21 @@ def make_walk_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int,
     """jit: (key, seps, banks, source_xyz [S, Nn, 3]) -> per-step records [steps, n_envs] of
     uniformly random walks: cue_probe's features and labels, the walk, step and action taken
     (walks.walk_fields), the 3-D distance from the target's baked position (source_table) to
-    the ears and the SI-SDR of f_M and of the raw mixture at each pose."""
+    the ears and the SI-SDR of f_M, of the raw mixture and of the target alone at each pose."""
 
     def observe(obs, state, seps, banks, source_xyz):
         bin_sep, mono, _ = separate(net, seps.params, seps.batch_stats, obs.mix_mag,
                                     obs.target_class, False)  # fmt: skip
         tm, tp = state.target_mono_mag, state.target_mono_phase
-        mixture = jax.vmap(lambda s: jnp.mean(core.binaural_sources(s, banks), axis=0))(state)
+        per_source = jax.vmap(lambda s: core.binaural_sources(s, banks))(state)  # [N, k, 2, L]
+        mixture = jnp.mean(per_source, axis=1)
         return {"b_sep": cue_probe.band_log_power(bin_sep),
                 "mixture": cue_probe.band_log_power(jnp.expm1(obs.mix_mag)),
                 "f_M_db": dsp.separation_metrics(mono, tm, tp, stft_kind="orig")["si_sdr"],
                 "mixture_db": score_mixture(dsp.stft(mixture), tm, tp)["si_sdr"],
+                # the target's own binaural sound, no distractor: what reverberation and the
+                # head alone leave of it at this pose
+                "target_alone_db": score_mixture(dsp.stft(per_source[:, 0]), tm, tp)["si_sdr"],
                 "distance_3d": source_ear_distance(state, banks, source_xyz, ear_height),
                 "onset_share_db": cue_probe.target_onset_share_db(state, banks),
                 **core.direction_labels(state, banks)}  # fmt: skip
@@ -336,12 +340,15 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
     cue = cue_accuracy(far_train, far_val)
     cue_delta = cue_accuracy(far_train, far_val, "delta")
     pooled = {k: np.concatenate([far_val[k], near_val[k]]) for k in
-              ("distance_3d", "f_M_db", "mixture_db")}  # fmt: skip
+              ("distance_3d", "f_M_db", "mixture_db", "target_alone_db")}  # fmt: skip
     bands = by_band(pooled["distance_3d"], pooled["f_M_db"] - pooled["mixture_db"],
                     DISTANCE_BANDS)  # fmt: skip
     for row, mix in zip(bands, by_band(pooled["distance_3d"], pooled["mixture_db"],
                                        DISTANCE_BANDS)):  # fmt: skip
         row["mixture_db"] = mix["mean_db"]
+    for row, own in zip(bands, by_band(pooled["distance_3d"], pooled["target_alone_db"],
+                                       DISTANCE_BANDS)):  # fmt: skip
+        row["target_alone_db"] = own["mean_db"]
     bar.update()
     bar.close()
 
