@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import json
 import os
 import zipfile
@@ -94,10 +93,10 @@ def save_bank(
             with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
                 # Fixed timestamps: the same bank gives the same bytes (determinism tests).
                 zf.writestr(zipfile.ZipInfo("__meta__.json", _EPOCH), json.dumps(record))
-                for name, a in arrays.items():
-                    buf = io.BytesIO()
-                    np.lib.format.write_array(buf, a, allow_pickle=False)
-                    zf.writestr(zipfile.ZipInfo(f"{name}.npy", _EPOCH), buf.getvalue())
+                for name, a in arrays.items():  # streamed: no in-memory copy of a 1.5 GB array
+                    info = zipfile.ZipInfo(f"{name}.npy", _EPOCH)
+                    with zf.open(info, "w", force_zip64=a.nbytes > 2**30) as out:
+                        np.lib.format.write_array(out, a, allow_pickle=False)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -195,10 +194,8 @@ def load_bank(
                 if field_name not in names:
                     raise BankError(f"{path}: field {field_name!r} is missing")
             for name in sorted(names - set(skip)):
-                with zf.open(f"{name}.npy") as f:
-                    arrays[name] = np.lib.format.read_array(
-                        io.BytesIO(f.read()), allow_pickle=False
-                    )
+                with zf.open(f"{name}.npy") as f:  # read in chunks, not via one bytes copy
+                    arrays[name] = np.lib.format.read_array(f, allow_pickle=False)
     except BankError:
         raise
     except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:

@@ -70,7 +70,8 @@ def validate_sound_arrays(
     )
     require(bool(np.all((split >= 0) & (split < len(SPLITS)))), where, "split", "must be 0, 1 or 2")
     require(bool(np.all(rec >= 0)), where, "recording", "ids must be >= 0")
-    clip_power = np.mean(np.square(a["clips"], dtype=np.float64), axis=1)
+    clips = a["clips"]  # float64 sums without a float64 copy of the bank (1.5 GB -> 3 GB)
+    clip_power = np.einsum("ij,ij->i", clips, clips, dtype=np.float64) / clips.shape[1]
     bad = np.flatnonzero(np.abs(clip_power - power) > 1e-3 * power)
     require(
         len(bad) == 0,

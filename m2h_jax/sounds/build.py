@@ -175,7 +175,7 @@ def _assemble(
         "power": cfg.power,
     }
     return BuiltBank(
-        np.concatenate(clips).astype(np.float32),
+        np.concatenate(clips).astype(np.float32, copy=False),
         np.concatenate(label),
         np.concatenate(split),
         np.concatenate(recording),
