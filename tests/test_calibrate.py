@@ -131,6 +131,11 @@ def test_oracle_pose_and_clip_redraw_on_the_tiny_world(world):  # noqa: F811
     want = _fm_at(chosen, banks, seps, NET)
     got = res["f_M"].reshape(2, -1)[np.arange(2), pick]
     np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-2)
+    # The target alone at that pose: the env's mixture with the distractor's clip silenced.
+    silent = chosen.replace(src_spec=chosen.src_spec.at[:, 1:].set(0.0))
+    alone = jax.device_get(ev.mixture_metrics(silent, banks))["si_sdr"]
+    got = res["target_alone"].reshape(2, -1)[np.arange(2), pick]
+    np.testing.assert_allclose(got, alone, rtol=1e-4, atol=1e-3)
     # The second draw keeps scene, sources, classes and pose and changes the clips.
     k_clip = jax.vmap(lambda kk: jax.random.split(kk)[1])(keys)
     redrawn = jax.vmap(cal.redraw_clips, in_axes=(0, 0, None, None))(k_clip, states, env, banks)
@@ -176,3 +181,9 @@ def test_stand_and_walk_records_on_the_tiny_world(world):  # noqa: F811
                                atol=1e-2)  # fmt: skip
     mix = jax.device_get(ev.mixture_metrics(states, banks))["si_sdr"]
     np.testing.assert_allclose(recs["mixture_db"][0], mix, rtol=1e-4, atol=1e-3)
+    # The target alone is the env's mixture with the distractor's clip silenced (SI-SDR is
+    # scale-invariant, so the mean of target and silence scores as the target itself).
+    silent = states.replace(src_spec=states.src_spec.at[:, 1:].set(0.0))
+    alone = jax.device_get(ev.mixture_metrics(silent, banks))["si_sdr"]
+    np.testing.assert_allclose(recs["target_alone_db"][0], alone, rtol=1e-4, atol=1e-3)
+    assert np.all(recs["target_alone_db"][0] > recs["mixture_db"][0])
