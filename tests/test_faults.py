@@ -353,9 +353,11 @@ def _forge_stamp(path: Path) -> None:
         ("node_xy", lambda a: a.__setitem__((0, 3, 0), 1e9),
          "must lie inside the scene's footprint"),
         ("next_node", lambda a: a.__setitem__((0, 0, 0), 10_000), "indices must be in"),
+        ("next_node", lambda a: a.__setitem__((0, 0, 0), 20),  # a valid node metres away
+         "joins nodes more than the grid spacing (1 m) apart"),
         ("geodesic", lambda a: a.__setitem__((0, 0, 1), 1e6), "must be symmetric"),
         ("geodesic", lambda a: a.__setitem__((0, slice(0, 2), slice(0, 2)), [[0, 1e6], [1e6, 0]]),
-         "exceeds (nodes - 1) x the longest edge"),
+         "exceeds (nodes - 1) x the grid spacing"),
         ("geodesic", lambda a: a.__setitem__((0, slice(0, 2), slice(0, 2)), 0),
          "is shorter than the straight line"),
     ],

@@ -181,6 +181,7 @@ def validate_scene_arrays(
 
 # Slack for float32 positions and distances (m).
 _TOL_M = 1e-3
+GRID_SPACING_M = 1.0  # the navigability grid of generated worlds (world.grid_spacing)
 
 
 def check_geometry(a: Mapping[str, np.ndarray], where: str) -> None:
@@ -197,31 +198,37 @@ def check_geometry(a: Mapping[str, np.ndarray], where: str) -> None:
 
 
 def check_geodesics(a: Mapping[str, np.ndarray], s: int, where: str, mode: str) -> None:
-    """Scene `s`'s geodesics against its graph: symmetric, zero on the diagonal, at most
-    (nodes - 1) x the longest edge; "metric" ones at least the straight-line distance,
-    "hops" ones whole multiples of one hop."""
+    """Scene `s`'s graph and geodesics: edges no longer than the grid spacing (1 m, or one
+    hop); geodesics symmetric, zero on the diagonal, at most (nodes - 1) x the spacing;
+    "metric" ones at least the straight-line distance, "hops" ones whole multiples of one
+    hop."""
     n = int(a["num_nodes"][s])
     geo = a["geodesic"][s, :n, :n].astype(np.float64)
     at = f"(scene {s})"
     require(bool(np.all(np.diag(geo) == 0)), where, "geodesic", f"must be 0 on the diagonal {at}")
     tol = _TOL_M + 1e-5 * geo
     require(bool(np.all(np.abs(geo - geo.T) <= tol)), where, "geodesic", f"must be symmetric {at}")
+    xy = a["node_xy"][s, :n].astype(np.float64)
+    edge = np.linalg.norm(xy[a["next_node"][s, :n]] - xy[:, None], axis=-1)  # 0: blocked
     if mode == "hops":
-        hop = geo[geo > 0].min(initial=1.0)
-        longest = hop
-        steps = geo / hop
+        spacing = geo[geo > 0].min(initial=1.0)  # one hop
+        steps = geo / spacing
         require(bool(np.all(np.abs(steps - np.round(steps)) <= 1e-3)), where, "geodesic",
-                f"must count whole hops of {hop:g} m {at}")  # fmt: skip
+                f"must count whole hops of {spacing:g} m {at}")  # fmt: skip
     else:
-        xy = a["node_xy"][s, :n].astype(np.float64)
-        nxt = a["next_node"][s, :n]
-        longest = float(np.linalg.norm(xy[nxt] - xy[:, None], axis=-1).max())
+        spacing = GRID_SPACING_M
         line = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
         require(bool(np.all(geo >= line - tol)), where, "geodesic",
                 f"is shorter than the straight line between node positions {at}")  # fmt: skip
-    bound = (n - 1) * longest
+    # A 4-neighbour grid's edges join adjacent nodes: a longer one is a wrong next_node.
+    far = np.argwhere(edge > spacing * (1 + 1e-3) + _TOL_M)
+    require(len(far) == 0, where, "next_node",
+            f"joins nodes more than the grid spacing ({spacing:g} m) apart (scene {s}: node "
+            f"{far[:1, 0].tolist()} heading {far[:1, 1].tolist()}, "
+            f"{edge.max():.3g} m)")  # fmt: skip
+    bound = (n - 1) * spacing
     require(bool(np.all(geo <= bound + tol)), where, "geodesic",
-            f"exceeds (nodes - 1) x the longest edge = {bound:.3g} m {at}")  # fmt: skip
+            f"exceeds (nodes - 1) x the grid spacing = {bound:.3g} m {at}")  # fmt: skip
 
 
 def scene_bank_from_arrays(a: Mapping[str, np.ndarray]) -> SceneBank:
