@@ -15,9 +15,9 @@ from pathlib import Path
 
 from m2h_jax.acoustics.cli import add_acoustics_parser
 from m2h_jax.acoustics.soundspaces_cli import add_soundspaces_parser
-from m2h_jax.banks import SPLITS, load_scene_bank
+from m2h_jax.banks import SPLITS, load_cached, load_scene_bank
 from m2h_jax.config import ConfigError
-from m2h_jax.errors import M2HError, report
+from m2h_jax.errors import exit_process, guard
 from m2h_jax.paths import data_dir as data_root
 from m2h_jax.runs import add_global_args, global_config, hoist_global_flags
 from m2h_jax.sounds.cli import add_sounds_parser
@@ -48,7 +48,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     if idx >= count:
         raise ConfigError(f"SCENE: {split} has {count} scenes (0..{count - 1}), got index {idx}")
     path = ensure_world(cfg, data_root(), (split,))[split]
-    bank, record = load_scene_bank(path)
+    bank, record = load_cached(path, load_scene_bank)
     meta = record["meta"]
     a = {k: np.asarray(v)[idx] for k, v in bank.arrays().items()}
     n = int(a["num_nodes"])
@@ -121,16 +121,20 @@ def build_parser() -> argparse.ArgumentParser:
 NO_CONFIG = ("soundspaces",)
 
 
+INTERRUPTED = ("every bank already written is whole (each is written to a temporary file and "
+               "renamed); run the command again to bake the rest")
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(hoist_global_flags(argv))
-    try:
-        reads = args.command not in NO_CONFIG
-        args.cfg = global_config(args, reads, f"bake {args.command}")
+
+    def bake() -> int:
+        args.cfg = global_config(args, args.command not in NO_CONFIG, f"bake {args.command}")
         return args.func(args)
-    except M2HError as e:
-        return report(e)
+
+    return guard(bake, INTERRUPTED)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

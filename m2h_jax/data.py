@@ -6,14 +6,18 @@ command line that bakes them ahead of time."""
 
 from __future__ import annotations
 
+import hashlib
+import json
+from pathlib import Path
+
 from m2h_jax.acoustics.bake import ensure_acoustics
 from m2h_jax.acoustics.dense import DenseRIRBank
-from m2h_jax.banks import load_acoustic_bank, load_scene_bank, read_bank_meta
+from m2h_jax.banks import load_acoustic_bank, load_cached, load_scene_bank, read_bank_meta
 from m2h_jax.config import Config
 from m2h_jax.env.types import Banks, make_banks
 from m2h_jax.paths import data_dir
-from m2h_jax.sounds.build import load_or_build
-from m2h_jax.world.importers.soundspaces import load_soundspaces
+from m2h_jax.sounds.build import default_bank_path, load_or_build
+from m2h_jax.world.importers.soundspaces import imported_scenes, load_soundspaces
 from m2h_jax.world.scene import ensure_world
 
 
@@ -29,9 +33,32 @@ def load_env_banks(cfg: Config, split: str, progress: bool = True) -> Banks:
     root = data_dir()
     world = ensure_world(cfg, root, (split,), progress=progress)[split]
     acoustics = ensure_acoustics(cfg, root, (split,), progress=progress)[split]
-    scenes, _ = load_scene_bank(world, with_depth=False)
-    acoustic_bank, _ = load_acoustic_bank(acoustics, scenes=scenes)  # delays vs scene sizes
+    scenes, _ = load_cached(world, lambda p: load_scene_bank(p, with_depth=False))
+    # path delays against the scene sizes
+    acoustic_bank, _ = load_cached(acoustics, lambda p: load_acoustic_bank(p, scenes=scenes))
     return make_banks(scenes, acoustic_bank, sounds)
+
+
+def bank_files(cfg: Config, split: str) -> list[Path]:
+    """The bank files `load_env_banks(cfg, split)` reads (baked if needed)."""
+    sounds = [Path(cfg.sounds.bank) if cfg.sounds.bank else default_bank_path(cfg.sounds)]
+    if cfg.soundspaces.root:
+        root = Path(cfg.soundspaces.root)
+        names = getattr(cfg.soundspaces, split) or imported_scenes(root)
+        return [*sounds, *(root / n / f for n in names for f in ("scene.npz", "rir.npz"))]
+    root = data_dir()
+    world = ensure_world(cfg, root, (split,), progress=False)[split]
+    return [*sounds, world, ensure_acoustics(cfg, root, (split,), progress=False)[split]]
+
+
+def banks_fingerprint(cfg: Config, split: str) -> str:
+    """A short hash of what the banks of `split` hold (each file's recorded checksums, read
+    from its record alone): results cached against it follow the banks' content, not the
+    config that named them."""
+    h = hashlib.sha256()
+    for path in bank_files(cfg, split):
+        h.update(json.dumps(read_bank_meta(path).get("checksums"), sort_keys=True).encode())
+    return h.hexdigest()[:16]
 
 
 def scene_room_kinds(cfg: Config, split: str) -> list[list[str]] | None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 
@@ -28,6 +29,15 @@ def enable_compile_cache(min_compile_secs: float = 5.0) -> Path | None:
     every resumed run and every evaluation compiles them again). Call before the first jit."""
     folder = compile_cache_dir()
     if folder is None:
+        return None
+    try:  # a read-only $M2H_DATA still serves its banks; the programs are compiled afresh
+        folder.mkdir(parents=True, exist_ok=True)
+        writable = os.access(folder, os.W_OK)
+    except OSError:
+        writable = False
+    if not writable:
+        print(f"note: {folder} cannot be written; compiled programs are not cached",
+              file=sys.stderr)  # fmt: skip
         return None
     import jax
 

@@ -3,14 +3,23 @@
 Checkpoints are orbax `CheckpointManager` steps (each written to a temporary folder and
 renamed, so a run killed mid-save keeps its previous checkpoint). Restores go into the
 structure of a freshly initialised state, so a resumed run continues with identical arrays.
+
+Each saved step also gets `m2h_files.json`, the size and sha256 of every file in it, checked
+before orbax reads the step: orbax reads a step's arrays concurrently on an event loop that
+it closes as soon as one read fails, while tensorstore's reads of the others still run; each
+of those then reports into the closed loop ("RuntimeError: Event loop is closed", one
+traceback per array). A damaged step is thus refused before any read starts.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import json
+import logging
 import os
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -18,16 +27,36 @@ from typing import Any
 import jax
 import numpy as np
 
-from m2h_jax.errors import ConfigError
+from m2h_jax.errors import ConfigError, MuteRefusedWrites, writing
+
+
+@contextlib.contextmanager
+def _replacing(path: Path, what: str) -> Iterator[Path]:
+    """A temporary file beside `path` to write, renamed onto it once the block ends (removed
+    if it fails); a refused write becomes a DiskError naming `path`."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with writing(path, what):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            yield tmp
+            os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
 
 
 def atomic_write_text(path: Path, text: str) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return path
+    with _replacing(path, "writing a run record") as tmp:
+        tmp.write_text(text)
+    return Path(path)
+
+
+def atomic_save_figure(fig: Any, path: Path, **kw: Any) -> Path:
+    """`fig.savefig` (PNG) through a temporary file: never a torn figure."""
+    with _replacing(path, "writing a figure") as tmp:
+        fig.savefig(tmp, format="png", **kw)
+    return Path(path)
 
 
 def atomic_write_json(path: Path, obj: Any) -> Path:
@@ -96,10 +125,27 @@ class Checkpoints:
         return self.mngr.latest_step()
 
     def save(self, step: int, tree: Any) -> None:
-        self.mngr.save(
-            int(step), args=self._ocp.args.StandardSave(jax.device_get(tree)), force=True
-        )
-        self.mngr.wait_until_finished()
+        """Save `tree` as checkpoint `step`, then its file manifest. A refused write (a full
+        disk) removes what this save left and is a DiskError naming the kept step."""
+        kept = self.latest_step()
+        what = f"saving checkpoint {step}; " + (
+            "none is kept yet" if kept is None else f"the latest one, step {kept}, is kept")
+        fix = "free space there, then run the same command with --resume"
+        mute = MuteRefusedWrites()
+        logging.getLogger("absl").addFilter(mute)  # orbax logs through absl
+        try:
+            with writing(self.folder / str(step), what, fix):
+                self.mngr.save(
+                    int(step), args=self._ocp.args.StandardSave(jax.device_get(tree)), force=True
+                )
+                self.mngr.wait_until_finished()
+                write_manifest(self.folder / str(step))
+        except Exception:
+            for p in self.folder.glob(f"{int(step)}.orbax-checkpoint-tmp*"):
+                shutil.rmtree(p, ignore_errors=True)
+            raise
+        finally:
+            logging.getLogger("absl").removeFilter(mute)
 
     def restore(self, like: Any, step: int | None = None) -> Any:
         step = self.latest_step() if step is None else step
@@ -108,6 +154,7 @@ class Checkpoints:
         # Restored as saved (nested dicts of arrays), then matched to `like` leaf by leaf: optional
         # fields that are None in `like` (absent on disk) need no special case, and a missing or
         # reshaped leaf is a clear error.
+        check_manifest(self.folder / str(step))
         raw = self.mngr.restore(step, args=self._ocp.args.StandardRestore())
         paths, treedef = jax.tree_util.tree_flatten_with_path(like)
         leaves = []
@@ -134,6 +181,52 @@ class Checkpoints:
 
     def close(self) -> None:
         self.mngr.close()
+
+
+MANIFEST = "m2h_files.json"
+
+
+class DamagedCheckpoint(ValueError):
+    """A checkpoint step whose files differ from its manifest."""
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _step_files(step_dir: Path) -> list[Path]:
+    return sorted(p for p in step_dir.rglob("*") if p.is_file() and p.name != MANIFEST)
+
+
+def write_manifest(step_dir: Path) -> None:
+    """Record the size and sha256 of every file of a finished checkpoint step."""
+    files = {str(p.relative_to(step_dir)): [p.stat().st_size, _file_digest(p)]
+             for p in _step_files(step_dir)}  # fmt: skip
+    with _replacing(step_dir / MANIFEST, "writing a checkpoint manifest") as tmp:
+        tmp.write_text(json.dumps(files, sort_keys=True))
+
+
+def check_manifest(step_dir: Path) -> None:
+    """DamagedCheckpoint naming the first file of `step_dir` that is missing, resized or
+    changed since its manifest was written (a step saved before manifests: unchecked)."""
+    try:
+        files = json.loads((step_dir / MANIFEST).read_text())
+    except FileNotFoundError:
+        return
+    except (OSError, ValueError) as e:
+        raise DamagedCheckpoint(f"{MANIFEST} unreadable ({e.__class__.__name__})") from None
+    for name, (size, digest) in sorted(files.items()):
+        p = step_dir / name
+        if not p.is_file():
+            raise DamagedCheckpoint(f"{name} is missing")
+        if p.stat().st_size != size:
+            raise DamagedCheckpoint(f"{name} holds {p.stat().st_size} bytes, {size} were saved")
+        if _file_digest(p) != digest:
+            raise DamagedCheckpoint(f"{name} changed since it was saved")
 
 
 def tensorboard(folder: Path):

@@ -42,7 +42,7 @@ import jax
 from m2h_jax import distributed, published
 from m2h_jax.config import Config, ConfigError, add_config_args
 from m2h_jax.config.training import HEURISTIC_LEARNERS
-from m2h_jax.errors import M2HError, one_line, report
+from m2h_jax.errors import M2HError, exit_process, guard, one_line
 from m2h_jax.paths import enable_compile_cache
 from m2h_jax.runlog import run_lock
 from m2h_jax.runs import (
@@ -71,7 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m m2h_jax.train",
         description="Train Move2Hear: separators f_B, f_M (passive pretraining), then the "
-        "policy and its refiner f_R (PPO with cyclic refiner training).",
+        "policy and its refiner f_R (PPO with cyclic refiner training). The world, acoustics "
+        "and sound banks are baked on first use and cached under $M2H_DATA (default "
+        "~/.cache/m2h_jax); runs go under runs/ unless --run-dir.",
     )
     p.add_argument(
         "--env",
@@ -273,11 +275,31 @@ def already_published(args: argparse.Namespace, stage: str, cfg: Config, run_dir
     return True
 
 
+def saved_steps(run_dir: Path) -> list[int]:
+    """The checkpoint steps under `run_dir/ckpt` (orbax names each step's folder by it)."""
+    ckpt = run_dir / "ckpt"
+    return sorted(int(p.name) for p in ckpt.iterdir() if p.name.isdigit()) if ckpt.is_dir() else []
+
+
+def check_something_to_resume(args: argparse.Namespace, stage: str, cfg: Config,
+                              run_dir: Path) -> None:  # fmt: skip
+    """--resume continues a run that has begun: refused where `run_dir` holds no checkpoint
+    (a mistyped --run-dir would train from scratch), unless a policy command's separators
+    are part-way through their pretraining, which it continues first."""
+    if saved_steps(run_dir):
+        return
+    if stage != "pretrain":
+        sep = saved_steps(separator_run_dir(cfg, args.preset))
+        if sep and sep[-1] < cfg.pretrain.steps:
+            return
+    raise ConfigError(f"--resume: {run_dir} holds no checkpoint, so there is nothing to "
+                      "resume; check --run-dir, or drop --resume to start the run")  # fmt: skip
+
+
 def discard_if_empty(run_dir: Path) -> None:
     """Remove a run directory this process created when it holds no checkpoint: a refused
     run leaves nothing behind (its lock, config record, empty log folders)."""
-    ckpt = run_dir / "ckpt"
-    if ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir()):
+    if saved_steps(run_dir):
         return
     shutil.rmtree(run_dir, ignore_errors=True)
 
@@ -299,59 +321,49 @@ def start_processes(args: argparse.Namespace) -> None:
     distributed.initialize(*explicit)
 
 
+INTERRUPTED = ("the run keeps its latest checkpoint (a checkpoint is written whole or not at "
+               "all); continue it with the same command and --resume")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    run_dir, created = None, False
+    made: list[Path] = []  # the run directory this process created
+    rc = guard(lambda: train(args, made), INTERRUPTED)
+    if rc != 0 and made:
+        discard_if_empty(made[0])  # a refused or interrupted run leaves nothing behind
+    return rc
+
+
+def train(args: argparse.Namespace, made: list[Path]) -> int:
+    """The command line's work (main: its faults); appends a run directory it creates to
+    `made`."""
+    start_processes(args)
     try:
-        start_processes(args)
-        try:
-            stage, cfg = resolve(args)
-            if stage != "pretrain":
-                run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env, args.learner)
-            else:
-                run_dir = args.run_dir or separator_run_dir(cfg, args.preset)
-            preflight(args, stage, cfg, run_dir)
-            refused = None
-        except M2HError as e:
-            refused = e
-        distributed.agree(refused)  # one process refuses: every process stops with its line
-        if already_published(args, stage, cfg, run_dir):
-            return 0
-        created = distributed.is_primary() and not run_dir.exists()
-        if stage != "pretrain" and args.learner in HEURISTIC_LEARNERS:
-            out = train_baseline_refiner(
-                cfg, args.preset, args.env, args.learner, run_dir, args.resume,
-                progress=not args.no_progress, allow_changes=tuple(args.allow_changes),
-            )  # fmt: skip
-            print(out["table"])
-            print(f"f_R training done -> {run_dir}")
-            if args.publish:
-                publish_finished(args, stage, cfg, run_dir, out)
-            return 0
+        stage, cfg = resolve(args)
         if stage != "pretrain":
-            out = run_policy(
-                cfg, args.preset, args.env, run_dir, args.resume,
-                progress=not args.no_progress, devices=args.devices, learner=args.learner,
-                with_table=not args.no_final_table, allow_changes=tuple(args.allow_changes),
-            )  # fmt: skip
-            print(out["table"])
-            print(f"policy training done -> {run_dir}")
-            if args.publish:
-                publish_finished(args, stage, cfg, run_dir, out)
-            return 0
-        with run_lock(run_dir):  # not beside a policy run's own pretraining of the same dir
-            out = run_pretrain(cfg, run_dir, args.resume, progress=not args.no_progress,
-                               allow_changes=tuple(args.allow_changes),
-                               devices=args.devices)  # fmt: skip
-        if args.publish:
-            publish_finished(args, stage, cfg, run_dir, out)
+            run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env, args.learner)
+        else:
+            run_dir = args.run_dir or separator_run_dir(cfg, args.preset)
+        preflight(args, stage, cfg, run_dir)
+        refused = None
     except M2HError as e:
-        if created:
-            discard_if_empty(run_dir)
-        return report(e)
+        refused = e
+    distributed.agree(refused)  # one process refuses: every process stops with its line
+    if already_published(args, stage, cfg, run_dir):
+        return 0
+    if args.resume and distributed.is_primary():
+        check_something_to_resume(args, stage, cfg, run_dir)
+    if distributed.is_primary() and not run_dir.exists():
+        made.append(run_dir)
+    try:
+        out = train_stage(args, stage, cfg, run_dir)
     except FloatingPointError as e:
         print(f"error: {one_line(e)}", file=sys.stderr)
         return 3
+    if args.publish:
+        publish_finished(args, stage, cfg, run_dir, out)
+    if stage != "pretrain":
+        return 0
     v = out["val"]
     print(f"pretraining done at step {out['step']} -> {run_dir}")
     if v:  # (none with pretrain.eval_batches=0)
@@ -364,6 +376,30 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def train_stage(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) -> dict:
+    """Train what `stage` and --learner name into `run_dir`; returns the run's outcome."""
+    progress, allow = not args.no_progress, tuple(args.allow_changes)
+    if stage != "pretrain" and args.learner in HEURISTIC_LEARNERS:
+        out = train_baseline_refiner(cfg, args.preset, args.env, args.learner, run_dir,
+                                     args.resume, progress=progress,
+                                     allow_changes=allow)  # fmt: skip
+        print(out["table"])
+        print(f"f_R training done -> {run_dir}")
+        return out
+    if stage != "pretrain":
+        out = run_policy(
+            cfg, args.preset, args.env, run_dir, args.resume, progress=progress,
+            devices=args.devices, learner=args.learner, with_table=not args.no_final_table,
+            allow_changes=allow,
+        )  # fmt: skip
+        print(out["table"])
+        print(f"policy training done -> {run_dir}")
+        return out
+    with run_lock(run_dir):  # not beside a policy run's own pretraining of the same dir
+        return run_pretrain(cfg, run_dir, args.resume, progress=progress, allow_changes=allow,
+                            devices=args.devices)  # fmt: skip
+
+
 if __name__ == "__main__":
     enable_compile_cache()  # the command line only: tests that call main() leave JAX as it is
-    sys.exit(main())
+    exit_process(main())

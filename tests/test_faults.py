@@ -573,3 +573,349 @@ def test_policy_resume_from_a_damaged_checkpoint_equals_the_uninterrupted_run(ba
         train_policy(cfg_lr, "near", tmp_path / "b", True, seps, b, b, False)
     sessions = json.loads((tmp_path / "b" / "run.json").read_text())["sessions"]
     assert len(sessions) == 2 and sessions[0]["banks"]["sounds"]
+
+
+# --------------------------------------------------------------------------------------------
+# Issue 43: every fault one line (exit 2, or 130 for an interrupt), nothing half-written
+# --------------------------------------------------------------------------------------------
+
+
+def _env(**kw: str) -> dict:
+    return {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu",
+            "M2H_COMPILE_CACHE": "0", **kw}  # fmt: skip
+
+
+def _lines(text: str) -> list[str]:
+    """Non-empty lines, progress bars (carriage-return segments) split apart."""
+    return [ln for ln in text.replace("\r", "\n").splitlines() if ln.strip()]
+
+
+_DAMAGED = r"""
+import os, sys
+from pathlib import Path
+import numpy as np
+from m2h_jax.runlog import Checkpoints
+from m2h_jax.training import loop
+out = Path(sys.argv[1])
+like = {f"w{i}": np.random.default_rng(i).standard_normal((64, 64)).astype(np.float32)
+        for i in range(40)}  # 40 arrays: orbax reads them concurrently
+ck = Checkpoints(out / "ckpt")
+ck.save(2, like)
+ck.save(4, like)
+for p in (out / "ckpt" / "4").rglob("*"):
+    if p.is_file() and p.parent.name == "d":
+        os.truncate(p, p.stat().st_size // 2)
+got, step = loop.restore_intact(ck, like, set_aside=True)
+print("restored", step, bool(np.array_equal(got["w3"], like["w3"])))
+"""
+
+
+def test_a_damaged_checkpoint_is_refused_before_orbax_reads_it(tmp_path):
+    """Its files against the manifest saved with it: one warning, none of orbax's "Event loop
+    is closed" tracebacks (one per array it was still reading when the first read failed)."""
+    r = subprocess.run([sys.executable, "-c", _DAMAGED, str(tmp_path)], env=_env(), cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr and "Event loop" not in r.stderr, r.stderr[-3000:]
+    warn = [ln for ln in _lines(r.stdout) if ln.startswith("warning")]
+    assert len(warn) == 1 and "ckpt/4: damaged checkpoint (default/" in warn[0], r.stdout
+    assert "were saved), moved to" in warn[0] and "using step 2" in warn[0]
+    assert "restored 2 True" in r.stdout
+
+
+_FULL = r"""
+import resource, signal, sys
+import numpy as np
+from m2h_jax.errors import guard
+from m2h_jax.runlog import Checkpoints
+kind = sys.argv[2]
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails: EFBIG
+noise = np.random.default_rng(0).standard_normal(200_000).astype(np.float32)
+if kind == "checkpoint":
+    ck = Checkpoints(sys.argv[1])
+    ck.save(2, {"w": noise[:8]})
+    resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+    sys.exit(guard(lambda: ck.save(4, {"w": noise})))
+from m2h_jax.banks import save_bank
+resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+sys.exit(guard(lambda: save_bank(sys.argv[1] + "/w.npz", "scene_bank", {"x": noise}, "h")))
+"""
+
+
+def _full_disk(folder: Path, kind: str) -> str:
+    r = subprocess.run([sys.executable, "-c", _FULL, str(folder), kind], env=_env(), cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    err = _lines(r.stderr)
+    assert r.returncode == 2 and len(err) == 1 and err[0].startswith("error: "), r.stderr[-3000:]
+    return err[0]
+
+
+def test_a_full_disk_while_saving_a_checkpoint_is_one_line_and_keeps_the_last_one(tmp_path):
+    ckpt = tmp_path / "ckpt"
+    line = _full_disk(ckpt, "checkpoint")
+    assert f"{ckpt}/4: file too large" in line
+    assert "the latest one, step 2, is kept" in line and "--resume" in line
+    assert sorted(p.name for p in ckpt.iterdir()) == ["2"]  # no temporary folder left
+    like = {"w": np.zeros(8, np.float32)}
+    ck = Checkpoints(ckpt)
+    assert ck.restore(like)["w"].shape == (8,)
+    ck.close()
+
+
+def test_a_bank_written_onto_a_full_disk_is_one_line_and_leaves_no_file(tmp_path):
+    line = _full_disk(tmp_path, "bank")
+    assert f"{tmp_path}/w.npz: file too large" in line and "writing a 0.8 MB scene_bank" in line
+    assert "$M2H_DATA" in line and not list(tmp_path.iterdir())
+
+
+@pytest.mark.slow
+def test_a_training_run_on_a_full_disk_is_one_line(tmp_path):
+    """The real command under a 50 kB file size limit (a full disk, as this process sees it):
+    its first checkpoint cannot be written, so it leaves no run directory."""
+    import resource
+
+    def limit():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (50_000, 50_000))
+
+    run_dir = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "m2h_jax.train", "--stage", "pretrain", "--preset",
+                        "smoke", "--run-dir", str(run_dir), "--no-progress"], env=_env(),
+                       cwd=ROOT, capture_output=True, text=True, timeout=900,
+                       preexec_fn=limit)  # fmt: skip
+    err = _lines(r.stderr)
+    assert r.returncode == 2 and len(err) == 1, r.stderr[-3000:]
+    assert "file too large" in err[0] and not run_dir.exists()
+
+
+def _make_read_only(folder: Path, monkeypatch) -> str:
+    """Make writes under `folder` fail as on a read-only filesystem; returns the words the
+    refusal uses. chmod where that stops this user (EACCES); as root, which chmod does not
+    stop, the calls that create or replace files and folders under it raise EROFS."""
+    os.chmod(folder, 0o555)
+    try:
+        (folder / ".probe").write_text("x")
+    except OSError:
+        return "permission denied"  # (the test makes it writable again at its end)
+    (folder / ".probe").unlink()
+    os.chmod(folder, 0o755)
+    import builtins
+    import errno
+
+    def inside(p) -> bool:
+        if not isinstance(p, str | bytes | os.PathLike):
+            return False  # a file descriptor
+        return Path(os.fsdecode(p)).resolve().is_relative_to(folder.resolve())
+
+    def refuse(p):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), os.fsdecode(p))
+
+    real = {"open": builtins.open, "os.open": os.open, "mkdir": os.mkdir, "replace": os.replace}
+
+    def fake_open(file, mode="r", *a, **k):
+        if inside(file) and any(c in mode for c in "wax+"):
+            refuse(file)
+        return real["open"](file, mode, *a, **k)
+
+    def fake_os_open(path, flags, *a, **k):
+        if inside(path) and flags & (os.O_WRONLY | os.O_RDWR | os.O_CREAT):
+            refuse(path)
+        return real["os.open"](path, flags, *a, **k)
+
+    def fake_mkdir(path, *a, **k):
+        if inside(path):
+            refuse(path)
+        return real["mkdir"](path, *a, **k)
+
+    def fake_replace(src, dst, *a, **k):
+        if inside(dst):
+            refuse(dst)
+        return real["replace"](src, dst, *a, **k)
+
+    for mod, name, fake in ((builtins, "open", fake_open), (io, "open", fake_open),
+                            (os, "open", fake_os_open), (os, "mkdir", fake_mkdir),
+                            (os, "replace", fake_replace)):  # fmt: skip
+        monkeypatch.setattr(mod, name, fake)
+    return "read-only file system"
+
+
+def test_an_empty_read_only_data_dir_is_refused_before_any_bake(tmp_path, monkeypatch, capsys):
+    data = tmp_path / "data"
+    data.mkdir()
+    words = _make_read_only(data, monkeypatch)
+    monkeypatch.setenv("M2H_DATA", str(data))
+    run_dir = tmp_path / "run"
+    t0 = time.perf_counter()
+    rc = train.main(["--stage", "pretrain", "--preset", "smoke", "--run-dir", str(run_dir),
+                     "--no-progress"])  # fmt: skip
+    _refused(capsys, rc, f"{data}/sounds/", words, "the sound bank into $M2H_DATA")
+    assert time.perf_counter() - t0 < 10 and not run_dir.exists()  # no synthesis first
+    os.chmod(data, 0o755)
+
+
+def test_valid_banks_in_a_read_only_data_dir_load(tmp_path, monkeypatch):
+    """Their load writes a stamp where it can; where it cannot, nothing fails."""
+    path = _sound_bank(tmp_path / "ro" / "s.npz", {})
+    _make_read_only(path.parent, monkeypatch)
+    bank, _ = load_sound_bank(path)
+    assert bank.clips.shape == (36, 16000) and not path.with_name("s.npz.verified").exists()
+    os.chmod(path.parent, 0o755)
+
+
+def test_an_interrupt_is_one_line_exit_130_and_leaves_no_run_dir(tmp_path, capsys, monkeypatch):
+    def interrupted(args, stage, cfg, run_dir):
+        run_dir.mkdir(parents=True)
+        (run_dir / "config.yaml").write_text("{}")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train, "train_stage", interrupted)
+    run_dir = tmp_path / "run"
+    rc = train.main(["--stage", "pretrain", "--preset", "smoke", "--run-dir", str(run_dir)])
+    err = _lines(capsys.readouterr().err)
+    assert rc == 130 and len(err) == 1 and err[0].startswith("interrupted: "), err
+    assert "--resume" in err[0] and not run_dir.exists()
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_a_bake_is_one_line_and_leaves_whole_banks(tmp_path):
+    """SIGINT to the bake's process group (as Ctrl-C sends it) while its workers run: exit
+    130, one line (no worker tracebacks), and every bank file there loads."""
+    import threading
+
+    p = subprocess.Popen([sys.executable, "-m", "m2h_jax.bake", "world", "--preset", "smoke"],
+                         env=_env(M2H_DATA=str(tmp_path)), cwd=ROOT, start_new_session=True,
+                         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)  # fmt: skip
+    err: list[str] = []
+    started = threading.Event()
+
+    def read():
+        for chunk in iter(lambda: p.stderr.read(64), ""):
+            err.append(chunk)
+            if "bake world/" in "".join(err):
+                started.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    assert started.wait(300), "".join(err)[-2000:]
+    time.sleep(1.0)  # the workers are baking scenes
+    os.killpg(p.pid, signal.SIGINT)
+    assert p.wait(timeout=120) == 130
+    time.sleep(0.5)
+    lines = [ln for ln in _lines("".join(err)) if "scene/s" not in ln and "%|" not in ln]
+    assert len(lines) == 1 and lines[0].startswith("interrupted: "), lines
+    assert not [f for f in tmp_path.rglob("*") if ".tmp" in f.name]
+    for bank in tmp_path.rglob("*.npz"):
+        load_scene_bank(bank)
+
+
+def test_a_config_that_is_not_utf8_text_or_is_a_folder_is_named(tmp_path, capsys):
+    bad = tmp_path / "latin1.yaml"
+    bad.write_bytes("ppo:\n  lr: 3e-4  # r\xe9glage\n".encode("latin-1"))
+    base = ["--stage", "pretrain", "--preset", "smoke", "--run-dir", str(tmp_path / "run")]
+    rc = train.main([*base, "--config", str(bad)])
+    _refused(capsys, rc, f"{bad}: not UTF-8 text (byte 0xe9 at offset")
+    rc = train.main([*base, "--config", str(tmp_path)])
+    _refused(capsys, rc, f"{tmp_path}: is a folder; --config takes a YAML file")
+    assert not (tmp_path / "run").exists()
+
+
+def test_resume_with_nothing_to_resume_is_refused(tmp_path, capsys):
+    typo = tmp_path / "rnu"
+    rc = train.main(["--stage", "pretrain", "--preset", "smoke", "--run-dir", str(typo),
+                     "--resume"])  # fmt: skip
+    _refused(capsys, rc, f"--resume: {typo} holds no checkpoint", "drop --resume")
+    assert not typo.exists()
+
+
+def test_an_unknown_eval_method_is_refused_with_the_known_names(capsys):
+    from m2h_jax.eval.cli import main
+
+    rc = main(["--env", "near", "--preset", "smoke", "--methods", "doa", "nonsense"])
+    _refused(capsys, rc, "--methods: unknown 'nonsense' for --env near", "Stand In-Place", "doa")
+    rc = main(["--env", "far", "--preset", "smoke", "--methods", "doa"])  # near-target only
+    _refused(capsys, rc, "--methods: unknown 'doa' for --env far")
+    rc = main(["--env", "near", "--preset", "smoke", "--extra-methods", "stand"])  # a name
+    _refused(capsys, rc, "--extra-methods: unknown 'stand'")
+
+
+def test_every_damaged_cached_bank_is_refused_with_one_message(scene_arrays, tmp_path,
+                                                              monkeypatch):  # fmt: skip
+    """World, acoustics and sounds alike: named, never baked again without a word."""
+    from m2h_jax.banks import cached_bank, load_cached, read_bank_meta, scene_bank_from_arrays
+    from m2h_jax.config.sounds import SoundsConfig
+    from m2h_jax.sounds.build import default_bank_path, load_or_build
+
+    monkeypatch.setenv("M2H_DATA", str(tmp_path))
+    never = lambda *a: pytest.fail("a damaged bank was baked again")  # noqa: E731
+    world = save_scene_bank(tmp_path / "w.npz", scene_bank_from_arrays(scene_arrays), "h")
+    meta = {"config": {"speed_of_sound": 343.0, "max_order": 2, "min_distance": 0.5}}
+    acoustics = save_bank(tmp_path / "a.npz", "acoustic_bank", _acoustic_arrays(300.0), "h", meta)
+    cfg = SoundsConfig()
+    sounds = _sound_bank(default_bank_path(cfg), {})
+
+    def refused(path: Path, call) -> str:
+        with pytest.raises(BankError) as e:
+            call()
+        msg = str(e.value)
+        assert msg.startswith(f"{path}: damaged cached bank (") and msg.endswith(
+            "); remove it and run the command again to bake it afresh"), msg  # fmt: skip
+        return msg
+
+    for path in (world, acoustics, sounds):
+        os.truncate(path, path.stat().st_size // 2)
+    refused(world, lambda: cached_bank(world, "scene_bank", "h", never, never))
+    refused(acoustics, lambda: cached_bank(acoustics, "acoustic_bank", "h", never, never))
+    refused(sounds, lambda: load_or_build(cfg))
+    # Other bytes behind the old checksums (changed in place) read the same way.
+    good = save_scene_bank(tmp_path / "g.npz", scene_bank_from_arrays(scene_arrays), "h")
+    record = read_bank_meta(good)
+    arrays = {k: v.copy() for k, v in scene_arrays.items()}
+    arrays["rgb"][0, 0, 0, 0, 0, 0] ^= 1
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+        zf.writestr("__meta__.json", json.dumps(record))
+        for name, a in arrays.items():
+            npy = io.BytesIO()
+            np.lib.format.write_array(npy, a, allow_pickle=False)
+            zf.writestr(f"{name}.npy", npy.getvalue())
+    good.write_bytes(buf.getvalue())
+    assert "checksum mismatch" in refused(good, lambda: load_cached(good, load_scene_bank))
+
+
+def _parsers():
+    """Every command line's parser, by name."""
+    import importlib
+
+    mods = ("train", "bake", "eval.cli", "eval.calibrate", "eval.reproduce", "eval.paper_tables",
+            "eval.diagnostics.oracle", "eval.diagnostics.cue_probe",
+            "eval.diagnostics.policy_probe")  # fmt: skip
+    return {m: importlib.import_module(f"m2h_jax.{m}").build_parser() for m in mods}
+
+
+def _undocumented(parser, name: str) -> list[str]:
+    import argparse
+
+    out = []
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            helps = {c.dest: c.help for c in a._choices_actions}
+            for sub, sp in a.choices.items():
+                out += [] if helps.get(sub) else [f"{name} {sub}"]
+                out += _undocumented(sp, f"{name} {sub}")
+        elif not isinstance(a, argparse._HelpAction) and not a.help:
+            out.append(f"{name} {'/'.join(a.option_strings) or a.dest}")
+    return out
+
+
+def test_every_flag_of_every_command_is_documented():
+    missing = [m for name, p in _parsers().items() for m in _undocumented(p, name)]
+    assert not missing, missing
+    assert "$M2H_DATA" in " ".join(train.build_parser().format_help().split())
+
+
+def test_a_missing_separator_run_leaves_no_folder(tmp_path):
+    from m2h_jax.training.separators import load_separators
+
+    with pytest.raises(ConfigError, match="no finished separator pretraining"):
+        load_separators(runs.resolve_config("smoke", None), "smoke", tmp_path / "seps",
+                        published_ok=False)  # fmt: skip
+    assert not (tmp_path / "seps").exists()

@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import shlex
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -41,7 +42,7 @@ def _run_dir(step: R.Step) -> str:
 
 
 @pytest.mark.parametrize("plan", sorted(R.PLANS))
-def test_every_step_parses_and_names_its_own_folder(plan):
+def test_every_step_parses_and_names_its_own_folder(plan, tmp_path):
     names = [s.name for s in R.PLANS[plan]]
     assert len(set(names)) == len(names)
     for step in R.PLANS[plan]:
@@ -52,7 +53,9 @@ def test_every_step_parses_and_names_its_own_folder(plan):
         assert step.done.startswith(_run_dir(step) + "/"), step.name
         if step.module == "m2h_jax.train":
             marker = "/pretrain_metrics.json" if step.name == "separators" else "/final_eval.json"
-            assert step.argv[-1] == "--resume" and step.done.endswith(marker)
+            assert step.done.endswith(marker) and step.argv_at(tmp_path) == step.argv
+            (tmp_path / Path(step.done).parent / "ckpt" / "2").mkdir(parents=True)
+            assert step.argv_at(tmp_path) == [*step.argv, "--resume"]  # a begun run resumes
         else:
             eval_cli._check(args)  # the eval's own flag checks
 

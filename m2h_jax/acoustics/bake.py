@@ -19,7 +19,6 @@ from __future__ import annotations
 import hashlib
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,6 +61,7 @@ from m2h_jax.banks import (
 )
 from m2h_jax.config import Config, config_hash, to_dict
 from m2h_jax.config.acoustics import AcousticsConfig
+from m2h_jax.workers import spawn_pool
 from m2h_jax.world.floorplan import Floorplan, floorplan_from_arrays
 from m2h_jax.world.scene import ensure_world, world_hash
 
@@ -411,10 +411,9 @@ def bake_acoustics_split(
             results.append(_bake_job(job))
             bar.update(len(job[1]) ** 2)
     else:
-        import multiprocessing as mp
 
         # spawn: JAX (used by the occlusion kernel) is not fork-safe.
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        with spawn_pool(workers) as ex:
             for job, res in zip(jobs, ex.map(_bake_job, jobs)):
                 results.append(res)
                 bar.update(len(job[1]) ** 2)

@@ -19,7 +19,7 @@ import numpy as np
 from m2h_jax.acoustics import directivity, synth
 from m2h_jax.acoustics.bake import acoustics_dir, ensure_acoustics, source_positions
 from m2h_jax.acoustics.late import schroeder_t30
-from m2h_jax.banks import SPLITS, load_acoustic_bank, load_scene_bank
+from m2h_jax.banks import SPLITS, load_acoustic_bank, load_cached, load_scene_bank
 from m2h_jax.constants import CLIP_POWER, CLIP_SAMPLES, SAMPLE_RATE
 from m2h_jax.paths import data_dir
 from m2h_jax.world.floorplan import floorplan_from_arrays
@@ -29,7 +29,8 @@ from m2h_jax.world.scene import ensure_world, parse_scene
 def add_acoustics_parser(sub) -> argparse.ArgumentParser:
 
     pa = sub.add_parser("acoustics", help="bake / show / export the acoustic path tables")
-    pa.add_argument("--split", choices=[*SPLITS, "all"], default="all")
+    pa.add_argument("--split", choices=[*SPLITS, "all"], default="all",
+                    help="which split's acoustic banks to bake (default: all)")
     pa.add_argument("--workers", type=int, default=None, help="parallel processes")
     asub = pa.add_subparsers(dest="acoustics_command", required=False)
     ps = asub.add_parser("show", help="received-level heat map PNG and WAVs for one source")
@@ -37,10 +38,12 @@ def add_acoustics_parser(sub) -> argparse.ArgumentParser:
     ps.add_argument("--source", type=int, required=True, help="source node index")
     ps.add_argument("--nodes", type=int, nargs="*", default=None, help="listening nodes")
     ps.add_argument("--headings", type=int, nargs="*", default=[0], help="headings 0..3")
-    ps.add_argument("--out", type=Path, default=Path("acoustics_show"))
+    ps.add_argument("--out", type=Path, default=Path("acoustics_show"),
+                    help="folder for the PNG, the WAVs and report.json (default ./acoustics_show)")
     pe = asub.add_parser("export", help="dense binaural RIRs of one scene (.npy, float16)")
-    pe.add_argument("scene")
-    pe.add_argument("--out", type=Path, required=True)
+    pe.add_argument("scene", help="SPLIT-INDEX, e.g. val-000")
+    pe.add_argument("--out", type=Path, required=True,
+                    help="the .npy file to write (its node list goes beside it, FILE.json)")
     pe.add_argument("--nodes", type=int, nargs="*", default=None, help="node subset")
     pe.add_argument("--length", type=int, default=CLIP_SAMPLES, help="samples kept per RIR")
     pa.set_defaults(func=cmd_acoustics)
@@ -54,8 +57,8 @@ def _load(args, split: str):
     cfg = args.cfg  # preset, --config, --set: m2h_jax.bake resolves them
     world = ensure_world(cfg, data_dir(), (split,))[split]
     acoustics = ensure_acoustics(cfg, data_dir(), (split,))[split]
-    scenes, record = load_scene_bank(world, with_depth=False)
-    bank, arec = load_acoustic_bank(acoustics, scenes=scenes)
+    scenes, record = load_cached(world, lambda p: load_scene_bank(p, with_depth=False))
+    bank, arec = load_cached(acoustics, lambda p: load_acoustic_bank(p, scenes=scenes))
     return cfg, scenes, record, jax.tree.map(jnp.asarray, bank), arec
 
 

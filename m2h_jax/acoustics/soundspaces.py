@@ -22,11 +22,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing as mp
 import time
 import warnings
 from collections.abc import Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,6 +40,7 @@ from m2h_jax.banks import (
     scene_bank_from_arrays,
 )
 from m2h_jax.constants import CLIP_SAMPLES
+from m2h_jax.workers import spawn_pool
 from m2h_jax.world.importers.soundspaces import build_graph, read_views, scene_arrays
 from m2h_jax.world.importers.soundspaces_layout import (
     DATASETS,
@@ -172,7 +171,7 @@ def read_rirs(
         for i in range(0, len(ids), chunk)
     ]
     if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+        with spawn_pool(workers) as ex:
             parts = list(ex.map(_read_rows, jobs))
     else:
         parts = [_read_rows(j) for j in jobs]

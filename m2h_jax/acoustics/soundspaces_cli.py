@@ -7,12 +7,10 @@ loader) for what is imported and how.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 from m2h_jax.acoustics.soundspaces import ImportOptions, import_scene
-from m2h_jax.banks import BankError
 from m2h_jax.paths import data_dir
 from m2h_jax.world.importers.soundspaces_layout import DATASETS, SoundSpacesError, list_scenes
 
@@ -35,7 +33,8 @@ def add_soundspaces_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="output folder (default: $M2H_DATA/soundspaces/<dataset>)",
     )
-    p.add_argument("--dataset", default="mp3d", choices=sorted(DATASETS))
+    p.add_argument("--dataset", default="mp3d", choices=sorted(DATASETS),
+                   help="which SoundSpaces 1.0 dataset's scenes to import (default mp3d)")
     p.add_argument(
         "--observations",
         type=Path,
@@ -57,7 +56,8 @@ def add_soundspaces_parser(subparsers) -> argparse.ArgumentParser:
         help="fixed RIR length in samples (overrides --energy-db)",
     )
     p.add_argument("--no-truncation", action="store_true", help="keep 1 s (folded) RIRs")
-    p.add_argument("--dtype", default="float16", choices=("float16", "float32"))
+    p.add_argument("--dtype", default="float16", choices=("float16", "float32"),
+                   help="how the dense RIRs are stored (float16 halves the size; default)")
     p.add_argument("--max-gb", type=float, default=64.0, help="refuse scenes above this size")
     p.add_argument("--workers", type=int, default=1, help="processes reading WAVs")
     p.add_argument("--rebuild", action="store_true", help="ignore cached imports")
@@ -76,18 +76,14 @@ def run_soundspaces(args: argparse.Namespace) -> int:
         max_gb=args.max_gb,
     )
     out = args.out or data_dir() / "soundspaces" / args.dataset
-    try:
-        scenes = args.scenes or list_scenes(args.root, args.dataset)
-        if not scenes:
-            raise SoundSpacesError(f"{args.root / 'metadata' / args.dataset}: no scenes")
-        t0 = time.perf_counter()
-        reports = [
-            import_scene(args.root, s, out, opts, args.workers, args.observations, args.rebuild)
-            for s in scenes
-        ]
-    except (SoundSpacesError, BankError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    scenes = args.scenes or list_scenes(args.root, args.dataset)  # faults: bake's main
+    if not scenes:
+        raise SoundSpacesError(f"{args.root / 'metadata' / args.dataset}: no scenes")
+    t0 = time.perf_counter()
+    reports = [
+        import_scene(args.root, s, out, opts, args.workers, args.observations, args.rebuild)
+        for s in scenes
+    ]
     total = sum(r["rir_bytes"] for r in reports)
     print(
         f"imported {len(reports)} scenes into {out} in {time.perf_counter() - t0:.1f} s; "

@@ -27,11 +27,13 @@ checked again; `verify="full"` always checks everything.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import io
 import json
 import os
+import tempfile
 import zipfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -39,7 +41,10 @@ from typing import Any
 
 import numpy as np
 
-from m2h_jax.errors import BankError  # re-exported: banks.BankError
+from m2h_jax.errors import (
+    BankError,  # re-exported: banks.BankError
+    writing,
+)
 
 SCHEMA_VERSION = 2
 _EPOCH = (1980, 1, 1, 0, 0, 0)
@@ -79,7 +84,6 @@ def save_bank(
 ) -> Path:
     """Atomically write `arrays` (+ metadata) as a versioned bank file."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.ascontiguousarray(np.asarray(v)) for k, v in arrays.items()}
     record = {
         "kind": kind,
@@ -89,21 +93,25 @@ def save_bank(
         "meta": dict(meta or {}),
     }
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    size = sum(a.nbytes for a in arrays.values()) / 2**20
     try:
-        with open(tmp, "wb") as f:
-            with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
-                # Fixed timestamps: the same bank gives the same bytes (determinism tests).
-                zf.writestr(zipfile.ZipInfo("__meta__.json", _EPOCH), json.dumps(record))
-                for name, a in arrays.items():
-                    buf = io.BytesIO()
-                    np.lib.format.write_array(buf, a, allow_pickle=False)
-                    zf.writestr(zipfile.ZipInfo(f"{name}.npy", _EPOCH), buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        with writing(path, f"writing a {size:.1f} MB {kind}"):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as f:
+                with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED,
+                                     allowZip64=True) as zf:  # fmt: skip
+                    # Fixed timestamps: the same bank gives the same bytes (determinism tests).
+                    zf.writestr(zipfile.ZipInfo("__meta__.json", _EPOCH), json.dumps(record))
+                    for name, a in arrays.items():
+                        buf = io.BytesIO()
+                        np.lib.format.write_array(buf, a, allow_pickle=False)
+                        zf.writestr(zipfile.ZipInfo(f"{name}.npy", _EPOCH), buf.getvalue())
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        with contextlib.suppress(OSError):  # nothing half-written stays (nor a second fault)
+            tmp.unlink(missing_ok=True)
     return path
 
 
@@ -151,7 +159,8 @@ def _write_stamp(path: Path, stat: list[int], fields: set[str]) -> None:
                                    "fields": sorted(fields)}))  # fmt: skip
         os.replace(tmp, stamp)
     except OSError:
-        tmp.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # read-only: the cleanup fails the same way
+            tmp.unlink(missing_ok=True)
 
 
 def load_bank(
@@ -222,6 +231,51 @@ def load_bank(
     return arrays, record
 
 
+def damaged_bank(path: Path, e: BankError) -> BankError:
+    """The one refusal of a damaged cached bank, world, acoustics and sounds alike. A cached
+    bank is baked again only when stale (another config or schema); a damaged file (a
+    failing disk, a stray write) is named, never replaced without a word."""
+    detail = str(e).removeprefix(f"{path}: ")
+    return BankError(f"{path}: damaged cached bank ({detail}); remove it and run the command "
+                     "again to bake it afresh")  # fmt: skip
+
+
+def load_cached(path: Path, load: Callable[[Path], Any]) -> Any:
+    """`load(path)` of a bank the cache holds; a BankError becomes `damaged_bank`'s."""
+    try:
+        return load(path)
+    except BankError as e:
+        raise damaged_bank(Path(path), e) from None
+
+
+def cache_state(path: Path, kind: str, expected_hash: str) -> str:
+    """"missing", "fresh" (a `kind` bank of this schema baked from `expected_hash`) or
+    "stale" (printed: it is baked again); an unreadable record is refused (damaged_bank)."""
+    if not path.exists():
+        return "missing"
+    try:
+        rec = read_bank_meta(path)
+    except BankError as e:
+        raise damaged_bank(path, e) from None
+    got = (rec.get("kind"), rec.get("schema_version"), rec.get("config_hash"))
+    if got == (kind, SCHEMA_VERSION, expected_hash):
+        return "fresh"
+    print(f"re-baking {path}: stale (config {got[2]}, schema {got[1]})")
+    return "stale"
+
+
+def check_writable(folder: Path, what: str) -> None:
+    """Refuse before any work to bake `what` into a folder that cannot be written (a
+    read-only $M2H_DATA): the bake would fail only once done."""
+    from m2h_jax.paths import data_dir
+
+    with writing(folder, f"baking {what} into $M2H_DATA={data_dir()}"):
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=folder, prefix=".probe-")
+        os.close(fd)
+        os.unlink(probe)
+
+
 def cached_bank(
     path: Path,
     kind: str,
@@ -231,23 +285,11 @@ def cached_bank(
 ) -> Path:
     """`path` if it holds a `kind` bank of this schema baked from `expected_hash`; otherwise
     bake it (`bake() -> (bank, meta)`) and save it. Only the metadata is read here: the full
-    validation happens when the bank is loaded for use."""
+    validation happens when the bank is loaded for use (load_cached)."""
     path = Path(path)
-    if path.exists():
-        try:
-            rec = read_bank_meta(path)
-            if (rec.get("kind"), rec.get("schema_version"), rec.get("config_hash")) == (
-                kind,
-                SCHEMA_VERSION,
-                expected_hash,
-            ):
-                return path
-            print(
-                f"re-baking {path}: stale (config {rec.get('config_hash')}, "
-                f"schema {rec.get('schema_version')})"
-            )
-        except BankError as e:
-            print(f"re-baking: {e}")
+    if cache_state(path, kind, expected_hash) == "fresh":
+        return path
+    check_writable(path.parent, f"the {kind}")
     bank, meta = bake()
     save(path, bank, expected_hash, meta)
     return path

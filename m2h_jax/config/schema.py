@@ -165,6 +165,25 @@ def _merge(base: dict, top: dict) -> dict:
     return out
 
 
+def read_yaml(path: Path) -> Any:
+    """The YAML document of a config file; ConfigError naming the file for anything that is
+    not one (missing, a folder, unreadable, not UTF-8 text, not YAML)."""
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder; --config takes a YAML file (e.g. "
+                          "configs/near.yaml)")  # fmt: skip
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not UTF-8 text (byte 0x{e.object[e.start]:02x} at offset "
+                          f"{e.start}); a config is a YAML text file") from None  # fmt: skip
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot be read ({e.strerror})") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({e})") from None
+
+
 def load_config(
     path: str | Path | None = None,
     overrides: list[str] | tuple[str, ...] = (),
@@ -179,13 +198,7 @@ def load_config(
     for ov in base_overrides:
         apply_override(data, ov)
     if path is not None:
-        path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"{path}: config file not found")
-        try:
-            file_data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{path}: not valid YAML ({e})") from None
+        file_data = read_yaml(Path(path))
         if not isinstance(file_data, dict):
             raise ConfigError(f"{path}: top level must be a mapping of sections")
         data = _merge(data, canonical_keys(file_data))

@@ -53,7 +53,7 @@ from m2h_jax.config import ConfigError, add_config_args
 from m2h_jax.data import load_env_banks
 from m2h_jax.env import core
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState
-from m2h_jax.errors import M2HError, report
+from m2h_jax.errors import exit_process, guard
 from m2h_jax.eval.diagnostics import cue_probe, oracle
 from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
@@ -466,15 +466,16 @@ def run(args) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
+
+    def calibrate() -> int:
         with contextlib.redirect_stdout(sys.stderr):  # stdout holds the JSON line alone
             s = run(args)
-    except M2HError as e:
-        return report(e)
-    print(json.dumps(s, separators=(",", ":")))
-    return 0
+        print(json.dumps(s, separators=(",", ":")))
+        return 0
+
+    return guard(calibrate)
 
 
 if __name__ == "__main__":
     enable_compile_cache()
-    sys.exit(main())
+    exit_process(main())

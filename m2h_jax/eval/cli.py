@@ -25,9 +25,12 @@ import time
 from pathlib import Path
 
 from m2h_jax import published
+from m2h_jax.agents.policies import describe
 from m2h_jax.config import ConfigError, add_config_args
-from m2h_jax.errors import M2HError, report
+from m2h_jax.config.training import HEURISTIC_BASELINES
+from m2h_jax.errors import guard
 from m2h_jax.eval import parts as P
+from m2h_jax.eval import suite as S
 from m2h_jax.eval.parts import SUITES
 from m2h_jax.runlog import atomic_write_json
 from m2h_jax.runs import PRESETS
@@ -170,9 +173,30 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def baseline_names(task: str) -> dict[str, str]:
+    """kind -> table name of every baseline of `task`'s table (what --methods may name)."""
+    return {k: describe(k) for k in (*S.LEARNED[task], *HEURISTIC_BASELINES[task])}
+
+
+def check_methods(task: str, only: list[str], flag: str = "--methods",
+                  kinds: bool = True) -> None:  # fmt: skip
+    """ConfigError naming the known methods for a name in `only` that is none of them (with
+    `kinds`, a kind such as doa names its baseline too)."""
+    known = baseline_names(task)
+    names = [*known.values(), S.MAIN]
+    ok = {*names, *(known if kinds else ()), "move2hear"}
+    bad = [m for m in only if m not in ok]
+    if bad:
+        allowed = (f"kinds {', '.join(known)} or names " if kinds else "") + ", ".join(names)
+        raise ConfigError(f"{flag}: unknown {', '.join(map(repr, bad))} for --env {task}; "
+                          f"known: {allowed}")  # fmt: skip
+
+
 def _check(args) -> None:
     if getattr(args, "far_start_from", "every") != "every" and args.env != "far":
         raise ConfigError("--far-start-from: applies to --env far only")
+    check_methods(args.env, args.methods)
+    check_methods(args.env, args.extra_methods, "--extra-methods", kinds=False)
     for name in ("episodes", "seeds", "batch", "media_episodes"):
         if getattr(args, name) < (0 if name == "media_episodes" else 1):
             raise ConfigError(f"--{name.replace('_', '-')}: must be >= 1, got "
@@ -216,14 +240,19 @@ def evaluate(args) -> dict:
     return summary
 
 
+INTERRUPTED = ("each method's finished results are kept in <out>/cache; run the same command "
+               "again to compute only the rest")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
+
+    def run() -> int:
         _check(args)
         evaluate(args)
-    except M2HError as e:  # a config value, a bank file, a missing run: one line, exit 2
-        return report(e)
-    return 0
+        return 0
+
+    return guard(run, INTERRUPTED)  # a config value, a bank file, a missing run: one line
 
 
 if __name__ == "__main__":

@@ -7,15 +7,15 @@ current tables ("The tables as they stand"), each after the runs it reads, skipp
     python -m m2h_jax.eval.reproduce --only far-m2h-1 far-m2h-2 --dry-run
 
 Each step is one `python -m m2h_jax.train` or `python -m m2h_jax.eval` command line, exactly as
-RESULTS.md gives it. Training steps pass `--resume`, so a step killed half-way continues from
-its latest checkpoint; a step counts as done when its output marker exists (a training run's
-`final_eval.json`, an evaluation's table holding the rows it adds). Every run folder is derived
-from the step's flags through `m2h_jax.runs` (the functions the trainer and the evaluation
-use), and later steps name earlier ones by step name (`{far-m2h-1}` in a flag is that step's
-run folder, e.g. for `ppo.nav_init_from`); each step lists those it reads in `needs`, and
-starts only once they are done. The first two
-far Move2Hear budgets only seed warm starts, so they skip their final tables
-(`--no-final-table`) and do not wait for pi_Q.
+RESULTS.md gives it. A training step whose run holds a checkpoint is started with `--resume`,
+so a step killed half-way continues from its latest checkpoint; a step counts as done when its
+output marker exists (a training run's `final_eval.json`, an evaluation's table holding the
+rows it adds). Every run folder is derived from the step's flags through `m2h_jax.runs` (the
+functions the trainer and the evaluation use), and later steps name earlier ones by step name
+(`{far-m2h-1}` in a flag is that step's run folder, e.g. for `ppo.nav_init_from`); each step
+lists those it reads in `needs`, and starts only once they are done. The first two far
+Move2Hear budgets only seed warm starts, so they skip their final tables (`--no-final-table`)
+and do not wait for pi_Q.
 
 `--plan tables` (issue 27: every policy and every heuristic baseline's own f_R at 1 M env
 steps, Move2Hear with two seeds): about 48 h one at a time on the 2-core Intel Xeon, from the
@@ -74,8 +74,13 @@ class Step:
 
     @property
     def argv(self) -> list[str]:
-        resume = ("--resume",) if self.module == "m2h_jax.train" else ()
-        return [sys.executable, "-m", self.module, *self.args, *resume]
+        """The command line as the step first starts (argv_at: as it starts now)."""
+        return [sys.executable, "-m", self.module, *self.args]
+
+    def argv_at(self, root: Path) -> list[str]:
+        """The command that runs the step now: a training step whose run holds a checkpoint
+        continues it (--resume; train refuses --resume where nothing has begun)."""
+        return [*self.argv, *(("--resume",) if self.checkpoints(root) else ())]
 
     @property
     def command(self) -> str:
@@ -395,7 +400,7 @@ def _launch(step: Step, root: Path, log: Path | None, publish: bool = False) -> 
     """Start the step (with --publish: its finished run or evaluation goes into published/);
     with `log`, its output goes there (appended, without progress bars), else to our
     stdout."""
-    argv = [*step.argv, *(["--publish"] if publish else [])]
+    argv = [*step.argv_at(root), *(["--publish"] if publish else [])]
     if log is None:
         return subprocess.Popen(argv, cwd=root)
     log.parent.mkdir(parents=True, exist_ok=True)

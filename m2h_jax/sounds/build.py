@@ -13,20 +13,27 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank
+from m2h_jax.banks import (
+    BankError,
+    cache_state,
+    check_writable,
+    load_cached,
+    load_sound_bank,
+    save_sound_bank,
+)
 from m2h_jax.config import config_hash
 from m2h_jax.config.sounds import SoundsConfig
 from m2h_jax.constants import NUM_CLASSES
 from m2h_jax.paths import data_dir
 from m2h_jax.sounds.clips import assign_splits
 from m2h_jax.sounds.synth import Cut, class_names, cut_job, recording_rng
+from m2h_jax.workers import spawn_pool
 
 # Bump when synthesis or cutting changes, so cached banks of older code are not reused.
 SYNTH_VERSION = "sounds-v1"
@@ -79,11 +86,10 @@ def _run_jobs(
             if progress:
                 progress(1)
         return out
-    import multiprocessing as mp
 
     # spawn, not fork: the parent may have JAX (multithreaded) loaded.
     chunk = max(1, min(16, len(jobs) // (8 * workers)))
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+    with spawn_pool(workers) as pool:
         cfgs = [cfg] * len(jobs)
         labels = [j[0] for j in jobs]
         indices = [j[1] for j in jobs]
@@ -219,12 +225,10 @@ def load_or_build(
         return (*load_chosen_bank(Path(cfg.bank)), False)
     path = Path(path) if path is not None else default_bank_path(cfg)
     expected = bank_hash(cfg)
-    if path.exists() and not rebuild:
-        try:
-            bank, record = load_sound_bank(path, expected)
-            return bank, record, path, False
-        except BankError:
-            pass  # stale or damaged: rebuild below
+    if not rebuild and cache_state(path, "sound_bank", expected) == "fresh":
+        bank, record = load_cached(path, lambda p: load_sound_bank(p, expected))
+        return bank, record, path, False
+    check_writable(path.parent, "the sound bank")  # before the synthesis, not after
     bar = None
     progress = None
     if show_progress:

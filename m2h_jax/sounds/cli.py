@@ -13,8 +13,8 @@ import json
 import sys
 from pathlib import Path
 
-from m2h_jax.banks import BankError, load_sound_bank, save_sound_bank
-from m2h_jax.errors import M2HError, report
+from m2h_jax.banks import cache_state, check_writable, load_cached, load_sound_bank, save_sound_bank
+from m2h_jax.errors import exit_process, guard
 from m2h_jax.paths import data_dir
 from m2h_jax.runs import add_global_args, global_config, hoist_global_flags
 from m2h_jax.sounds.build import load_or_build
@@ -25,7 +25,10 @@ from m2h_jax.sounds.preview import write_preview
 def add_sounds_parser(subparsers) -> argparse.ArgumentParser:
 
     p = subparsers.add_parser("sounds", help="build, import or preview the sound bank")
-    p.add_argument("action", nargs="?", choices=("build", "preview"), default="build")
+    p.add_argument("action", nargs="?", choices=("build", "preview"), default="build",
+                   help="build: bake (or import with --from) the bank and print its clip counts "
+                   "(default); preview: also write WAVs, spectrograms.png and stats.json of a "
+                   "few clips per class")  # fmt: skip
     p.add_argument("--from", dest="from_dir", type=Path, help="import DIR/<class>/<file>.wav")
     p.add_argument(
         "--out",
@@ -51,13 +54,11 @@ def _bank(args) -> tuple[object, dict, Path]:
 
     key = import_hash(args.from_dir, cfg)
     path = bank_out or data_dir() / "sounds" / f"import-{key}" / "sound_bank.npz"
-    if path.exists() and not args.rebuild:
-        try:
-            bank, record = load_sound_bank(path, key)
-            print(f"cached {path}", file=sys.stderr)
-            return bank, record, path
-        except BankError:
-            pass
+    if not args.rebuild and cache_state(path, "sound_bank", key) == "fresh":
+        bank, record = load_cached(path, lambda p: load_sound_bank(p, key))
+        print(f"cached {path}", file=sys.stderr)
+        return bank, record, path
+    check_writable(path.parent, "the imported sound bank")
     built, report = import_folder(args.from_dir, cfg)
     for line in report.lines():
         print(line, file=sys.stderr)
@@ -70,10 +71,7 @@ def _bank(args) -> tuple[object, dict, Path]:
 
 
 def run_sounds(args) -> int:
-    try:
-        bank, record, path = _bank(args)
-    except M2HError as e:  # config, bank file, collection
-        return report(e)
+    bank, record, path = _bank(args)
     meta = record["meta"]
     if args.action == "preview":
         out = args.out or path.parent / "preview"
@@ -106,12 +104,13 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     add_sounds_parser(sub)
     args = parser.parse_args(hoist_global_flags(list(sys.argv[1:] if argv is None else argv)))
-    try:
+
+    def sounds() -> int:
         args.cfg = global_config(args, True, "sounds")
-    except M2HError as e:
-        return report(e)
-    return args.handler(args)
+        return args.handler(args)
+
+    return guard(sounds, "a bank is written whole or not at all; run the command again")
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from m2h_jax.errors import ConfigError
 from m2h_jax.rl.sharding import to_host
-from m2h_jax.runlog import Checkpoints
+from m2h_jax.runlog import Checkpoints, DamagedCheckpoint
 from m2h_jax.runs import check_resume, record_run
 
 
@@ -135,7 +135,8 @@ def restore_intact(ckpts: Checkpoints, like: Any, set_aside: bool = False,
             # A structure mismatch (runlog's own message) is a wrong run, not a damaged one.
             if str(e).startswith(f"{ckpts.folder}: checkpoint {step} "):
                 raise
-            notes.append((step, e.__class__.__name__))
+            notes.append((step, str(e) if isinstance(e, DamagedCheckpoint) else
+                          e.__class__.__name__))  # fmt: skip
             continue
         for bad, why in notes:
             note = f"{ckpts.folder}/{bad}: damaged checkpoint ({why})"

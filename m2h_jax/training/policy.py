@@ -24,7 +24,7 @@ from m2h_jax.agents.policies import Agent, describe
 from m2h_jax.config import Config, ConfigError, key_name
 from m2h_jax.data import load_env_banks
 from m2h_jax.rl import cyclic, learners, sharding
-from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
+from m2h_jax.runlog import Checkpoints, atomic_save_figure, atomic_write_json, run_lock
 from m2h_jax.runs import policy_run_dir, run_config
 from m2h_jax.training import loop
 from m2h_jax.training.separators import bank_hashes, ensure_separators, load_separators
@@ -45,7 +45,7 @@ def _plot_curve(path: Path, history: list[dict], baselines: dict, title: str) ->
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_save_figure(fig, path, dpi=110)
 
 
 def format_table(rows: dict[str, dict], episodes: int) -> str:

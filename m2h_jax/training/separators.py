@@ -200,8 +200,8 @@ def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None,
     source = [sep_dir]
 
     def read():
-        local = (sep_dir / "ckpt").is_dir()  # (a lookup creates no folder)
-        ckpts = Checkpoints(sep_dir / "ckpt") if local or pub is None else None
+        local = (sep_dir / "ckpt").is_dir()  # a lookup creates no folder: opened if there
+        ckpts = Checkpoints(sep_dir / "ckpt") if local else None
         try:
             latest = ckpts.latest_step() if ckpts is not None else None
             if (latest is None or latest < cfg.pretrain.steps) and pub is not None:

@@ -8,9 +8,7 @@ into large islands is rejected and redrawn with the next attempt number.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +18,7 @@ from tqdm import tqdm
 from m2h_jax.banks import SPLITS, SceneBank, cached_bank, save_scene_bank, stack_padded
 from m2h_jax.config import Config, ConfigError, config_hash, to_dict
 from m2h_jax.errors import M2HError
+from m2h_jax.workers import spawn_pool
 from m2h_jax.world.floorplan import Floorplan, floorplan_arrays
 from m2h_jax.world.layout import generate_floorplan
 from m2h_jax.world.mesh import build_mesh
@@ -186,7 +185,7 @@ def bake_split(
             bar.update()
     else:
         # spawn, never fork: a process that has loaded JAX (train, eval) is multithreaded.
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        with spawn_pool(workers) as ex:
             for s in ex.map(_bake_scene_job, jobs):
                 scenes.append(s)
                 bar.update()

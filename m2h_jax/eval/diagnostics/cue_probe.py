@@ -29,7 +29,6 @@ Writes `cue_probe.{md,json}` and `cue_probe.png` to --out.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -45,6 +44,7 @@ from m2h_jax.data import load_env_banks
 from m2h_jax.env import core
 from m2h_jax.env.core import direction_labels
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState
+from m2h_jax.errors import exit_process
 from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
 from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
 from m2h_jax.nets import NetConfig
@@ -318,4 +318,4 @@ def run(args) -> dict:
 
 if __name__ == "__main__":
     enable_compile_cache()
-    sys.exit(main())
+    exit_process(main())

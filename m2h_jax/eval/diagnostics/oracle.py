@@ -19,7 +19,6 @@ Writes `oracle.{md,json}` and `oracle.png` (best score vs radius) to --out.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -36,6 +35,7 @@ from m2h_jax.config import add_config_args
 from m2h_jax.data import load_env_banks
 from m2h_jax.env import core
 from m2h_jax.env.types import Banks, EnvParams
+from m2h_jax.errors import exit_process
 from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
 from m2h_jax.eval.parts import SOUNDS
 from m2h_jax.eval.plots import finish_axes, new_figure, save_figure
@@ -203,4 +203,4 @@ def run(args) -> dict:
 
 if __name__ == "__main__":
     enable_compile_cache()
-    sys.exit(main())
+    exit_process(main())

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
@@ -38,6 +37,7 @@ from m2h_jax.config import ConfigError, add_config_args
 from m2h_jax.data import load_env_banks
 from m2h_jax.env.core import direction_labels
 from m2h_jax.env.types import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from m2h_jax.errors import exit_process
 from m2h_jax.eval import suite
 from m2h_jax.eval.diagnostics.cue_probe import DISTANCE_BINS, in_bin
 from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
@@ -226,4 +226,4 @@ def run(args) -> dict:
 
 if __name__ == "__main__":
     enable_compile_cache()
-    sys.exit(main())
+    exit_process(main())

@@ -5,11 +5,11 @@ separators, and writing the outputs."""
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from m2h_jax.config import ConfigError, load_config
+from m2h_jax.errors import guard
 from m2h_jax.rl.learners import spec_from_config
 from m2h_jax.runlog import atomic_write_json, atomic_write_text
 from m2h_jax.runs import PRESETS, task_config_path
@@ -31,18 +31,18 @@ def add_tool_args(parser: argparse.ArgumentParser, out_default: str,
 
 def tool_main(parser: argparse.ArgumentParser, run: Callable, positive: tuple[str, ...],
               argv: list[str] | None = None) -> int:  # fmt: skip
-    """Parse, check that the `positive` integer flags are >= 1, run; a ConfigError becomes one
-    line on stderr and exit status 2."""
+    """Parse, check that the `positive` integer flags are >= 1, run; a fault becomes one
+    line on stderr (errors.guard)."""
     args = parser.parse_args(argv)
-    try:
+
+    def tool() -> int:
         for name in positive:
             if getattr(args, name) < 1:
                 raise ConfigError(f"--{name}: must be >= 1, got {getattr(args, name)}")
         run(args)
-    except ConfigError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+        return 0
+
+    return guard(tool)
 
 
 def load_task(args, task: str):
