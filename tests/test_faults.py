@@ -4,6 +4,7 @@ recovery (nothing lost)."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -14,6 +15,7 @@ import sys
 import time
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
@@ -835,6 +837,65 @@ def test_an_unknown_eval_method_is_refused_with_the_known_names(capsys):
     _refused(capsys, rc, "--methods: unknown 'doa' for --env far")
     rc = main(["--env", "near", "--preset", "smoke", "--extra-methods", "stand"])  # a name
     _refused(capsys, rc, "--extra-methods: unknown 'stand'")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Spec:
+    env: Any
+
+
+class _Runner:
+    """Stands in for eval.suite.Runner: counts the methods it runs."""
+
+    n_envs, seed = 2, 0
+
+    def __init__(self, banks_key: str):
+        self.banks_key, self.ran = banks_key, []
+
+    def run(self, m, episodes, seeds, progress=None):
+        from m2h_jax.eval.suite import _PER_EPISODE
+
+        self.ran.append(m.name)
+        return {k: np.full((seeds, episodes), float(len(m.name))) for k in _PER_EPISODE}
+
+
+def test_eval_results_are_cached_by_the_banks_and_a_table_keeps_its_rows(tmp_path, capsys):
+    """The result cache follows the banks' content; a rerun with fewer --methods keeps the
+    other methods' rows (their results on the same episodes), and a row that cannot be kept
+    is named before the table loses it."""
+    from types import SimpleNamespace
+
+    from m2h_jax.env.types import EnvParams
+    from m2h_jax.eval import parts as P
+    from m2h_jax.eval import report
+    from m2h_jax.eval import suite as S
+
+    def method(name):
+        return S.Method(name, SimpleNamespace(kind=name), {}, None, _Spec(EnvParams()))
+
+    cache, a = tmp_path / "cache", _Runner("banks-a")
+    for name in ("Random", S.MAIN, "Stand In-Place"):
+        S.cached_run(a, cache, "heard", method(name), 2, 1, sound_split=0)
+    S.cached_run(a, cache, "heard", method("Random"), 2, 1, sound_split=0)
+    b = _Runner("banks-b")  # the same config naming other banks: nothing is served
+    S.cached_run(b, cache, "heard", method("Random"), 2, 1, sound_split=0)
+    assert a.ran == ["Random", S.MAIN, "Stand In-Place"] and b.ran == ["Random"]
+
+    ev = SimpleNamespace(args=SimpleNamespace(methods=["random"], episodes=2, seeds=1),
+                         runner=b, out=tmp_path)  # fmt: skip
+    now = {m: S.cached_run(b, cache, "heard", method(m), 2, 1, sound_split=0)
+           for m in (S.MAIN, "Random")}  # fmt: skip
+    assert list(P.keep_earlier_rows(ev, "heard", now, sound_split=0)) == ["Random", S.MAIN]
+    ev.runner = a  # banks-a: Stand In-Place ran on these episodes before
+    kept = P.keep_earlier_rows(ev, "heard", now, sound_split=0)
+    assert list(kept) == ["Stand In-Place", "Random", S.MAIN]
+    out = capsys.readouterr().out
+    assert "heard: kept the rows of Stand In-Place from" in out and "not in --methods" in out
+
+    full = {"Heard": P._rows(kept)}
+    report.write_tables(tmp_path, "table_near", full)
+    P.note_dropped_rows(tmp_path / "table_near.json", {"Heard": P._rows(now)})
+    assert "table_near.md loses its rows of Stand In-Place" in capsys.readouterr().out
 
 
 def test_every_damaged_cached_bank_is_refused_with_one_message(scene_arrays, tmp_path,

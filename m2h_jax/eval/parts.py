@@ -17,7 +17,7 @@ from tqdm import tqdm
 
 from m2h_jax.agents.policies import Agent
 from m2h_jax.config import ConfigError, load_config
-from m2h_jax.data import load_env_banks, scene_room_kinds
+from m2h_jax.data import banks_fingerprint, load_env_banks, scene_room_kinds
 from m2h_jax.eval import breakdowns, plots, report
 from m2h_jax.eval import suite as S
 from m2h_jax.eval.media import EpisodeRecord, save_episode_media
@@ -186,7 +186,8 @@ def load_evaluation(args) -> Evaluation:
     default_out = run_dir / "eval" / f"{args.env}-{args.split}{suffix}"
     out = args.out or default_out
     out.mkdir(parents=True, exist_ok=True)
-    runner = S.Runner(seps, banks, min(args.batch, args.episodes), cfg.policy_eval.seed)
+    runner = S.Runner(seps, banks, min(args.batch, args.episodes), cfg.policy_eval.seed,
+                      banks_fingerprint(cfg, args.split))  # fmt: skip
     summary: dict = {"env": args.env, "split": args.split, "preset": args.preset,
                      "far_start_from": rule,
                      "episodes": args.episodes, "seeds": args.seeds, "skipped": skipped,
@@ -211,9 +212,36 @@ def run_main(ev: Evaluation) -> dict[str, dict]:
         results[cond] = {m.name: ev.run(cond, m, args.episodes, b, sound_split=split)
                          for m in ev.methods}  # fmt: skip
         b.close()
+        results[cond] = keep_earlier_rows(ev, cond, results[cond], sound_split=split)
         S.save_results(ev.out / f"results_{cond}.npz", results[cond])
     ev.timed("main", t0)
     return results
+
+
+def keep_earlier_rows(ev: Evaluation, cond: str, res: dict, **variant) -> dict:
+    """`res` with the methods that --methods leaves out this time but an earlier evaluation
+    ran on these very episodes (their cached results, said in one line), in table order: a
+    table is not rewritten with fewer rows for asking about fewer methods."""
+    if not ev.args.methods:
+        return res
+    kept = S.earlier_results(ev.runner, ev.out / "cache", cond, ev.args.episodes, ev.args.seeds,
+                             set(res), **variant)  # fmt: skip
+    if kept:
+        print(f"{cond}: kept the rows of {', '.join(kept)} from {ev.out / 'cache'} (evaluated "
+              "earlier on these episodes; not in --methods this time)")  # fmt: skip
+    return dict(sorted({**res, **kept}.items(), key=lambda kv: S.table_rank(kv[0])))
+
+
+def note_dropped_rows(path: Path, tables: dict) -> None:
+    """Say which methods a table at `path` had that its rewrite lacks (a baseline whose run
+    is gone: skipped above), before it is rewritten."""
+    if not path.is_file():
+        return
+    now = {r.method for rows in tables.values() for r in rows}
+    before = {r.method for rows in report.read_tables_json(path).values() for r in rows}
+    if before - now:
+        print(f"note: {path.with_suffix('.md')} loses its rows of "
+              f"{', '.join(sorted(before - now))} (not evaluated now, none cached)")
 
 
 def write_main_table(ev: Evaluation, results: dict) -> None:
@@ -231,6 +259,7 @@ def write_main_table(ev: Evaluation, results: dict) -> None:
             ev.summary.setdefault("mixture_at_start", {})[c] = {
                 k: float(np.nanmean(v)) for k, v in mix.items()
             }
+    note_dropped_rows(ev.out / f"table_{args.env}.json", tables)
     paths = report.write_tables(ev.out, f"table_{args.env}", tables,
                                 title=f"{args.env}-target, {args.split} scenes")  # fmt: skip
     print(Path(paths["md"]).read_text())
@@ -394,7 +423,8 @@ def switch_suite(ev: Evaluation) -> None:
     t0 = time.perf_counter()
     T = ev.T
     val_banks = jax.device_put(load_env_banks(ev.cfg, "val", ev.progress))
-    val_runner = S.Runner(ev.seps, val_banks, ev.runner.n_envs, ev.cfg.policy_eval.seed + 7)
+    val_runner = S.Runner(ev.seps, val_banks, ev.runner.n_envs, ev.cfg.policy_eval.seed + 7,
+                          banks_fingerprint(ev.cfg, "val"))  # fmt: skip
     sweep = {}
     for sw in range(0, T + 1, max(1, T // 5)):
         r = S.cached_run(val_runner, ev.out / "cache", f"switch-val-sw{sw}", ev.main_method,

@@ -197,10 +197,7 @@ def build_methods(cfg, preset: str, task: str, seps, train_banks, only: tuple[st
                               env_steps=steps, refiner_env_steps=steps))  # fmt: skip
     methods += heuristic_methods(cfg, preset, task, main, seps, train_banks, n_adapt, wanted,
                                  progress)  # fmt: skip
-    # Table order: the paper's (baselines first, Move2Hear last).
-    order = ["Stand In-Place", "Rotate In-Place", "DoA", "Random", "Proximity Prior", "Novelty",
-             "AV Navigator", MAIN]  # fmt: skip
-    methods.sort(key=lambda m: order.index(m.name) if m.name in order else len(order))
+    methods.sort(key=lambda m: table_rank(m.name))
     return methods, skipped
 
 
@@ -308,8 +305,9 @@ _LATER_FIELDS = ("start_distance_to_distractor", "distance_to_distractor")
 class Runner:
     """Runs methods over seeds x batches of lock-step episodes; caches one jit per spec/agent."""
 
-    def __init__(self, seps, banks, n_envs: int, seed: int):
+    def __init__(self, seps, banks, n_envs: int, seed: int, banks_key: str = ""):
         self.seps, self.banks, self.n_envs, self.seed = seps, banks, n_envs, seed
+        self.banks_key = banks_key  # data.banks_fingerprint of `banks`: keys the result cache
         self._fns: dict = {}
         self._banks: dict = {}
 
@@ -384,10 +382,10 @@ class Runner:
 def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int, seeds: int,
                progress=None, **variant) -> dict[str, np.ndarray]:  # fmt: skip
     """`runner.run(method_variant(m, **variant))`, cached under `folder` as one npz per (tag,
-    method): a rerun (after a crash, or with more methods) reuses what matches its settings."""
-    meta = json.dumps(dict(tag=tag, method=m.name, fingerprint=m.fingerprint, episodes=episodes,
-                           seeds=seeds, n_envs=runner.n_envs, seed=runner.seed,
-                           variant=sorted(variant.items()), spec=repr(m.spec.env),
+    method): a rerun (after a crash, or with more methods) reuses what matches its settings,
+    its weights and the banks' content."""
+    meta = json.dumps(dict(episode_key(runner, tag, episodes, seeds, variant), method=m.name,
+                           fingerprint=m.fingerprint, spec=repr(m.spec.env),
                            agent=repr(m.agent)), sort_keys=True)  # fmt: skip
     path = folder / f"{tag}__{m.name.replace(' ', '_').replace('/', '-')}.npz"
     if path.is_file():
@@ -400,6 +398,39 @@ def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int,
     res = runner.run(method_variant(m.ready(), **variant), episodes, seeds, progress)
     _savez_atomic(path, meta=np.array(meta), **res)
     return res
+
+
+def episode_key(runner: Runner, tag: str, episodes: int, seeds: int, variant: dict) -> dict:
+    """What fixes a cached result's episodes, whatever the method: the tag, counts, seeds,
+    episode variant and the banks' content (as JSON reads it back)."""
+    return json.loads(json.dumps(dict(tag=tag, episodes=episodes, seeds=seeds,
+                                      n_envs=runner.n_envs, seed=runner.seed,
+                                      variant=sorted(variant.items()),
+                                      banks=runner.banks_key)))  # fmt: skip
+
+
+def earlier_results(runner: Runner, folder: Path, tag: str, episodes: int, seeds: int,
+                    skip: set[str], **variant) -> dict[str, dict[str, np.ndarray]]:  # fmt: skip
+    """Results an earlier evaluation cached under `folder` on these very episodes
+    (episode_key) for methods not in `skip`: method name -> results. They keep a table's
+    rows when --methods leaves their methods out this time."""
+    want, out = episode_key(runner, tag, episodes, seeds, variant), {}
+    for path in sorted(folder.glob(f"{tag}__*.npz")):
+        with np.load(path) as z:
+            meta = json.loads(str(z["meta"]))
+            if meta.get("method") in skip or {k: meta.get(k) for k in want} != want:
+                continue
+            if set(_PER_EPISODE) - set(_LATER_FIELDS) <= set(z.files):
+                out[meta["method"]] = {k: z[k] for k in z.files if k != "meta"}
+    return out
+
+
+TABLE_ORDER = ("Stand In-Place", "Rotate In-Place", "DoA", "Random", "Proximity Prior",
+               "Novelty", "AV Navigator", MAIN)  # the paper's: baselines first, Move2Hear last
+
+
+def table_rank(name: str) -> int:
+    return TABLE_ORDER.index(name) if name in TABLE_ORDER else len(TABLE_ORDER)
 
 
 def scenario_of(classes: np.ndarray) -> np.ndarray:
