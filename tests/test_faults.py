@@ -973,6 +973,19 @@ def test_every_flag_of_every_command_is_documented():
     assert "$M2H_DATA" in " ".join(train.build_parser().format_help().split())
 
 
+def test_the_gymnax_example_refuses_bad_arguments_in_one_line(tmp_path, monkeypatch, capsys):
+    sys.path.insert(0, str(ROOT / "examples"))
+    import gymnax_ppo
+
+    monkeypatch.chdir(tmp_path)
+    for argv, needle in ((["--num-envs", "0"], "--num-envs: must be >= 1, got 0"),
+                         (["--updates", "-3"], "--updates: must be >= 1"),
+                         (["--updates", "3"], "less than two episodes of 40 steps"),
+                         (["--plot", "nowhere/c.png"], "--plot: nowhere is not a folder")):
+        _refused(capsys, gymnax_ppo.main(argv), needle)
+    assert not list(tmp_path.iterdir())  # nothing left behind
+
+
 def test_a_missing_separator_run_leaves_no_folder(tmp_path):
     from m2h_jax.training.separators import load_separators
 

@@ -106,3 +106,23 @@ def test_example_ppo_collects_a_nonzero_near_target_reward(banks, seps):
     assert rewards.shape == (2, 4, 2)
     assert np.isfinite(rewards).all() and np.any(rewards != 0.0)
     assert np.isfinite(np.asarray(out["loss"])).all()
+
+
+def test_example_scores_whole_episodes_against_a_random_policy(banks):
+    """The example's closing summary: returns of whole episodes (all envs start together and
+    end by the time limit), tenths per seed, and the random policy over the same steps."""
+    sys.path.insert(0, str(ROOT / "examples"))
+    import gymnax_ppo
+
+    r = np.zeros((2, 3, 4, 5))  # [seeds, updates, steps, envs]
+    r[:, :, -1, :] = 1.0  # steps 3, 7, 11: one in the first episode of 6 steps, two in the next
+    np.testing.assert_array_equal(gymnax_ppo.episode_returns(r, 6), [[1, 2], [1, 2]])
+    rows = gymnax_ppo.tenths(np.array([[0.0, 1.0], [0.0, 3.0]]), np.array([[0.5], [0.5]]))
+    np.testing.assert_array_equal(rows["last tenth"], [1.0, 3.0])
+    assert "last tenth - random policy: +1.500" in "\n".join(gymnax_ppo.margin_lines(rows))
+    far = Move2HearGymnax(EnvParams(task="far", max_steps=4, reward="nav",
+                                    min_source_separation=3.0, far_start_range=(1.0, 6.0)),
+                          banks)  # fmt: skip
+    cfg = gymnax_ppo.PPOConfig(num_envs=2, num_steps=4, updates=2)
+    rnd = jax.jit(gymnax_ppo.make_random(cfg, far))(jax.random.PRNGKey(0), far.default_params)
+    assert rnd.shape == (2, 4, 2) and np.isfinite(np.asarray(rnd)).all()
