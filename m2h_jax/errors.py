@@ -116,6 +116,22 @@ def writing(path: str | Path, what: str = "", fix: str | None = None) -> Iterato
         raise disk_error(bad, path, what, fix) from None
 
 
+@contextlib.contextmanager
+def replacing(path: Path, what: str) -> Iterator[Path]:
+    """A temporary file beside `path` to write, renamed onto it once the block ends (removed
+    if it fails); a refused write becomes a DiskError naming `path`."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with writing(path, what):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            yield tmp
+            os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+
+
 class MuteRefusedWrites(logging.Filter):
     """Drops a library's log record of a refused write (orbax logs the exception of each
     of its writer threads, traceback and all, before re-raising it to the caller, who
@@ -175,6 +191,9 @@ def exit_process(code: int) -> NoReturn:
     (os._exit): XLA's compile threads may still run, and tearing the interpreter down beside
     them can crash it; every file was written atomically and is flushed already."""
     if code == EXIT_INTERRUPTED:
+        mp_util = sys.modules.get("multiprocessing.util")
+        if mp_util is not None:  # what exit runs for multiprocessing: the pools' semaphores
+            mp_util._exit_function()  # are unlinked (else its resource tracker warns of each)
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import hashlib
+import io
 import json
 import logging
 import os
@@ -27,34 +28,31 @@ from typing import Any
 import jax
 import numpy as np
 
-from m2h_jax.errors import ConfigError, MuteRefusedWrites, writing
-
-
-@contextlib.contextmanager
-def _replacing(path: Path, what: str) -> Iterator[Path]:
-    """A temporary file beside `path` to write, renamed onto it once the block ends (removed
-    if it fails); a refused write becomes a DiskError naming `path`."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with writing(path, what):
-            path.parent.mkdir(parents=True, exist_ok=True)
-            yield tmp
-            os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
+from m2h_jax.errors import ConfigError, MuteRefusedWrites, replacing, writing
 
 
 def atomic_write_text(path: Path, text: str) -> Path:
-    with _replacing(path, "writing a run record") as tmp:
+    with replacing(path, "writing a run record") as tmp:
         tmp.write_text(text)
+    return Path(path)
+
+
+def atomic_write_wav(path: Path, x: np.ndarray, rate: int, subtype: str = "PCM_16") -> Path:
+    """A WAV (`x` [frames] or [frames, channels]) rendered in memory, then written through a
+    temporary file: a full disk is then an OSError naming it (libsndfile says "System
+    error" alone)."""
+    import soundfile as sf
+
+    buf = io.BytesIO()
+    sf.write(buf, x, rate, subtype=subtype, format="WAV")
+    with replacing(path, "writing a WAV") as tmp:
+        tmp.write_bytes(buf.getvalue())
     return Path(path)
 
 
 def atomic_save_figure(fig: Any, path: Path, **kw: Any) -> Path:
     """`fig.savefig` (PNG) through a temporary file: never a torn figure."""
-    with _replacing(path, "writing a figure") as tmp:
+    with replacing(path, "writing a figure") as tmp:
         fig.savefig(tmp, format="png", **kw)
     return Path(path)
 
@@ -127,17 +125,18 @@ class Checkpoints:
     def save(self, step: int, tree: Any) -> None:
         """Save `tree` as checkpoint `step`, then its file manifest. A refused write (a full
         disk) removes what this save left and is a DiskError naming the kept step."""
-        kept = self.latest_step()
-        what = f"saving checkpoint {step}; " + (
+        kept, host = self.latest_step(), jax.device_get(tree)
+        size = sum(np.asarray(x).nbytes for x in jax.tree.leaves(host))
+        what = f"saving checkpoint {step}, up to {size / 2**20:.1f} MB; " + (
             "none is kept yet" if kept is None else f"the latest one, step {kept}, is kept")
-        fix = "free space there, then run the same command with --resume"
+        fix = "free space there, then run the same command" + ("" if kept is None else
+                                                              " with --resume")  # fmt: skip
         mute = MuteRefusedWrites()
         logging.getLogger("absl").addFilter(mute)  # orbax logs through absl
         try:
             with writing(self.folder / str(step), what, fix):
-                self.mngr.save(
-                    int(step), args=self._ocp.args.StandardSave(jax.device_get(tree)), force=True
-                )
+                reserve(self.folder, size)
+                self.mngr.save(int(step), args=self._ocp.args.StandardSave(host), force=True)
                 self.mngr.wait_until_finished()
                 write_manifest(self.folder / str(step))
         except Exception:
@@ -183,6 +182,21 @@ class Checkpoints:
         self.mngr.close()
 
 
+def reserve(folder: Path, nbytes: int, slack: int = 1 << 16) -> None:
+    """Claim room for `nbytes` (+ `slack` for metadata) in `folder`, then give it back: a full
+    disk, a quota or a file size limit is then met by this one call, not by each of orbax's
+    concurrent writer threads (whose callbacks into its closed event loop would each print a
+    traceback)."""
+    probe = folder / f".reserve-{os.getpid()}"
+    fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.posix_fallocate(fd, 0, nbytes + slack)
+    finally:
+        os.close(fd)
+        with contextlib.suppress(OSError):
+            os.unlink(probe)
+
+
 MANIFEST = "m2h_files.json"
 
 
@@ -206,7 +220,7 @@ def write_manifest(step_dir: Path) -> None:
     """Record the size and sha256 of every file of a finished checkpoint step."""
     files = {str(p.relative_to(step_dir)): [p.stat().st_size, _file_digest(p)]
              for p in _step_files(step_dir)}  # fmt: skip
-    with _replacing(step_dir / MANIFEST, "writing a checkpoint manifest") as tmp:
+    with replacing(step_dir / MANIFEST, "writing a checkpoint manifest") as tmp:
         tmp.write_text(json.dumps(files, sort_keys=True))
 
 

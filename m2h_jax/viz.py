@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import soundfile as sf
 
 from m2h_jax import dsp
 from m2h_jax.constants import TARGET_RMS
+from m2h_jax.errors import replacing
+from m2h_jax.runlog import atomic_write_wav
 
 SR = 16000
 
@@ -22,9 +23,7 @@ def wave_from_magnitude(mag: np.ndarray, phase: np.ndarray) -> np.ndarray:
 
 def _write_wav(path: Path, x: np.ndarray) -> None:
     peak = float(np.max(np.abs(x))) or 1.0
-    tmp = path.with_name(f".{path.stem}.tmp.wav")
-    sf.write(tmp, (0.9 * x / peak).astype(np.float32), SR, subtype="PCM_16")
-    tmp.replace(path)
+    atomic_write_wav(path, (0.9 * x / peak).astype(np.float32), SR)
 
 
 def save_separation_samples(folder: Path, batch, mono_pred, n: int) -> dict:
@@ -89,10 +88,9 @@ def save_separation_samples(folder: Path, batch, mono_pred, n: int) -> dict:
             wavs.append(str(p))
     fig.tight_layout()
     png = folder / "spectrograms.png"
-    tmp = folder / ".spectrograms.tmp.png"
-    fig.savefig(tmp, dpi=100)
+    with replacing(png, "writing a figure") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
-    tmp.replace(png)
     return {
         "png": str(png),
         "wavs": wavs,

@@ -22,18 +22,18 @@ gains are returned, so ``wav = gain * signal`` up to 16-bit quantisation.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import soundfile as sf
 from PIL import Image, ImageDraw
 
 from m2h_jax.constants import SAMPLE_RATE
+from m2h_jax.errors import replacing
 from m2h_jax.eval.plots import new_figure, save_figure
+from m2h_jax.runlog import atomic_write_wav
 from m2h_jax.sounds import synth
 from m2h_jax.viz import wave_from_magnitude  # iSTFT(polar(mag, GT phase)), as pretraining's
 from m2h_jax.world.floorplan import floorplan_from_arrays
@@ -135,10 +135,7 @@ def write_wav(path: str | Path, x: np.ndarray, gain: float = 1.0) -> Path:
         y = y.T  # soundfile wants [frames, channels]
     if np.max(np.abs(y), initial=0.0) > 1.0:
         raise ValueError(f"write_wav: {path.name} would clip (peak {np.max(np.abs(y)):.3f})")
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.wav")
-    sf.write(tmp, y.astype(np.float32), SAMPLE_RATE, subtype="PCM_16", format="WAV")
-    os.replace(tmp, path)
-    return path
+    return atomic_write_wav(path, y.astype(np.float32), SAMPLE_RATE)
 
 
 def scene_floorplan(scenes: Any, scene: int, room_kinds: Sequence[str] | None = None):
@@ -275,14 +272,10 @@ def save_views_gif(
         frame.paste(Image.fromarray(img).resize((w, h), Image.NEAREST), (0, 0))
         ImageDraw.Draw(frame).text((4, h + 3), f"step {t}  SI-SDR {sdr[t]:.2f} dB", fill="white")
         frames.append(frame)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.gif")
-    frames[0].save(
-        tmp, format="GIF", save_all=True, append_images=frames[1:], duration=frame_ms, loop=0
-    )
-    os.replace(tmp, path)
-    return path
+    with replacing(path, "writing a GIF") as tmp:
+        frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:],
+                       duration=frame_ms, loop=0)  # fmt: skip
+    return Path(path)
 
 
 def save_views_strip(
@@ -309,12 +302,9 @@ def save_views_strip(
         sheet.paste(Image.fromarray(img).resize((w, h), Image.NEAREST), (x, y))
         draw.rectangle((x, y + h, x + w - 1, y + h + bar - 1), fill="black")
         draw.text((x + 3, y + h + 1), f"{t}: {sdr[t]:.1f} dB", fill="white")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.png")
-    sheet.save(tmp, format="PNG")
-    os.replace(tmp, path)
-    return path
+    with replacing(path, "writing a contact sheet") as tmp:
+        sheet.save(tmp, format="PNG")
+    return Path(path)
 
 
 def save_episode_media(

@@ -7,13 +7,14 @@ path. Inputs are plain summaries computed by the evaluation driver.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
+
+from m2h_jax.errors import replacing
 
 Size = tuple[float, float]
 MeanStd = tuple[float, float]
@@ -26,12 +27,9 @@ def new_figure(size: Size = (6.0, 4.0)) -> Figure:
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 100) -> Path:
     """Write ``fig`` as PNG atomically; returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.png")
-    fig.savefig(tmp, dpi=dpi, format="png")
-    os.replace(tmp, path)
-    return path
+    with replacing(path, "writing a figure") as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    return Path(path)
 
 
 def finish_axes(ax, xlabel: str, ylabel: str, title: str, legend: bool = True) -> None:

@@ -22,7 +22,7 @@ from m2h_jax.data import load_env_banks
 from m2h_jax.env.types import EnvParams
 from m2h_jax.rl import pretrain as pt
 from m2h_jax.rl import sharding
-from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
+from m2h_jax.runlog import Checkpoints, atomic_save_figure, atomic_write_json, run_lock
 from m2h_jax.runs import run_config, separator_run_dir
 from m2h_jax.sounds.build import bank_hash
 from m2h_jax.training import loop
@@ -170,9 +170,7 @@ def plot_pretrain_curve(path: Path, history: list[dict], batch_size: int) -> Non
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=110, format="png")
-    tmp.replace(path)
+    atomic_save_figure(fig, path, dpi=110)
 
 
 def separator_weights(state) -> dict:

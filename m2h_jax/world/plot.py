@@ -11,6 +11,7 @@ import matplotlib.patches as mpatches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from m2h_jax.errors import replacing  # noqa: E402
 from m2h_jax.world.floorplan import Floorplan  # noqa: E402
 from m2h_jax.world.materials import FURNITURE_KINDS, MATERIAL_COLOUR, MATERIAL_ID  # noqa: E402
 
@@ -137,8 +138,7 @@ def save_scene_png(
             axv.axis("off")
     ax.set_title(title)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with replacing(path, "writing a figure") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    tmp.replace(path)
     return path
