@@ -23,7 +23,7 @@ from m2h_jax.env import core
 from m2h_jax.env.types import SOUNDS, EnvParams, sound_split
 from m2h_jax.rl import pretrain as pt
 from m2h_jax.rl import sharding
-from m2h_jax.runlog import Checkpoints, atomic_write_json, run_lock
+from m2h_jax.runlog import Checkpoints, atomic_save_figure, atomic_write_json, run_lock
 from m2h_jax.runs import run_config, separator_run_dir
 from m2h_jax.sounds.build import bank_hash
 from m2h_jax.training import loop
@@ -182,9 +182,7 @@ def plot_pretrain_curve(path: Path, history: list[dict], batch_size: int) -> Non
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=110, format="png")
-    tmp.replace(path)
+    atomic_save_figure(fig, path, dpi=110)
 
 
 def separator_weights(state) -> dict:
@@ -212,8 +210,8 @@ def load_separators(cfg: Config, preset: str, sep_dir: Path | None = None,
     source = [sep_dir]
 
     def read():
-        local = (sep_dir / "ckpt").is_dir()  # (a lookup creates no folder)
-        ckpts = Checkpoints(sep_dir / "ckpt") if local or pub is None else None
+        local = (sep_dir / "ckpt").is_dir()  # a lookup creates no folder: opened if there
+        ckpts = Checkpoints(sep_dir / "ckpt") if local else None
         try:
             latest = ckpts.latest_step() if ckpts is not None else None
             if (latest is None or latest < cfg.pretrain.steps) and pub is not None:

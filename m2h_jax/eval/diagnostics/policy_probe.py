@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
@@ -45,6 +44,7 @@ from m2h_jax.env.types import (
     describe_sounds,
     sound_split,
 )
+from m2h_jax.errors import exit_process
 from m2h_jax.eval import suite
 from m2h_jax.eval.diagnostics.cue_probe import DISTANCE_BINS, in_bin
 from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
@@ -237,4 +237,4 @@ def run(args) -> dict:
 
 if __name__ == "__main__":
     enable_compile_cache()
-    sys.exit(main())
+    exit_process(main())
