@@ -33,8 +33,9 @@ class PretrainConfig:
     # paper: 0, agent and sources placed at random). The rest are placed at random.
     near_fraction: float = 0.0
     # Where that share stands: 0, on the target's node; r > 0, at any node within r m
-    # geodesic of the target (the poses a near-target agent listens from, not its start alone;
-    # issue 41's calibration, docs/calibration.md).
+    # geodesic of the target (the poses a near-target agent listens from, not its start alone).
+    # r = 2 was measured at mini and rejected (docs/calibration.md, M1): f_M falls below the
+    # mixture within 1 m and the oracle does not rise.
     near_radius: float = field(default=0.0, metadata={"hash": "omit_default"})
     # L_M's gradient stops at f_B's output: f_B learns from L_B alone, f_M from L_M alone
     # (**orig** passive_trainer detaches f_B's masks before f_M; the paper is silent). Measured
