@@ -4,12 +4,23 @@ the atomic file writes every module shares are m2h_jax.files).
 Checkpoints are orbax `CheckpointManager` steps (each written to a temporary folder and
 renamed, so a run killed mid-save keeps its previous checkpoint). Restores go into the
 structure of a freshly initialised state, so a resumed run continues with identical arrays.
+
+Each saved step also gets `m2h_files.json`, the size and sha256 of every file in it, checked
+before orbax reads the step: orbax reads a step's arrays concurrently on an event loop that
+it closes as soon as one read fails, while tensorstore's reads of the others still run; each
+of those then reports into the closed loop ("RuntimeError: Event loop is closed", one
+traceback per array). A damaged step is thus refused before any read starts.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
+import json
+import logging
+import os
+import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -17,7 +28,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from m2h_jax.errors import ConfigError
+from m2h_jax.errors import ConfigError, MuteRefusedWrites, replacing, writing
 
 
 @contextlib.contextmanager
@@ -76,10 +87,28 @@ class Checkpoints:
         return self.mngr.latest_step()
 
     def save(self, step: int, tree: Any) -> None:
-        self.mngr.save(
-            int(step), args=self._ocp.args.StandardSave(jax.device_get(tree)), force=True
-        )
-        self.mngr.wait_until_finished()
+        """Save `tree` as checkpoint `step`, then its file manifest. A refused write (a full
+        disk) removes what this save left and is a DiskError naming the kept step."""
+        kept, host = self.latest_step(), jax.device_get(tree)
+        size = sum(np.asarray(x).nbytes for x in jax.tree.leaves(host))
+        what = f"saving checkpoint {step}, up to {size / 2**20:.1f} MB; " + (
+            "none is kept yet" if kept is None else f"the latest one, step {kept}, is kept")
+        fix = "free space there, then run the same command" + ("" if kept is None else
+                                                              " with --resume")  # fmt: skip
+        mute = MuteRefusedWrites()
+        logging.getLogger("absl").addFilter(mute)  # orbax logs through absl
+        try:
+            with writing(self.folder / str(step), what, fix):
+                reserve(self.folder, size)
+                self.mngr.save(int(step), args=self._ocp.args.StandardSave(host), force=True)
+                self.mngr.wait_until_finished()
+                write_manifest(self.folder / str(step))
+        except Exception:
+            for p in self.folder.glob(f"{int(step)}.orbax-checkpoint-tmp*"):
+                shutil.rmtree(p, ignore_errors=True)
+            raise
+        finally:
+            logging.getLogger("absl").removeFilter(mute)
 
     def restore(self, like: Any, step: int | None = None) -> Any:
         step = self.latest_step() if step is None else step
@@ -88,6 +117,7 @@ class Checkpoints:
         # Restored as saved (nested dicts of arrays), then matched to `like` leaf by leaf: optional
         # fields that are None in `like` (absent on disk) need no special case, and a missing or
         # reshaped leaf is a clear error.
+        check_manifest(self.folder / str(step))
         raw = self.mngr.restore(step, args=self._ocp.args.StandardRestore())
         paths, treedef = jax.tree_util.tree_flatten_with_path(like)
         leaves = []
@@ -114,6 +144,67 @@ class Checkpoints:
 
     def close(self) -> None:
         self.mngr.close()
+
+
+def reserve(folder: Path, nbytes: int, slack: int = 1 << 16) -> None:
+    """Claim room for `nbytes` (+ `slack` for metadata) in `folder`, then give it back: a full
+    disk, a quota or a file size limit is then met by this one call, not by each of orbax's
+    concurrent writer threads (whose callbacks into its closed event loop would each print a
+    traceback)."""
+    probe = folder / f".reserve-{os.getpid()}"
+    fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.posix_fallocate(fd, 0, nbytes + slack)
+    finally:
+        os.close(fd)
+        with contextlib.suppress(OSError):
+            os.unlink(probe)
+
+
+MANIFEST = "m2h_files.json"
+
+
+class DamagedCheckpoint(ValueError):
+    """A checkpoint step whose files differ from its manifest."""
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _step_files(step_dir: Path) -> list[Path]:
+    return sorted(p for p in step_dir.rglob("*") if p.is_file() and p.name != MANIFEST)
+
+
+def write_manifest(step_dir: Path) -> None:
+    """Record the size and sha256 of every file of a finished checkpoint step."""
+    files = {str(p.relative_to(step_dir)): [p.stat().st_size, _file_digest(p)]
+             for p in _step_files(step_dir)}  # fmt: skip
+    with replacing(step_dir / MANIFEST, "writing a checkpoint manifest") as tmp:
+        tmp.write_text(json.dumps(files, sort_keys=True))
+
+
+def check_manifest(step_dir: Path) -> None:
+    """DamagedCheckpoint naming the first file of `step_dir` that is missing, resized or
+    changed since its manifest was written (a step saved before manifests: unchecked)."""
+    try:
+        files = json.loads((step_dir / MANIFEST).read_text())
+    except FileNotFoundError:
+        return
+    except (OSError, ValueError) as e:
+        raise DamagedCheckpoint(f"{MANIFEST} unreadable ({e.__class__.__name__})") from None
+    for name, (size, digest) in sorted(files.items()):
+        p = step_dir / name
+        if not p.is_file():
+            raise DamagedCheckpoint(f"{name} is missing")
+        if p.stat().st_size != size:
+            raise DamagedCheckpoint(f"{name} holds {p.stat().st_size} bytes, {size} were saved")
+        if _file_digest(p) != digest:
+            raise DamagedCheckpoint(f"{name} changed since it was saved")
 
 
 def tensorboard(folder: Path):

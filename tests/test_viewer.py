@@ -1,4 +1,4 @@
-"""The episode viewer (m2h_jax.eval.viewer) built by the media suite from a smoke evaluation
+"""The episode viewer (m2h_jax.report.viewer) built by the media suite from a smoke evaluation
 on the fixture world: every file the page references exists, 4 players per method and
 episode, every WAV is 16 kHz, 1 s and not silent, nothing is fetched over the network; and
 (slow) headless Chromium renders it to a screenshot that is not blank."""

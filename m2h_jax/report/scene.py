@@ -11,6 +11,7 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
+from m2h_jax.files import atomic_save_figure
 from m2h_jax.report.plots import save_figure
 from m2h_jax.world.floorplan import Floorplan
 from m2h_jax.world.materials import FURNITURE_KINDS, MATERIAL_COLOUR, MATERIAL_ID
@@ -152,9 +153,4 @@ def save_level_map(path: str | Path, fp: Floorplan, node_xy: np.ndarray, level: 
     ax.set_aspect("equal")
     fig.colorbar(sc, ax=ax, label="received level (dB re 1/r at 1 m)")
     ax.set_title(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    tmp.replace(path)
-    return path
+    return atomic_save_figure(fig, Path(path), dpi=110, bbox_inches="tight")
