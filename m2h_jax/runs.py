@@ -140,6 +140,20 @@ PRESETS: dict[str, tuple[str, ...]] = {
 }
 
 
+# What each preset is for: the command lines' --preset help.
+PRESET_NOTES: dict[str, str] = {
+    "smoke": "a tiny world and nets, a few updates (minutes: CI and trying out)",
+    "cpu": "the default world, half-width separators, a CPU budget",
+    "mini": "the paper's task at quarter width, 1 M env steps per policy on 2 cores",
+    "paper": "the paper's widths and scale, a GPU budget",
+}
+
+
+def preset_help() -> str:
+    """The presets and what each is for, as one line of a --preset help."""
+    return "; ".join(f"{k}: {PRESET_NOTES[k]}" for k in PRESETS)
+
+
 # Net options the separators f_B, f_M do not read (left out of their run's name and record).
 POLICY_NET_KEYS = ("refiner_residual", "conv_taps")
 

@@ -49,6 +49,7 @@ from m2h_jax.runs import (
     PRESETS,
     check_resume,
     policy_run_dir,
+    preset_help,
     resolve_config,
     run_config,
     separator_run_dir,
@@ -65,6 +66,77 @@ from m2h_jax.training.policy import publish_policy
 from m2h_jax.training.separators import publish_separators, run_pretrain, val_summary
 
 
+def _learner_help() -> str:
+    """--learner's help: every registry entry and what it trains (rl.learners.LEARNERS)."""
+    return ("which policy to train with --env (or, for a heuristic baseline, its own f_R, "
+            "trained on its own episodes with Move2Hear's refiner budget: ppo.updates refiner "
+            "updates): " + "; ".join(f"{n}: {r.note}" for n, r in LEARNERS.items()))
+
+
+def _run_args(p: argparse.ArgumentParser) -> None:
+    """What to train: the task, the stage, the learner, the preset and config."""
+    p.add_argument("--env", choices=["near", "far"], default=None,
+                   help="near: pi_Q on near-target episodes; far: pi_N on far-target episodes "
+                   "and the composite pi_N -> pi_Q (pi_N first, then pi_Q if no near run "
+                   "exists). Implies --stage all.")  # fmt: skip
+    p.add_argument("--stage", choices=["pretrain", "policy", "all"], default=None,
+                   help="pretrain: f_B, f_M only; policy / all: the policy (pretraining first "
+                   "if no separator checkpoint exists). Default: all with --env, else pretrain")
+    p.add_argument("--learner", choices=list(LEARNERS), default=MOVE2HEAR.name,
+                   help=_learner_help())
+    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu", help=preset_help())
+    add_config_args(p, "YAML config applied over the preset (default with --env: "
+                    "configs/<env>.yaml)", "pretrain.steps=500")
+
+
+def _device_args(p: argparse.ArgumentParser) -> None:
+    """Devices, and several processes (hosts) on jax.distributed."""
+    p.add_argument("--devices", type=int, default=None,
+                   help="shard the env batch (and pretraining batches) over this many devices "
+                   "(default all; with several processes: of all processes together, a "
+                   "multiple of their count)")  # fmt: skip
+    dist = p.add_argument_group(
+        "several processes (hosts), on jax.distributed; see docs/multihost.md")
+    dist.add_argument("--coordinator", metavar="HOST:PORT", default=None,
+                      help="address of process 0's coordinator (the same on every host; process "
+                      "0 listens on PORT). With --num-processes and --process-id: one run over "
+                      "N processes")  # fmt: skip
+    dist.add_argument("--num-processes", type=int, default=None, metavar="N",
+                      help="how many processes take part (one per host, typically)")
+    dist.add_argument("--process-id", type=int, default=None, metavar="I",
+                      help="this process's index in [0, N); process 0 writes the run directory")
+    dist.add_argument("--distributed", action="store_true",
+                      help="start jax.distributed from the cluster's own environment (SLURM, "
+                      "...: jax.distributed.initialize() auto-detection; also "
+                      "M2H_DISTRIBUTED=1)")  # fmt: skip
+
+
+def _folder_args(p: argparse.ArgumentParser) -> None:
+    """The run folder: where, resumed or not, and what a finished run leaves."""
+    p.add_argument("--run-dir", type=Path, default=None,
+                   help="where checkpoints, logs and samples go (default: "
+                   "runs/separators-<preset>-<hash> or runs/<env>-<preset>-<hash>)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the run directory's latest checkpoint")
+    p.add_argument("--allow-change", dest="allow_changes", action="append", default=[],
+                   metavar="KEY",
+                   help="with --resume: accept this key's change from the config the run "
+                   "recorded (config.yaml; repeatable; recorded in run.json). Without it a "
+                   "resume under a config that changes the math is refused")  # fmt: skip
+    p.add_argument("--no-final-table", action="store_true",
+                   help="end a finished policy run without its final val table (and a far run "
+                   "without waiting for or training pi_Q): for a budget that only seeds a warm "
+                   "start (nav.init_from); final_eval.json then holds the training history "
+                   "only")  # fmt: skip
+    p.add_argument("--publish", action="store_true",
+                   help="once the run is finished, copy its final weights (no optimizer state) "
+                   "and its record (config.yaml, run.json, history.json, final_eval.json) into "
+                   "published/<run-name>/ with a manifest of checksums, to commit to git; a "
+                   "policy run publishes the separators it read too. Every command that looks "
+                   "the run up then finds it on a fresh clone (m2h_jax.published)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m m2h_jax.train",
@@ -73,107 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
         "and sound banks are baked on first use and cached under $M2H_DATA (default "
         "~/.cache/m2h_jax); runs go under runs/ unless --run-dir.",
     )
-    p.add_argument(
-        "--env",
-        choices=["near", "far"],
-        default=None,
-        help="near: pi_Q on near-target episodes; far: pi_N on far-target episodes and the "
-        "composite pi_N -> pi_Q (pi_N first, then pi_Q if no near run exists). "
-        "Implies --stage all.",
-    )
-    p.add_argument(
-        "--stage",
-        choices=["pretrain", "policy", "all"],
-        default=None,
-        help="pretrain: f_B, f_M only; policy / all: the policy (pretraining first if no "
-        "separator checkpoint exists). Default: all with --env, else pretrain",
-    )
-    p.add_argument(
-        "--learner",
-        choices=list(LEARNERS),
-        default=MOVE2HEAR.name,
-        help="which policy to train with --env: move2hear (pi_Q / pi_N and f_R), or a learned "
-        "baseline with its own f_R: novelty (count reward 1/sqrt(n(s)), vision only) or avnav "
-        "(AV Navigator: mixture + class, Stop action, navigation reward; far-target), or "
-        "novision (Move2Hear with blank views: Table 3's w/o vision ablation); or the own f_R "
-        "of a heuristic baseline, trained on its own episodes with Move2Hear's refiner budget "
-        "(ppo.updates refiner updates): stand, rotate, doa (near only), random, proximity",
-    )
-    p.add_argument(
-        "--devices", type=int, default=None,
-        help="shard the env batch (and pretraining batches) over this many devices (default "
-        "all; with several processes: of all processes together, a multiple of their count)",
-    )  # fmt: skip
-    dist = p.add_argument_group(
-        "several processes (hosts), on jax.distributed; see docs/multihost.md"
-    )
-    dist.add_argument(
-        "--coordinator", metavar="HOST:PORT", default=None,
-        help="address of process 0's coordinator (the same on every host; process 0 listens "
-        "on PORT). With --num-processes and --process-id: one run over N processes",
-    )  # fmt: skip
-    dist.add_argument(
-        "--num-processes", type=int, default=None, metavar="N",
-        help="how many processes take part (one per host, typically)",
-    )  # fmt: skip
-    dist.add_argument(
-        "--process-id", type=int, default=None, metavar="I",
-        help="this process's index in [0, N); process 0 writes the run directory",
-    )  # fmt: skip
-    dist.add_argument(
-        "--distributed", action="store_true",
-        help="start jax.distributed from the cluster's own environment (SLURM, ...: "
-        "jax.distributed.initialize() auto-detection; also M2H_DISTRIBUTED=1)",
-    )  # fmt: skip
-    p.add_argument(
-        "--preset",
-        choices=sorted(PRESETS),
-        default="cpu",
-        help="smoke: tiny world and nets (minutes); cpu: the default world, CPU "
-        "budget; paper: the paper's widths and scale",
-    )
-    add_config_args(
-        p,
-        "YAML config applied over the preset (default with --env: configs/<env>.yaml)",
-        "pretrain.steps=500",
-    )
-    p.add_argument(
-        "--run-dir",
-        type=Path,
-        default=None,
-        help="where checkpoints, logs and samples go (default: "
-        "runs/separators-<preset>-<hash> or runs/<env>-<preset>-<hash>)",
-    )
-    p.add_argument(
-        "--resume", action="store_true", help="continue from the run directory's latest checkpoint"
-    )
-    p.add_argument(
-        "--allow-change",
-        dest="allow_changes",
-        action="append",
-        default=[],
-        metavar="KEY",
-        help="with --resume: accept this key's change from the config the run recorded "
-        "(config.yaml; repeatable; recorded in run.json). Without it a resume under a config "
-        "that changes the math is refused",
-    )
-    p.add_argument(
-        "--no-final-table",
-        action="store_true",
-        help="end a finished policy run without its final val table (and a far run without "
-        "waiting for or training pi_Q): for a budget that only seeds a warm start "
-        "(ppo.nav_init_from); final_eval.json then holds the training history only",
-    )
-    p.add_argument(
-        "--publish",
-        action="store_true",
-        help="once the run is finished, copy its final weights (no optimizer state) and its "
-        "record (config.yaml, run.json, history.json, final_eval.json) into "
-        "published/<run-name>/ with a manifest of checksums, to commit to git; a policy run "
-        "publishes the separators it read too. Every command that looks the run up then finds "
-        "it on a fresh clone (m2h_jax.published)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    _run_args(p)
+    _device_args(p)
+    _folder_args(p)
     return p
 
 

@@ -2,8 +2,9 @@
 statistics of mini and cpu side by side, and where the mini pretraining's val curve reached
 its plateau.
 
-    python -m m2h_jax.eval.calibrate --preset mini --out docs/results/calibration_val_mini.json
-    python -m m2h_jax.eval.calibrate --preset cpu --out docs/results/calibration_val_cpu.json
+    python -m m2h_jax.diagnostics.calibrate --preset mini \
+        --out docs/results/calibration_val_mini.json
+    python -m m2h_jax.diagnostics.calibrate --preset cpu --out docs/results/calibration_val_cpu.json
     python scripts/mini_val.py --mini docs/results/calibration_val_mini.json \\
         --cpu docs/results/calibration_val_cpu.json --pretrain published/separators-mini-<hash>
 

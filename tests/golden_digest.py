@@ -66,10 +66,10 @@ from m2h_jax.acoustics.bake import (  # noqa: E402
 from m2h_jax.agents import episodes as ev  # noqa: E402
 from m2h_jax.agents.policies import Composite, heuristic  # noqa: E402
 from m2h_jax.banks import SoundBank  # noqa: E402
-from m2h_jax.config import config_hash, load_config  # noqa: E402
+from m2h_jax.config import ALIASES, config_hash, load_config  # noqa: E402
 from m2h_jax.env import core  # noqa: E402
 from m2h_jax.env.types import EnvParams, make_banks  # noqa: E402
-from m2h_jax.eval import reproduce  # noqa: E402
+from m2h_jax.experiments import reproduce  # noqa: E402
 from m2h_jax.rl import cyclic, learners  # noqa: E402
 from m2h_jax.rl import pretrain as pt  # noqa: E402
 from m2h_jax.runs import policy_run_dir, separator_run_dir  # noqa: E402
@@ -192,11 +192,20 @@ def readme_train_commands() -> list[str]:
     return sorted({c.strip() for c in lines + quoted})
 
 
+def recorded_spelling(cmd: str) -> str:
+    """`cmd` with the nav section's keys spelled as the digest recorded them: `ppo.nav_<name>`,
+    the alias that still names the same key (config.ALIASES), so a command that now writes
+    `nav.<name>` is compared with its own record."""
+    for old, new in ALIASES.items():
+        cmd = re.sub(rf"(?<![\w.]){re.escape(new)}=", f"{old}=", cmd)
+    return cmd
+
+
 def names_and_hashes() -> dict:
     """Run directories and bank hashes of the README's train commands and reproduce's steps."""
     out: dict = {}
     commands = [("readme", c) for c in readme_train_commands()]
-    commands += [(f"reproduce:{s.name}", shlex.join(s.args)) for s in reproduce.STEPS
+    commands += [(f"reproduce:{s.name}", shlex.join(s.args)) for s in reproduce.steps("round11")
                  if s.module == "m2h_jax.train"]  # fmt: skip
     for origin, cmd in commands:
         args = build_parser().parse_args(shlex.split(cmd))
@@ -212,8 +221,8 @@ def names_and_hashes() -> dict:
         if stage != "pretrain":
             rec["run_dir"] = str(policy_run_dir(cfg, args.preset, args.env,
                                                 learners.LEARNERS[args.learner]))
-        out[f"{origin}: {cmd}"] = rec
-    out["reproduce:done"] = {s.name: s.done for s in reproduce.STEPS}
+        out[f"{origin}: {recorded_spelling(cmd)}"] = rec
+    out["reproduce:done"] = {s.name: s.done for s in reproduce.steps("round11")}
     return out
 
 

@@ -1,7 +1,7 @@
-"""Calibration statistics (m2h_jax.eval.calibrate): the oracle gain, its cross-validated form and
-the distance bands by hand; both cue probes' rows, `enough` and the targets on synthetic walks;
-on the tiny world, the jitted collectors against the env's own observation scored by the
-evaluation code."""
+"""Calibration statistics (m2h_jax.diagnostics.calibrate): the oracle gain, its cross-validated
+form and the distance bands by hand; both cue probes' rows, `enough` and the targets on
+synthetic walks; on the tiny world, the jitted collectors against the env's own observation
+scored by the evaluation code."""
 
 from __future__ import annotations
 
@@ -13,9 +13,11 @@ from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 from m2h_jax import dsp
 from m2h_jax.agents import episodes as ev
 from m2h_jax.config import load_config
+from m2h_jax.diagnostics import calibrate as cal
+from m2h_jax.diagnostics import collectors as col
+from m2h_jax.diagnostics import oracle
 from m2h_jax.env import core
 from m2h_jax.env.types import EnvParams
-from m2h_jax.eval import calibrate as cal
 from m2h_jax.rl import learners
 from m2h_jax.rl import pretrain as pt
 
@@ -119,13 +121,13 @@ def test_oracle_pose_and_clip_redraw_on_the_tiny_world(world):  # noqa: F811
     env = learners.spec_from_config(load_config(None, SMOKE), "near", NET).env
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
     k = 6
-    res = jax.device_get(cal.make_oracle_scorer(NET, env, k)(keys, seps, banks))
+    res = jax.device_get(col.make_oracle_scorer(NET, env, k)(keys, seps, banks))
     assert res["f_M_b"].shape == (2, k, 4)
     pick = cal.best_pose(res["f_M"], res["distance"], res["valid"], 2.0)
     # Rebuild each episode and score the chosen pose through the env's observation.
     k_ep = jax.vmap(lambda kk: jax.random.split(kk)[0])(keys)
     _, states, _ = jax.vmap(core.reset_with_info, in_axes=(0, None, None))(k_ep, env, banks)
-    nodes = jax.vmap(lambda st: cal.oracle.nearest_nodes(banks, st.scene, st.node, k)[0])(states)
+    nodes = jax.vmap(lambda st: oracle.nearest_nodes(banks, st.scene, st.node, k)[0])(states)
     chosen = states.replace(node=nodes[jnp.arange(2), pick // 4].astype(jnp.int32),
                             heading=jnp.asarray(pick % 4, jnp.int32))  # fmt: skip
     want = _fm_at(chosen, banks, seps, NET)
@@ -138,7 +140,7 @@ def test_oracle_pose_and_clip_redraw_on_the_tiny_world(world):  # noqa: F811
     np.testing.assert_allclose(got, alone, rtol=1e-4, atol=1e-3)
     # The second draw keeps scene, sources, classes and pose and changes the clips.
     k_clip = jax.vmap(lambda kk: jax.random.split(kk)[1])(keys)
-    redrawn = jax.vmap(cal.redraw_clips, in_axes=(0, 0, None, None))(k_clip, states, env, banks)
+    redrawn = jax.vmap(col.redraw_clips, in_axes=(0, 0, None, None))(k_clip, states, env, banks)
     np.testing.assert_array_equal(redrawn.src_classes, states.src_classes)
     np.testing.assert_array_equal(redrawn.src_nodes, states.src_nodes)
     assert np.any(np.asarray(redrawn.src_clips) != np.asarray(states.src_clips))
@@ -152,7 +154,7 @@ def test_stand_and_walk_records_on_the_tiny_world(world):  # noqa: F811
         max_steps=3)  # fmt: skip
     n = 2
     key = jax.random.PRNGKey(5)
-    out = jax.device_get(cal.make_agent_runner(NET, env, ("stand", "random"), n)(key, seps, banks))
+    out = jax.device_get(col.make_agent_runner(NET, env, ("stand", "random"), n)(key, seps, banks))
     k_reset = jax.random.split(key)[0]
     _, states = jax.vmap(core.reset, in_axes=(0, None, None))(
         jax.random.split(k_reset, n), env, banks)  # fmt: skip
@@ -164,7 +166,7 @@ def test_stand_and_walk_records_on_the_tiny_world(world):  # noqa: F811
     # Sources 0.3 m east of their nodes, at 1.2 m: the distance is from there, not the node.
     xy = np.asarray(banks.scenes.node_xy)
     src_xyz = np.concatenate([xy + [0.3, 0.0], np.full(xy.shape[:2] + (1,), 1.2)], -1)
-    recs = jax.device_get(cal.make_walk_collector(NET, env, n, 2, 1.5)(
+    recs = jax.device_get(col.make_walk_collector(NET, env, n, 2, 1.5)(
         key, seps, banks, jnp.asarray(src_xyz, jnp.float32)))  # fmt: skip
     assert recs["f_M_db"].shape == (2, n)
     np.testing.assert_array_equal(recs["walk"], [[0, 1], [0, 1]])

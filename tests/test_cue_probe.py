@@ -1,4 +1,4 @@
-"""The far-target direction-cue probe (m2h_jax.eval.diagnostics.cue_probe): labels and the walk
+"""The far-target direction-cue probe (m2h_jax.diagnostics.cue_probe): labels and the walk
 bookkeeping against a hand computation on the fixture world, band powers against numpy, the
 probe's logistic regression against scikit-learn's, the summary on synthetic data with a
 planted cue; the bootstrap over walks (diagnostics.walks) and the delta features by hand, and
@@ -14,10 +14,10 @@ from scipy import stats as sps
 from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.config import load_config
+from m2h_jax.diagnostics import cue_probe as cp
+from m2h_jax.diagnostics import oracle, walks
 from m2h_jax.env import core
 from m2h_jax.env.types import NUM_ACTIONS, TURN_RIGHT
-from m2h_jax.eval.diagnostics import cue_probe as cp
-from m2h_jax.eval.diagnostics import oracle, walks
 from m2h_jax.rl import learners
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")

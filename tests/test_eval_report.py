@@ -110,9 +110,9 @@ def test_spl_hand_case():
     shortest = np.array([4.0, 5.0, 3.0, 2.0])
     path = np.array([8.0, 5.0, 10.0, 1.0])  # last: shorter than l (clipped to 1)
     # (4/8 + 5/5 + 0 + 2/2) / 4 = 2.5 / 4
-    assert report.spl(success, shortest, path) == pytest.approx(0.625)
-    assert report.spl_terms(success, shortest, path) == pytest.approx([0.5, 1.0, 0.0, 1.0])
-    assert report.spl([1, 0], [0.0, 0.0], [0.0, 0.0]) == 0.5  # started on the goal
+    assert stats.spl(success, shortest, path) == pytest.approx(0.625)
+    assert stats.spl_terms(success, shortest, path) == pytest.approx([0.5, 1.0, 0.0, 1.0])
+    assert stats.spl([1, 0], [0.0, 0.0], [0.0, 0.0]) == 0.5  # started on the goal
 
 
 def _fake_results(seed: int, methods: dict[str, float], eps: int = 40) -> dict:
@@ -255,7 +255,7 @@ def test_pair_and_navigation_layouts(tmp_path):
         s = (rng.random((3, 50)) < p_success).astype(float)
         l = rng.uniform(4, 12, (3, 50))
         p = l * rng.uniform(1, 3, (3, 50))
-        return {"spl": report.spl_terms(s, l, p), "success": s}
+        return {"spl": stats.spl_terms(s, l, p), "success": s}
 
     nav_tables = {
         "Heard": report.results_table({"Random": nav(0.06)}, None, ("spl", "success")),
@@ -472,7 +472,7 @@ def test_one_row_block_is_not_bolded():
 def test_start_distance_tables_hand_case():
     """Far-target rows by start distance: bins at 6 / 8 / 10 m inside [4, 12] (the last closed),
     means and approach by hand, the KS p against scipy, a bin some seed lacks left out."""
-    from m2h_jax.eval.parts import start_distance_tables
+    from m2h_jax.report.breakdowns import start_distance_tables
 
     d0 = np.array([[4.0, 5.5, 7.0, 12.0], [5.0, 9.0, 11.0, 8.0]])  # no 6-8 / 8-10 m in both
     m2h = {"si_sdr": np.array([[1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]]),

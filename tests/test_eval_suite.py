@@ -14,7 +14,9 @@ from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.agents.policies import Composite, Policy, heuristic
 from m2h_jax.config import load_config
+from m2h_jax.eval import runner as R
 from m2h_jax.eval import suite as S
+from m2h_jax.report import breakdowns
 from m2h_jax.rl import cyclic, learners
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
@@ -36,9 +38,9 @@ def methods(world):  # noqa: F811
 
 def test_same_episodes_for_every_method_and_deterministic(world, methods):  # noqa: F811
     banks, seps = world
-    runner = S.Runner(seps, banks, n_envs=4, seed=7)
+    runner = R.Runner(seps, banks, n_envs=4, seed=7)
     res = {m.name: runner.run(m, episodes=6, seeds=2) for m in methods}
-    again = S.Runner(seps, banks, n_envs=4, seed=7).run(methods[0], episodes=6, seeds=2)
+    again = R.Runner(seps, banks, n_envs=4, seed=7).run(methods[0], episodes=6, seeds=2)
     for k, v in res["Move2Hear"].items():
         np.testing.assert_array_equal(v, again[k], err_msg=k)
     T = methods[0].spec.env.max_steps
@@ -54,13 +56,13 @@ def test_same_episodes_for_every_method_and_deterministic(world, methods):  # no
     # Stand In-Place never moves; a different seed for the runner changes the episodes.
     np.testing.assert_array_equal(res["Stand In-Place"]["path_length"], 0)
     assert np.all(np.isfinite(res["Stand In-Place"]["si_sdr_mixture"]))  # the reference row
-    other = S.Runner(seps, banks, n_envs=4, seed=8).run(methods[1], episodes=6, seeds=1)
+    other = R.Runner(seps, banks, n_envs=4, seed=8).run(methods[1], episodes=6, seeds=1)
     assert not np.array_equal(other["src_classes"][0], res["Stand In-Place"]["src_classes"][0])
 
 
 def test_variants_change_the_episode_rules(world, methods):  # noqa: F811
     banks, seps = world
-    runner = S.Runner(seps, banks, n_envs=4, seed=7)
+    runner = R.Runner(seps, banks, n_envs=4, seed=7)
     base = runner.run(methods[1], episodes=4, seeds=1)
     k3 = runner.run(S.method_variant(methods[1], num_sources=3), episodes=4, seeds=1)
     noisy = runner.run(S.method_variant(methods[1], noise_snr_db=0.0), episodes=4, seeds=1)
@@ -78,10 +80,11 @@ def test_scenario_pairs():
     classes = np.array([[0, 3], [10, 2], [4, 11], [10, 11], [2, 11, 10], [10, 10, 1]],
                        dtype=object)  # fmt: skip
     two = np.array([c for c in classes[:4]], np.int32)
-    np.testing.assert_array_equal(S.scenario_of(two), ["S vs S", "M vs S", "S vs B", "M vs B"])
+    np.testing.assert_array_equal(breakdowns.scenario_of(two),
+                                  ["S vs S", "M vs S", "S vs B", "M vs B"])  # fmt: skip
     three = np.array([c for c in classes[4:]], np.int32)
     # With two distractors the harder one names the pair (speech > music > background).
-    np.testing.assert_array_equal(S.scenario_of(three), ["S vs M", "M vs S"])
+    np.testing.assert_array_equal(breakdowns.scenario_of(three), ["S vs M", "M vs S"])
 
 
 def test_cli_refuses_missing_runs(tmp_path, capsys):
@@ -107,39 +110,39 @@ def test_cli_refuses_missing_runs(tmp_path, capsys):
 
 def test_cached_run_reuses_matching_results(world, methods, tmp_path, monkeypatch):  # noqa: F811
     banks, seps = world
-    runner = S.Runner(seps, banks, n_envs=4, seed=7)
-    first = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
+    runner = R.Runner(seps, banks, n_envs=4, seed=7)
+    first = R.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
 
     def boom(*a, **k):
         raise AssertionError("recomputed a cached result")
 
     monkeypatch.setattr(runner, "run", boom)
-    again = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
+    again = R.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
     for k, v in first.items():
         np.testing.assert_array_equal(v, again[k])
     # Other settings (episodes, variant) are not served from the cache.
     with pytest.raises(AssertionError, match="recomputed"):
-        S.cached_run(runner, tmp_path, "heard", methods[1], 8, 1, sound_split=0)
+        R.cached_run(runner, tmp_path, "heard", methods[1], 8, 1, sound_split=0)
     with pytest.raises(AssertionError, match="recomputed"):
-        S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=2)
+        R.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=2)
 
 
 def test_cached_run_serves_old_files_and_reruns_incomplete_ones(world, methods, tmp_path):  # noqa: F811
     """A cache file written before the distractor distances existed still serves (without
     them); one that lacks a field the tables need is run again and rewritten in full."""
     banks, seps = world
-    runner = S.Runner(seps, banks, n_envs=4, seed=7)
-    first = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
+    runner = R.Runner(seps, banks, n_envs=4, seed=7)
+    first = R.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
     (path,) = tmp_path.glob("heard__*.npz")
     with np.load(path) as z:
         full = {k: z[k] for k in z.files}
     later = ("distance_to_distractor", "start_distance_to_distractor")
     np.savez(path, **{k: v for k, v in full.items() if k not in later})
-    old = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
+    old = R.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
     assert not set(later) & set(old)
     np.testing.assert_array_equal(old["si_sdr"], first["si_sdr"])
     np.savez(path, **{k: v for k, v in full.items() if k != "path_length"})
-    again = S.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
+    again = R.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=0)
     np.testing.assert_array_equal(again["path_length"], first["path_length"])
     with np.load(path) as z:
         assert {"path_length", *later} <= set(z.files)
@@ -238,7 +241,7 @@ def test_oracle_nav_walks_the_shortest_path_then_hands_over(world):  # noqa: F81
     om = S.oracle_nav_method(main)
     assert om.params.keys() == {"pi_Q"} and om.refiner is main.refiner
     assert om.agent.switch_step == T and om.fingerprint != main.fingerprint
-    r = S.Runner(seps, banks, n_envs=4, seed=7).run(om, episodes=8, seeds=1)
+    r = R.Runner(seps, banks, n_envs=4, seed=7).run(om, episodes=8, seeds=1)
     d0, d = r["start_distance"], r["distance_to_target"]
     reach = 3 * d0 <= T
     assert reach.any() and (d0 >= 1).all()
@@ -305,6 +308,7 @@ def test_far_start_from_is_far_only_and_defaults_to_every_source():
 
     args = cli.build_parser().parse_args(["--env", "far"])
     assert args.far_start_from == "every"
-    cli._check(cli.build_parser().parse_args(["--env", "far", "--far-start-from", "target"]))
+    opts = lambda argv: cli.EvalOptions.from_args(cli.build_parser().parse_args(argv))  # noqa: E731
+    cli.check(opts(["--env", "far", "--far-start-from", "target"]))
     with pytest.raises(ConfigError, match="--far-start-from: applies to --env far only"):
-        cli._check(cli.build_parser().parse_args(["--env", "near", "--far-start-from", "target"]))
+        cli.check(opts(["--env", "near", "--far-start-from", "target"]))

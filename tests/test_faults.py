@@ -846,7 +846,7 @@ class _Spec:
 
 
 class _Runner:
-    """Stands in for eval.suite.Runner: counts the methods it runs."""
+    """Stands in for eval.runner.Runner: counts the methods it runs."""
 
     n_envs, seed = 2, 0
 
@@ -854,7 +854,7 @@ class _Runner:
         self.banks_key, self.ran = banks_key, []
 
     def run(self, m, episodes, seeds, progress=None):
-        from m2h_jax.eval.suite import _PER_EPISODE
+        from m2h_jax.eval.runner import _PER_EPISODE
 
         self.ran.append(m.name)
         return {k: np.full((seeds, episodes), float(len(m.name))) for k in _PER_EPISODE}
@@ -867,24 +867,28 @@ def test_eval_results_are_cached_by_the_banks_and_a_table_keeps_its_rows(tmp_pat
     from types import SimpleNamespace
 
     from m2h_jax.env.types import EnvParams
-    from m2h_jax.eval import parts as P
-    from m2h_jax.eval import report
+    from m2h_jax.eval import runner as R
+    from m2h_jax.eval import session as P
     from m2h_jax.eval import suite as S
+    from m2h_jax.report import tables as report
+    from m2h_jax.report.breakdowns import results_rows
+    from m2h_jax.report.names import identifier
 
-    def method(name):
-        return S.Method(name, SimpleNamespace(kind=name), {}, None, _Spec(EnvParams()))
+    def method(name):  # by its table name
+        return S.Method(identifier(name), SimpleNamespace(kind=name), {}, None,
+                        _Spec(EnvParams()))  # fmt: skip
 
     cache, a = tmp_path / "cache", _Runner("banks-a")
     for name in ("Random", S.MAIN, "Stand In-Place"):
-        S.cached_run(a, cache, "heard", method(name), 2, 1, sound_split=0)
-    S.cached_run(a, cache, "heard", method("Random"), 2, 1, sound_split=0)
+        R.cached_run(a, cache, "heard", method(name), 2, 1, sound_split=0)
+    R.cached_run(a, cache, "heard", method("Random"), 2, 1, sound_split=0)
     b = _Runner("banks-b")  # the same config naming other banks: nothing is served
-    S.cached_run(b, cache, "heard", method("Random"), 2, 1, sound_split=0)
+    R.cached_run(b, cache, "heard", method("Random"), 2, 1, sound_split=0)
     assert a.ran == ["Random", S.MAIN, "Stand In-Place"] and b.ran == ["Random"]
 
-    ev = SimpleNamespace(args=SimpleNamespace(methods=["random"], episodes=2, seeds=1),
+    ev = SimpleNamespace(opts=SimpleNamespace(methods=["random"], episodes=2, seeds=1),
                          runner=b, out=tmp_path)  # fmt: skip
-    now = {m: S.cached_run(b, cache, "heard", method(m), 2, 1, sound_split=0)
+    now = {m: R.cached_run(b, cache, "heard", method(m), 2, 1, sound_split=0)
            for m in (S.MAIN, "Random")}  # fmt: skip
     assert list(P.keep_earlier_rows(ev, "heard", now, sound_split=0)) == ["Random", S.MAIN]
     ev.runner = a  # banks-a: Stand In-Place ran on these episodes before
@@ -893,9 +897,9 @@ def test_eval_results_are_cached_by_the_banks_and_a_table_keeps_its_rows(tmp_pat
     out = capsys.readouterr().out
     assert "heard: kept the rows of Stand In-Place from" in out and "not in --methods" in out
 
-    full = {"Heard": P._rows(kept)}
+    full = {"Heard": results_rows(kept)}
     report.write_tables(tmp_path, "table_near", full)
-    P.note_dropped_rows(tmp_path / "table_near.json", {"Heard": P._rows(now)})
+    P.note_dropped_rows(tmp_path / "table_near.json", {"Heard": results_rows(now)})
     assert "table_near.md loses its rows of Stand In-Place" in capsys.readouterr().out
 
 
@@ -947,9 +951,9 @@ def _parsers():
     """Every command line's parser, by name."""
     import importlib
 
-    mods = ("train", "bake", "eval.cli", "eval.calibrate", "eval.reproduce", "eval.paper_tables",
-            "eval.diagnostics.oracle", "eval.diagnostics.cue_probe",
-            "eval.diagnostics.policy_probe")  # fmt: skip
+    mods = ("train", "bake", "eval.cli", "diagnostics.calibrate", "experiments.reproduce",
+            "experiments.paper_tables", "diagnostics.oracle", "diagnostics.cue_probe",
+            "diagnostics.policy_probe")  # fmt: skip
     return {m: importlib.import_module(f"m2h_jax.{m}").build_parser() for m in mods}
 
 

@@ -1,4 +1,4 @@
-"""The near-target listening-pose oracle (m2h_jax.eval.diagnostics.oracle): its start-pose scores
+"""The near-target listening-pose oracle (m2h_jax.diagnostics.oracle): its start-pose scores
 equal the env's own observation scored by the evaluation code, and its summary is checked by
 hand."""
 
@@ -11,8 +11,8 @@ from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 from m2h_jax import dsp
 from m2h_jax.agents import episodes as ev
 from m2h_jax.config import load_config
+from m2h_jax.diagnostics import oracle
 from m2h_jax.env import core
-from m2h_jax.eval.diagnostics import oracle
 from m2h_jax.rl import learners
 from m2h_jax.rl import pretrain as pt
 

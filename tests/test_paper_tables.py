@@ -1,5 +1,5 @@
-"""Tables 1-3 in the paper's layout (m2h_jax.eval.paper_tables): each cell holds the numbers of
-the evaluation's own table (checked against NumPy and SciPy on the same episodes), the
+"""Tables 1-3 in the paper's layout (m2h_jax.experiments.paper_tables): each cell holds the
+numbers of the evaluation's own table (checked against NumPy and SciPy on the same episodes), the
 paper's numbers are the paper's (checked against its LaTeX source when it is beside the
 repository), and an evaluation not run yet is named, never filled in."""
 
@@ -12,8 +12,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from m2h_jax.eval import paper_tables as P
+from m2h_jax.constants import SOUNDS
+from m2h_jax.experiments import paper_tables as P
 from m2h_jax.report import tables as report
+from m2h_jax.report.stats import format_pvalue
 
 PAPER_TEX = Path(__file__).resolve().parents[2] / "shared" / "paper" / "move2hear_iccv21.tex"
 
@@ -49,7 +51,7 @@ def test_cells_hold_the_evaluation_numbers(tmp_path):
     p = stats.ks_2samp(far["Unheard"]["Move2Hear"]["si_sdr"].ravel(), r["si_sdr"].ravel()).pvalue
     cells = rows["Stand In-Place"]
     assert cells[4].startswith(want) and cells[4].endswith(f"{r['stft_distance'].mean():.3f}")
-    assert cells[5] == report.format_pvalue(p)
+    assert cells[5] == format_pvalue(p)
     assert cells[6] == "0.09 / 0.416" and cells[3] == "0.74 / 0.390"
     # Move2Hear (2 dB better by construction) is bold in SI-SDR and has no p of its own.
     assert rows["Move2Hear"][1].startswith("**") and rows["Move2Hear"][2] == ""
@@ -76,7 +78,7 @@ def test_ablation_cells_carry_their_p(tmp_path):
     text = P.render(tmp_path)
     (line,) = [x for x in text.splitlines() if x.startswith("| w/o vision |")]
     r, ref = abl["Heard"]["w/o vision"], abl["Heard"]["Move2Hear"]["si_sdr"].ravel()
-    p = report.format_pvalue(stats.ks_2samp(ref, r["si_sdr"].ravel()).pvalue)
+    p = format_pvalue(stats.ks_2samp(ref, r["si_sdr"].ravel()).pvalue)
     near_heard = line.strip("| ").split(" | ")[1].replace("**", "")
     assert near_heard == f"{r['si_sdr'].mean():.2f} / {r['stft_distance'].mean():.3f} (p {p})"
     assert "Table 3 (near)" not in text and "Table 3 (far): not evaluated" in text
@@ -133,14 +135,14 @@ def _write_eval(root: Path, step: str, results: dict, budgets: dict, ablations=N
     condition, summary.json with the methods' budgets (and the ablations' per-episode rows)."""
     import json
 
-    from m2h_jax.eval import suite
+    from m2h_jax.eval import runner
 
     folder = P.eval_folder(root, step)
     folder.mkdir(parents=True)
-    for cond in P.CONDS:
-        suite.save_results(folder / f"results_{cond}.npz", results)
+    for cond in SOUNDS:
+        runner.save_results(folder / f"results_{cond}.npz", results)
         if ablations is not None:
-            suite.save_results(folder / f"ablations_{cond}.npz", ablations)
+            runner.save_results(folder / f"ablations_{cond}.npz", ablations)
     (folder / "summary.json").write_text(json.dumps({"budgets": budgets}))
 
 

@@ -1,4 +1,4 @@
-"""The far-target policy probe (m2h_jax.eval.diagnostics.policy_probe): the target's side by hand,
+"""The far-target policy probe (m2h_jax.diagnostics.policy_probe): the target's side by hand,
 the summary statistics on a hand-built record, and the collector on the fixture world (its
 geodesic gains are the env's navigation rewards, its action probabilities the policy's)."""
 
@@ -10,7 +10,7 @@ import numpy as np
 from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 
 from m2h_jax.config import load_config
-from m2h_jax.eval.diagnostics import policy_probe as pp
+from m2h_jax.diagnostics import policy_probe as pp
 from m2h_jax.rl import cyclic, learners
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")

@@ -185,7 +185,7 @@ def test_published_smoke_run_evaluates_in_a_fresh_clone(tmp_path):
 
 
 def test_reproduce_counts_a_published_step_as_done(tmp_path):
-    from m2h_jax.eval.reproduce import Step
+    from m2h_jax.experiments.reproduce import Step
 
     run = _run_folder(tmp_path, {"ppo": {"lr": 1e-4}})
     step = Step("near-m2h", "m2h_jax.train", ("--env", "near"),

@@ -1,6 +1,6 @@
-"""The reproduction script (m2h_jax.eval.reproduce): every command parses with the real command
-lines, every run folder it names is the one the flags give, steps come after what they read,
-and done steps are skipped."""
+"""The reproduction script (m2h_jax.experiments.reproduce): every command parses with the real
+command lines, every run folder it names is the one the flags give, steps come after what they
+read, and done steps are skipped."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 
 from m2h_jax.config import load_config
 from m2h_jax.eval import cli as eval_cli
-from m2h_jax.eval import reproduce as R
+from m2h_jax.experiments import reproduce as R
 from m2h_jax.report import tables as report
 from m2h_jax.report.names import name
 from m2h_jax.rl.learners import LEARNERS as L
@@ -45,9 +45,9 @@ def _run_dir(step: R.Step) -> str:
 
 @pytest.mark.parametrize("plan", sorted(R.PLANS))
 def test_every_step_parses_and_names_its_own_folder(plan, tmp_path):
-    names = [s.name for s in R.PLANS[plan]]
+    names = [s.name for s in R.steps(plan)]
     assert len(set(names)) == len(names)
-    for step in R.PLANS[plan]:
+    for step in R.steps(plan):
         args = _parse(step)
         assert args.env in ("near", "far") or step.name == "separators"
         # The done marker lies in the run folder the flags hash to (train: the run itself;
@@ -59,7 +59,7 @@ def test_every_step_parses_and_names_its_own_folder(plan, tmp_path):
             (tmp_path / Path(step.done).parent / "ckpt" / "2").mkdir(parents=True)
             assert step.argv_at(tmp_path) == [*step.argv, "--resume"]  # a begun run resumes
         else:
-            eval_cli._check(args)  # the eval's own flag checks
+            eval_cli.check(eval_cli.EvalOptions.from_args(args))  # the eval's own flag checks
 
 
 def _reads(step: R.Step) -> set[str]:
@@ -109,7 +109,7 @@ def _heuristic_reads(step: R.Step) -> set[str]:
 
 @pytest.mark.parametrize("plan", sorted(R.PLANS))
 def test_steps_need_the_runs_they_read_and_come_after_them(plan):
-    steps = R.PLANS[plan]
+    steps = R.steps(plan)
     folder = {_run_dir(s): s.name for s in steps if s.module == "m2h_jax.train"}
     assert len(folder) == sum(s.module == "m2h_jax.train" for s in steps)  # one folder each
     seen: set[str] = set()
@@ -123,10 +123,23 @@ def test_steps_need_the_runs_they_read_and_come_after_them(plan):
         return
     # The far Table 2's Move2Hear is the third budget, warm-started twice; the first two
     # budgets skip their final tables (so they need no pi_Q).
-    t2 = next(s for s in R.STEPS if s.name == "eval-far-table2")
+    t2 = next(s for s in R.steps("round11") if s.name == "eval-far-table2")
     assert _run_dir(t2) == "runs/far-cpu-e1211a38"
-    skip = {s.name for s in R.STEPS if "--no-final-table" in s.args}
+    skip = {s.name for s in R.steps("round11") if "--no-final-table" in s.args}
     assert skip == {"far-m2h-1", "far-m2h-2"}
+
+
+def test_plans_are_plain_data_resolved_on_demand():
+    """Importing reproduce resolves nothing (no config read); the plans' heuristic rows are the
+    registry's baselines, in table order."""
+    from m2h_jax.experiments import plans
+
+    assert all(isinstance(p, plans.Planned) for plan in plans.PLANS.values() for p in plan)
+    for task in ("near", "far"):
+        assert list(plans._HEURISTIC[task]) == [r.name for r in baselines(task, learned=False)]
+    R.steps.cache_clear()
+    assert R.steps.cache_info().currsize == 0
+    assert R.steps("round11") is R.steps("round11")  # resolved once
 
 
 def test_tables_plan_budgets_and_seeds():
@@ -136,7 +149,7 @@ def test_tables_plan_budgets_and_seeds():
     from m2h_jax.rl import learners
     from m2h_jax.training import baseline_refiner as br
 
-    steps = [s for s in R.TABLES if s.name != "separators" and s.module == "m2h_jax.train"]
+    steps = [s for s in R.steps("tables") if s.name != "separators" and s.module == "m2h_jax.train"]
     m2h_updates = {s.updates() for s in steps if "-m2h-" in s.name}
     assert len(m2h_updates) == 1
     heuristic = set()
@@ -159,9 +172,9 @@ def test_tables_plan_budgets_and_seeds():
 def test_tables_plan_runs_every_suite_on_the_test_split():
     """Issue 27's evaluation: every part of the paper's (main tables, ablations, noise, k = 3,
     the far navigation, T_N on val) and the viewer's media, each after the runs it reads."""
-    from m2h_jax.eval.parts import SUITES
+    from m2h_jax.eval.options import SUITES
 
-    evals = [_parse(s) for s in R.TABLES if s.module == "m2h_jax.eval"]
+    evals = [_parse(s) for s in R.steps("tables") if s.module == "m2h_jax.eval"]
     assert {x for a in evals for x in a.suites} == set(SUITES)
     assert {a.split for a in evals} == {"test"}
     assert {a.env for a in evals if {"nav", "switch"} & set(a.suites)} == {"far"}
@@ -176,7 +189,7 @@ def _write_table(folder, methods: list[str], name: str):
 
 
 def test_done_markers_read_real_tables(tmp_path):
-    step = next(s for s in R.STEPS if s.name == "eval-far-table2")
+    step = next(s for s in R.steps("round11") if s.name == "eval-far-table2")
     folder = tmp_path / step.done.rsplit("/", 1)[0]
     assert not step.is_done(tmp_path)
     _write_table(folder, ["Stand In-Place", "Random", "Move2Hear"], "table_far")
@@ -184,7 +197,7 @@ def test_done_markers_read_real_tables(tmp_path):
     _write_table(folder, ["Stand In-Place", "Novelty", "AV Navigator", "Move2Hear"], "table_far")
     assert step.is_done(tmp_path)
     # An ablation table whose title says w/o vision was not trained is not done.
-    abl = next(s for s in R.STEPS if s.name == "eval-far-table3")
+    abl = next(s for s in R.steps("round11") if s.name == "eval-far-table3")
     folder = tmp_path / abl.done.rsplit("/", 1)[0]
     _write_table(folder, ["w/o f_R", "Move2Hear"], "ablations_far")
     assert not abl.is_done(tmp_path)
@@ -208,7 +221,7 @@ class _FakeRuns:
     def __call__(self, argv, cwd, **kw):
         logged = "stdout" in kw  # into a log: without progress bars
         assert (argv[-1] == "--no-progress") == logged
-        step = next(s for s in R.STEPS if s.argv == argv[: len(argv) - logged])
+        step = next(s for s in R.steps("round11") if s.argv == argv[: len(argv) - logged])
         assert cwd == self.root
         self.started.append(step.name)
         self.done_before[step.name] = set(self.finished)
@@ -243,7 +256,7 @@ def test_main_skips_done_steps_and_runs_the_rest(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(R, "POLL_S", 0.0)
     fake = _FakeRuns(tmp_path)
     monkeypatch.setattr(R.subprocess, "Popen", fake)
-    first, second = R.STEPS[0], R.STEPS[1]
+    first, second = R.steps("round11")[0], R.steps("round11")[1]
     (tmp_path / first.done).parent.mkdir(parents=True)
     (tmp_path / first.done).write_text("{}")
     assert R.main(["--root", str(tmp_path), "--only", first.name, second.name]) == 0
@@ -295,9 +308,9 @@ def test_jobs_run_side_by_side_in_dependency_order(tmp_path, monkeypatch, capsys
     fake = _FakeRuns(tmp_path)
     monkeypatch.setattr(R.subprocess, "Popen", fake)
     assert R.main(["--root", str(tmp_path), "--jobs", "2"]) == 0
-    assert sorted(fake.started) == sorted(s.name for s in R.STEPS)
+    assert sorted(fake.started) == sorted(s.name for s in R.steps("round11"))
     assert fake.peak == 2
-    for s in R.STEPS:
+    for s in R.steps("round11"):
         assert set(s.needs) <= fake.done_before[s.name], s.name
     # The separators run alone first; then the far chain and the near run side by side.
     assert fake.started[:3] == ["separators", "far-m2h-1", "near-m2h"]
@@ -310,8 +323,9 @@ def test_jobs_run_side_by_side_in_dependency_order(tmp_path, monkeypatch, capsys
 
 
 def test_progress_gives_the_time_left_from_this_runs_checkpoints(tmp_path, monkeypatch, capsys):
-    step = next(s for s in R.STEPS if s.name == "far-m2h-3")
-    assert step.updates() == 360 and R.STEPS[0].updates() is None  # the cpu preset's budget
+    step = next(s for s in R.steps("round11") if s.name == "far-m2h-3")
+    # the cpu preset's budget
+    assert step.updates() == 360 and R.steps("round11")[0].updates() is None
     ckpt = tmp_path / "runs/far-cpu-e1211a38/ckpt"
     t0 = 1.0e9
     # 12 was written by an earlier process (then a 3 h stop); 24 and 36 by this one, 240 s apart.

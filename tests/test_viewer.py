@@ -5,7 +5,6 @@ episode, every WAV is 16 kHz, 1 s and not silent, nothing is fetched over the ne
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import time
 from html.parser import HTMLParser
@@ -22,7 +21,10 @@ from test_train_policy import NET, SMOKE, world  # noqa: F401  (module fixture)
 from m2h_jax.agents.policies import Policy, heuristic
 from m2h_jax.config import load_config
 from m2h_jax.eval import parts as P
+from m2h_jax.eval import runner as R
 from m2h_jax.eval import suite as S
+from m2h_jax.eval.options import EvalOptions
+from m2h_jax.eval.session import Evaluation
 from m2h_jax.rl import cyclic, learners
 
 jax.config.update("jax_compilation_cache_dir", "/tmp/m2h_jax_test_cache")
@@ -56,11 +58,10 @@ def page(world, tmp_path_factory):  # noqa: F811
         S.Method("move2hear", Policy(NET), {"pi": st.policy.params}, st.refiner, spec),
         S.Method("stand", heuristic("stand", NET), {}, st.refiner, spec),
     ]
-    args = argparse.Namespace(env="near", split="test", preset="smoke",
-                              media_episodes=EPISODES)  # fmt: skip
+    opts = EvalOptions(env="near", split="test", preset="smoke", media_episodes=EPISODES)
     out = tmp_path_factory.mktemp("eval")
-    ev = P.Evaluation(args, cfg, seps, banks, banks, methods, S.Runner(seps, banks, 2, 7), out,
-                      "", {"wall_s": {}}, time.perf_counter())  # fmt: skip
+    ev = Evaluation(opts, cfg, seps, banks, banks, methods, R.Runner(seps, banks, 2, 7), out,
+                    "", {"wall_s": {}}, time.perf_counter())  # fmt: skip
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(P, "scene_room_kinds", lambda cfg, split: None)  # the fixture has no bake
         P.media_suite(ev)

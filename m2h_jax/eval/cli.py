@@ -29,11 +29,86 @@ from m2h_jax.config import ConfigError, add_config_args
 from m2h_jax.errors import guard
 from m2h_jax.eval import parts as P
 from m2h_jax.eval import suite as S
-from m2h_jax.eval.parts import SUITES
+from m2h_jax.eval.options import DEFAULTS as D
+from m2h_jax.eval.options import SUITES, EvalOptions
+from m2h_jax.eval.session import load_evaluation
 from m2h_jax.files import atomic_write_json
 from m2h_jax.report.names import name as display_name
 from m2h_jax.rl.learners import MOVE2HEAR, baselines
-from m2h_jax.runs import PRESETS
+from m2h_jax.runs import PRESETS, preset_help
+
+
+def _task_args(p: argparse.ArgumentParser) -> None:
+    """What is evaluated: the task, the scenes and sounds, the runs' preset and config."""
+    p.add_argument("--env", choices=["near", "far"], required=True,
+                   help="near-target (Table 1) or far-target (Table 2) task")  # fmt: skip
+    p.add_argument("--split", choices=["test", "val"], default=D.split,
+                   help="scenes to evaluate on (test: unseen scenes, the paper's setting)")
+    p.add_argument("--sounds", choices=["heard", "unheard", "both"], default=D.sounds,
+                   help="heard: train-split clips; unheard: the clips of the --split scenes' own "
+                   "split (test clips on test scenes, val clips on val; paper §5)")  # fmt: skip
+    p.add_argument("--preset", choices=sorted(PRESETS), default=D.preset,
+                   help="the training preset of the runs to evaluate (as given to train: "
+                   f"{preset_help()}); a run not in runs/ is read from published/ (committed "
+                   "runs, m2h_jax.published)")  # fmt: skip
+    add_config_args(p, "YAML config of the runs, as given to train (default: "
+                    "configs/<env>.yaml); it names the run folders", "ppo.updates=600")
+    p.add_argument("--baseline-set", dest="baseline_overrides", action="append", default=None,
+                   metavar="KEY=VALUE",
+                   help="the learned baselines' (Novelty, AV Navigator) own --set flags, used "
+                   "instead of --set to find their runs, when they were trained with other "
+                   "settings than Move2Hear's (e.g. without nav.init_from); repeatable "
+                   "(default: the --set flags)")  # fmt: skip
+    p.add_argument("--run-dir", type=Path, default=D.run_dir,
+                   help="the Move2Hear run of --env to evaluate (default: the folder the config "
+                   "and preset name, runs/<env>-<preset>-<hash>); it must hold a finished run "
+                   "of that task")  # fmt: skip
+
+
+def _method_args(p: argparse.ArgumentParser) -> None:
+    """Which methods, under which evaluation-only settings."""
+    p.add_argument("--methods", nargs="+", default=list(D.methods),
+                   help="evaluate only these baselines (kinds like novelty, doa, or names); "
+                   "Move2Hear is always included")  # fmt: skip
+    p.add_argument("--refiner-updates", type=int, default=D.refiner_updates,
+                   help="updates that adapt each heuristic baseline's own f_R (from Move2Hear's) "
+                   "on its own train episodes (default policy_eval.baseline_refiner_updates)")
+    p.add_argument("--switch-step", type=int, default=D.switch_step,
+                   help="far: T_N of the composite pi_N -> pi_Q (default policy_eval.switch_step)")
+    p.add_argument("--far-start-from", choices=["every", "target"], default=D.far_start_from,
+                   help="far: the start lies 4-12 m (world.far_start_range) from every source "
+                   "(every, the rule the policies train under) or from the target alone (target: "
+                   "the other reading of the paper's '4 to 12 m from other sources'; distractors "
+                   "anywhere). target writes to <run dir>/eval/far-<split>-from-target by "
+                   "default")  # fmt: skip
+
+
+def _episode_args(p: argparse.ArgumentParser) -> None:
+    """How many episodes, which parts, and where the outputs go."""
+    p.add_argument("--episodes", type=int, default=D.episodes,
+                   help="episodes per seed and condition (paper: 1000)")
+    p.add_argument("--seeds", type=int, default=D.seeds, help="evaluation seeds (paper: 3)")
+    p.add_argument("--batch", type=int, default=D.batch,
+                   help="episodes run in lock-step per jitted call (memory vs speed)")
+    p.add_argument("--suites", nargs="+", choices=SUITES, default=list(D.suites),
+                   help="which parts to run (default all; nav / switch apply to far only)")
+    p.add_argument("--extra-methods", nargs="+", default=list(D.extra_methods),
+                   help="methods of the noise and k = 3 figures")
+    p.add_argument("--snrs", nargs="+", type=float, default=list(D.snrs),
+                   help="microphone-noise SNRs (dB) of the noise figure")
+    p.add_argument("--extra-episodes", type=int, default=D.extra_episodes,
+                   help="episodes per seed for noise / k3 / nav / switch and the far-target "
+                   "w/o pi_N / w/o pi_Q rows (default --episodes)")  # fmt: skip
+    p.add_argument("--media-episodes", type=int, default=D.media_episodes,
+                   help="episodes per method written as WAVs / PNGs / GIFs")
+    p.add_argument("--out", type=Path, default=D.out,
+                   help="output folder (default <run dir>/eval/<env>-<split>)")
+    p.add_argument("--publish", action="store_true",
+                   help="add this evaluation's outputs (tables, per-episode arrays, summary; no "
+                   "media or cache) to the evaluated run's publication, "
+                   "published/<run-name>/eval/ (the run must be published: python -m "
+                   "m2h_jax.train ... --publish)")  # fmt: skip
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -43,134 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
         "tables (SI-SDR, STFT distance, KS tests), per-step curves, noise, k = 3, ablations, "
         "navigation, and listenable episodes. Needs finished runs of python -m m2h_jax.train.",
     )
-    p.add_argument("--env", choices=["near", "far"], required=True,
-                   help="near-target (Table 1) or far-target (Table 2) task")  # fmt: skip
-    p.add_argument(
-        "--split",
-        choices=["test", "val"],
-        default="test",
-        help="scenes to evaluate on (test: unseen scenes, the paper's setting)",
-    )
-    p.add_argument(
-        "--sounds",
-        choices=["heard", "unheard", "both"],
-        default="both",
-        help="heard: train-split clips; unheard: the clips of the --split scenes' own split "
-        "(test clips on test scenes, val clips on val; paper §5)",
-    )
-    p.add_argument(
-        "--preset",
-        choices=sorted(PRESETS),
-        default="cpu",
-        help="the training preset of the runs to evaluate (as given to train); a run not "
-        "in runs/ is read from published/ (committed runs, m2h_jax.published)",
-    )
-    add_config_args(
-        p,
-        "YAML config of the runs, as given to train (default: "
-        "configs/<env>.yaml); it names the run folders",
-        "ppo.updates=600",
-    )
-    p.add_argument("--baseline-set", dest="baseline_overrides", action="append", default=None,
-                   metavar="KEY=VALUE",
-                   help="the learned baselines' (Novelty, AV Navigator) own --set flags, used "
-                   "instead of --set to find their runs, when they were trained with other "
-                   "settings than Move2Hear's (e.g. without ppo.nav_init_from); repeatable "
-                   "(default: the --set flags)")  # fmt: skip
-    p.add_argument(
-        "--refiner-updates",
-        type=int,
-        default=None,
-        help="updates that adapt each heuristic baseline's own f_R (from Move2Hear's) "
-        "on its own train episodes (default policy_eval.baseline_refiner_updates)",
-    )
-    p.add_argument(
-        "--switch-step",
-        type=int,
-        default=None,
-        help="far: T_N of the composite pi_N -> pi_Q (default policy_eval.switch_step)",
-    )
-    p.add_argument(
-        "--far-start-from",
-        choices=["every", "target"],
-        default="every",
-        help="far: the start lies 4-12 m (world.far_start_range) from every source (every, "
-        "the rule the policies train under) or from the target alone (target: the other "
-        "reading of the paper's '4 to 12 m from other sources'; distractors anywhere). "
-        "target writes to <run dir>/eval/far-<split>-from-target by default",
-    )
-    p.add_argument(
-        "--episodes", type=int, default=1000, help="episodes per seed and condition (paper: 1000)"
-    )
-    p.add_argument("--seeds", type=int, default=3, help="evaluation seeds (paper: 3)")
-    p.add_argument(
-        "--batch",
-        type=int,
-        default=50,
-        help="episodes run in lock-step per jitted call (memory vs speed)",
-    )
-    p.add_argument(
-        "--methods",
-        nargs="+",
-        default=[],
-        help="evaluate only these baselines (kinds like novelty, doa, or names); "
-        "Move2Hear is always included",
-    )
-    p.add_argument(
-        "--suites",
-        nargs="+",
-        choices=SUITES,
-        default=list(SUITES),
-        help="which parts to run (default all; nav / switch apply to far only)",
-    )
-    p.add_argument(
-        "--extra-methods",
-        nargs="+",
-        default=["Stand In-Place", "Proximity Prior", "Novelty", "Move2Hear"],
-        help="methods of the noise and k = 3 figures",
-    )
-    p.add_argument(
-        "--snrs",
-        nargs="+",
-        type=float,
-        default=[30.0, 20.0, 10.0, 5.0],
-        help="microphone-noise SNRs (dB) of the noise figure",
-    )
-    p.add_argument(
-        "--extra-episodes",
-        type=int,
-        default=None,
-        help="episodes per seed for noise / k3 / nav / switch and the far-target "
-        "w/o pi_N / w/o pi_Q rows (default --episodes)",
-    )
-    p.add_argument(
-        "--media-episodes",
-        type=int,
-        default=3,
-        help="episodes per method written as WAVs / PNGs / GIFs",
-    )
-    p.add_argument(
-        "--run-dir",
-        type=Path,
-        default=None,
-        help="the Move2Hear run of --env to evaluate (default: the folder the config "
-        "and preset name, runs/<env>-<preset>-<hash>); it must hold a finished run "
-        "of that task",
-    )
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="output folder (default <run dir>/eval/<env>-<split>)",
-    )
-    p.add_argument(
-        "--publish",
-        action="store_true",
-        help="add this evaluation's outputs (tables, per-episode arrays, summary; no media "
-        "or cache) to the evaluated run's publication, published/<run-name>/eval/ (the run "
-        "must be published: python -m m2h_jax.train ... --publish)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    _task_args(p)
+    _method_args(p)
+    _episode_args(p)
     return p
 
 
@@ -195,43 +145,45 @@ def check_methods(task: str, only: list[str], flag: str = "--methods",
                           f"known: {allowed}")  # fmt: skip
 
 
-def _check(args) -> None:
-    if getattr(args, "far_start_from", "every") != "every" and args.env != "far":
+def check(opts: EvalOptions) -> None:
+    """What can be refused before anything loads (ConfigError naming the flag)."""
+    if opts.far_start_from != "every" and opts.env != "far":
         raise ConfigError("--far-start-from: applies to --env far only")
-    check_methods(args.env, args.methods)
-    check_methods(args.env, args.extra_methods, "--extra-methods", kinds=False)
+    check_methods(opts.env, list(opts.methods))
+    check_methods(opts.env, list(opts.extra_methods), "--extra-methods", kinds=False)
     for name in ("episodes", "seeds", "batch", "media_episodes"):
-        if getattr(args, name) < (0 if name == "media_episodes" else 1):
+        if getattr(opts, name) < (0 if name == "media_episodes" else 1):
             raise ConfigError(f"--{name.replace('_', '-')}: must be >= 1, got "
-                              f"{getattr(args, name)}")  # fmt: skip
+                              f"{getattr(opts, name)}")  # fmt: skip
 
 
-def evaluate(args) -> dict:
-    """The suites of --suites on the run `args` names (module docstring: what each writes);
-    returns the summary written to summary.json."""
-    ev = P.load_evaluation(args)
+def evaluate(opts: EvalOptions) -> dict:
+    """The suites of `opts.suites` on the run `opts` names (module docstring: what each
+    writes); returns the summary written to summary.json."""
+    ev = load_evaluation(opts)
+    suites = set(opts.suites)
     results: dict[str, dict] = {}
-    if {"main", "ablations"} & set(args.suites):
+    if {"main", "ablations"} & suites:
         results = P.main_suite(ev)
-    if "ablations" in args.suites and results:
+    if "ablations" in suites and results:
         P.ablations_suite(ev, results)
-    extra = [m for m in ev.methods if m.name in args.extra_methods]
-    if "noise" in args.suites:
+    extra = [m for m in ev.methods if m.name in opts.extra_methods]
+    if "noise" in suites:
         P.noise_suite(ev, extra)
-    if "k3" in args.suites:
+    if "k3" in suites:
         P.k3_suite(ev, extra)
-    if "nav" in args.suites and args.env == "far":
+    if "nav" in suites and opts.env == "far":
         P.nav_suite(ev)
-    if "switch" in args.suites and args.env == "far":
+    if "switch" in suites and opts.env == "far":
         P.switch_suite(ev)
-    if "media" in args.suites and args.media_episodes:
+    if "media" in suites and opts.media_episodes:
         P.media_suite(ev)
     summary, out = ev.summary, ev.out
     summary["wall_s"]["total"] = round(time.perf_counter() - ev.t_start, 1)
     summary["out"] = str(out)
     atomic_write_json(out / "summary.json", summary)
     print(f"evaluation written to {out} ({summary['wall_s']['total']:.0f} s)")
-    if getattr(args, "publish", False):
+    if opts.publish:
         run_dir = ev.run_dir
         if not out.resolve().is_relative_to(run_dir.resolve()):
             raise ConfigError(f"--publish: {out} is not inside the evaluated run {run_dir} "
@@ -248,11 +200,11 @@ INTERRUPTED = ("each method's finished results are kept in <out>/cache; run the 
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    opts = EvalOptions.from_args(build_parser().parse_args(argv))
 
     def run() -> int:
-        _check(args)
-        evaluate(args)
+        check(opts)
+        evaluate(opts)
         return 0
 
     return guard(run, INTERRUPTED)  # a config value, a bank file, a missing run: one line

@@ -1,5 +1,7 @@
-"""Per-episode breakdowns beside the main tables: paired tests on the same episodes (reference
-minus method, bootstrap interval, Wilcoxon p) and separation by end distance (pure NumPy)."""
+"""Per-episode breakdowns beside the main tables (pure NumPy): the rows of per-episode results,
+by start distance and by scenario pair, the figures' seed spreads, paired tests on the same
+episodes (reference minus method, bootstrap interval, Wilcoxon p) and separation by end
+distance."""
 
 from __future__ import annotations
 
@@ -10,8 +12,80 @@ from pathlib import Path
 import numpy as np
 
 from m2h_jax.files import atomic_write_json, atomic_write_text
-from m2h_jax.report.stats import paired_test
-from m2h_jax.report.tables import format_pvalue, metric_spec
+from m2h_jax.report.names import SOUND_LABELS, name
+from m2h_jax.report.stats import format_pvalue, paired_test
+from m2h_jax.report.tables import metric_spec, results_table
+
+# --------------------------------------------------------------------------------------------
+# Rows of per-episode results
+# --------------------------------------------------------------------------------------------
+
+
+def results_rows(results: dict, metrics: Sequence[str] = ("si_sdr", "stft_distance")) -> list:
+    """Table rows of per-episode `results` (method -> metric -> [seeds, episodes]), KS-tested
+    against Move2Hear where it is among them."""
+    main = name("move2hear")
+    ref = main if main in results else None
+    return results_table({m: {k: r[k] for k in metrics} for m, r in results.items()}, ref,
+                         tuple(metrics))  # fmt: skip
+
+
+def start_distance_tables(results: dict, start_range: tuple[float, float]) -> dict:
+    """Far-target rows per start-distance bin (edges 6, 8, 10 m inside `start_range`, the last
+    bin closed): final SI-SDR and approach (start minus final geodesic distance to the
+    target), KS-tested against Move2Hear. `results`: column label -> method -> per-episode
+    arrays [seeds, episodes], the same episodes for every method. A bin that some seed has no
+    episode in is left out (its seed spread is undefined)."""
+    lo, hi = start_range
+    edges = [lo, *[e for e in (6.0, 8.0, 10.0) if lo < e < hi], hi]
+    tables = {}
+    for label, res in results.items():
+        d0 = next(iter(res.values()))["start_distance"]
+        for a, b in zip(edges[:-1], edges[1:]):
+            mask = (d0 >= a) & ((d0 < b) if b < hi else (d0 <= b))
+            if not mask.any(axis=1).all():
+                continue
+            sub = {m: {"si_sdr": np.where(mask, r["si_sdr"], np.nan),
+                       "approach": np.where(mask, r["start_distance"] - r["distance_to_target"],
+                                            np.nan)}
+                   for m, r in res.items()}  # fmt: skip
+            tables[(f"start {a:g}-{b:g} m", label)] = results_rows(sub, ("si_sdr", "approach"))
+    return tables
+
+
+def seed_mean_std(si_sdr: np.ndarray, seeds: int) -> tuple[float, float]:
+    """(mean over every episode, std across the seed means; 0 with one seed) of a per-episode
+    metric [seeds, episodes]: one point of the noise (Fig. 4), k = 3 (Fig. 3b) and T_N figures."""
+    seed_means = np.nanmean(si_sdr, axis=1)
+    return (float(np.nanmean(si_sdr)), float(np.std(seed_means, ddof=1)) if seeds > 1 else 0.0)
+
+
+def scenario_pair_tables(results: dict, conds: list[str]) -> dict:
+    """Supp. scenario-pair table: final SI-SDR rows per (sound condition, target vs distractor
+    pair), from `results[cond][method]` per-episode arrays; a pair that some seed has no
+    episode of is left out."""
+    pair_tables = {}
+    for c in conds:
+        scen = scenario_of(next(iter(results[c].values()))["src_classes"])
+        for pair in ("S vs S", "S vs M", "S vs B", "M vs S", "M vs M", "M vs B"):
+            mask = scen == pair
+            if not mask.any(axis=1).all():  # every seed needs episodes of the pair
+                continue
+            sub = {m: {"si_sdr": np.where(mask, r["si_sdr"], np.nan)}
+                   for m, r in results[c].items()}  # fmt: skip
+            pair_tables[(SOUND_LABELS[c], pair)] = results_rows(sub, ("si_sdr",))
+    return pair_tables
+
+
+def scenario_of(classes: np.ndarray) -> np.ndarray:
+    """Scenario pair per episode (supp. table): target vs distractor type, S (speech, classes
+    0-9), M (music, 10), B (background, 11), from src_classes [..., k] (target first)."""
+    kind = np.where(classes < 10, "S", np.where(classes == 10, "M", "B"))
+    tgt = kind[..., 0]
+    # With several distractors the "hardest" one names the pair: speech > music > background.
+    rank = {"S": 0, "M": 1, "B": 2}
+    dis = np.vectorize(lambda *a: min(a, key=rank.get))(*np.moveaxis(kind[..., 1:], -1, 0))
+    return np.char.add(np.char.add(tgt, " vs "), dis)
 
 # --------------------------------------------------------------------------------------------
 # Paired comparison (same episodes), beside the KS columns

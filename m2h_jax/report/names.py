@@ -31,6 +31,10 @@ METHODS: dict[str, str] = {
     "mixture": "Mixture at the start pose",
 }
 
+# Table labels of the sound conditions (constants.SOUNDS); their clip splits:
+# env.types.sound_split (unheard = the clips of the evaluated scenes' own split).
+SOUND_LABELS: dict[str, str] = {"heard": "Heard", "unheard": "Unheard"}
+
 # Blocks of a table beside the sound conditions' own.
 BLOCKS: dict[str, str] = {
     "reference": "Reference (no separation)",

@@ -245,3 +245,33 @@ def paired_test(a: np.ndarray, b: np.ndarray, n_boot: int = 4000, seed: int = 0)
     return PairedResult(mean=float(d.mean()), ci_low=float(lo), ci_high=float(hi),
                         pvalue=wilcoxon_pvalue(d), share_higher=float((d > 0).mean()),
                         n=int(d.size))  # fmt: skip
+
+
+def format_pvalue(p: float) -> str:
+    """p-value text: 3 decimals, or 2 significant digits in scientific notation below 1e-3."""
+    if not math.isfinite(p):
+        return "nan"
+    return f"{p:.3f}" if p >= 1e-3 else f"{p:.1e}"
+
+
+# --------------------------------------------------------------------------------------------
+# Navigation metric
+# --------------------------------------------------------------------------------------------
+
+
+def spl_terms(success: np.ndarray, shortest: np.ndarray, path_length: np.ndarray) -> np.ndarray:
+    """Per-episode SPL terms ``S_i * l_i / max(p_i, l_i)`` (Anderson et al. 2018; supp. nav
+    table). An episode with ``l_i = p_i = 0`` (started on the goal) scores ``S_i``."""
+    s = np.asarray(success, np.float64)
+    l = np.asarray(shortest, np.float64)
+    p = np.asarray(path_length, np.float64)
+    if (l < 0).any() or (p < 0).any():
+        raise ValueError("spl: negative shortest or path length")
+    den = np.maximum(p, l)
+    ratio = np.divide(l, den, out=np.ones_like(den), where=den > 0)
+    return s * ratio
+
+
+def spl(success: np.ndarray, shortest: np.ndarray, path_length: np.ndarray) -> float:
+    """Success weighted by Path Length: mean of :func:`spl_terms` (supp. navigation table)."""
+    return float(np.mean(spl_terms(success, shortest, path_length)))

@@ -12,8 +12,8 @@ column groups, optionally inside row blocks:
 * Supp. scenario-pair table: ``{("Heard", "S vs S"): rows, ..., ("Unheard", "M vs B"): rows}``
   with ``metrics=("si_sdr",)`` (row blocks Heard / Unheard, one column per pair).
 * Supp. navigation table: ``{"Heard": rows, ("Speaker-Target", "Heard"): rows, ...}`` with
-  ``metrics=("spl", "success")`` (per-episode SPL terms from :func:`spl_terms`, success 0/1;
-  shown in percent like the paper).
+  ``metrics=("spl", "success")`` (per-episode SPL terms from
+  :func:`m2h_jax.report.stats.spl_terms`, success 0/1; shown in percent like the paper).
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from m2h_jax.report.stats import (
     KSMethod,
     KSResult,
     Summary,
+    format_pvalue,
     ks_2samp,
     summarize,
 )
@@ -136,29 +137,6 @@ def results_table(
 
 
 # --------------------------------------------------------------------------------------------
-# Navigation metric
-# --------------------------------------------------------------------------------------------
-
-
-def spl_terms(success: np.ndarray, shortest: np.ndarray, path_length: np.ndarray) -> np.ndarray:
-    """Per-episode SPL terms ``S_i * l_i / max(p_i, l_i)`` (Anderson et al. 2018; supp. nav
-    table). An episode with ``l_i = p_i = 0`` (started on the goal) scores ``S_i``."""
-    s = np.asarray(success, np.float64)
-    l = np.asarray(shortest, np.float64)
-    p = np.asarray(path_length, np.float64)
-    if (l < 0).any() or (p < 0).any():
-        raise ValueError("spl: negative shortest or path length")
-    den = np.maximum(p, l)
-    ratio = np.divide(l, den, out=np.ones_like(den), where=den > 0)
-    return s * ratio
-
-
-def spl(success: np.ndarray, shortest: np.ndarray, path_length: np.ndarray) -> float:
-    """Success weighted by Path Length: mean of :func:`spl_terms` (supp. navigation table)."""
-    return float(np.mean(spl_terms(success, shortest, path_length)))
-
-
-# --------------------------------------------------------------------------------------------
 # Layout
 # --------------------------------------------------------------------------------------------
 
@@ -193,13 +171,6 @@ def _metrics_of(tables: Mapping[TableKey, Sequence[Row]]) -> list[str]:
 
 def _fmt_value(x: float, spec: MetricSpec) -> str:
     return f"{x * spec.scale:.{spec.digits}f}"
-
-
-def format_pvalue(p: float) -> str:
-    """p-value text: 3 decimals, or 2 significant digits in scientific notation below 1e-3."""
-    if not math.isfinite(p):
-        return "nan"
-    return f"{p:.3f}" if p >= 1e-3 else f"{p:.1e}"
 
 
 def _best(values: list[float], spec: MetricSpec) -> str | None:

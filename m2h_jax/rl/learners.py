@@ -284,6 +284,7 @@ class Recipe:
     # Its finished runs end with the table against Stand In-Place and Random (far: the
     # composite with its near run's pi_Q; training.final_table).
     final_table: bool = False
+    note: str = ""  # what it trains, for the command line's help
 
     @property
     def trains_policy(self) -> bool:
@@ -324,18 +325,23 @@ class Recipe:
         return "" if self.default else f" --learner {self.name}"
 
 
-def _baseline(name: str, tasks: tuple[str, ...] = TASKS) -> Recipe:
-    return Recipe(name, baseline_in=tasks)
+def _baseline(name: str, note: str, tasks: tuple[str, ...] = TASKS) -> Recipe:
+    return Recipe(name, baseline_in=tasks, note=f"the own f_R of {note} (a heuristic baseline)")
 
 
 # In the order of the paper's tables (baselines first; Move2Hear, then its ablation).
 LEARNERS: dict[str, Recipe] = {r.name: r for r in (
-    _baseline("stand"), _baseline("rotate"), _baseline("doa", ("near",)), _baseline("random"),
-    _baseline("proximity"),
-    Recipe("novelty", NoveltyLearner, NoveltyLearner, baseline_in=TASKS),
-    Recipe("avnav", AVNavLearner, AVNavLearner, baseline_in=("far",)),
-    Recipe("move2hear", QualityLearner, NavLearner, default=True, final_table=True),
-    Recipe("novision", QualityLearner, NavLearner, vision=False),
+    _baseline("stand", "Stand In-Place"), _baseline("rotate", "Rotate In-Place"),
+    _baseline("doa", "DoA, near-target only", ("near",)), _baseline("random", "Random"),
+    _baseline("proximity", "Proximity Prior"),
+    Recipe("novelty", NoveltyLearner, NoveltyLearner, baseline_in=TASKS,
+           note="Novelty, count reward 1/sqrt(n(s)), vision only, with its own f_R"),
+    Recipe("avnav", AVNavLearner, AVNavLearner, baseline_in=("far",),
+           note="the AV Navigator: mixture + class, Stop action, navigation reward"),
+    Recipe("move2hear", QualityLearner, NavLearner, default=True, final_table=True,
+           note="Move2Hear, pi_Q near or pi_N far, and f_R (the default)"),
+    Recipe("novision", QualityLearner, NavLearner, vision=False,
+           note="Move2Hear with blank views (Table 3's w/o vision)"),
 )}  # fmt: skip
 MOVE2HEAR = LEARNERS["move2hear"]  # the paper's: pi_Q near, pi_N far
 
@@ -345,13 +351,6 @@ def baselines(task: str, learned: bool) -> tuple[Recipe, ...]:
     own) or the heuristic ones (their own f_R only)."""
     return tuple(r for r in LEARNERS.values()
                  if task in r.baseline_in and r.trains_policy == learned)  # fmt: skip
-
-
-def get(name: str) -> Recipe:
-    """`LEARNERS[name]`, or a ValueError listing the names."""
-    if name not in LEARNERS:
-        raise ValueError(f"learner: expected one of {', '.join(LEARNERS)}, got {name!r}")
-    return LEARNERS[name]
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,6 +1,10 @@
 """Stand-alone diagnostics: questions about the world and a trained agent that the paper's
 evaluation (m2h_jax.eval) does not ask, each a command line writing `<name>.{md,json,png}`.
 
+* `calibrate`: is the world calibrated as the paper's (separation by distance, the moving
+  baselines against Stand In-Place, near against far, the far direction cue, f_M's margin
+  over the mixture)?
+
 * `oracle` (near-target listening-pose oracle): could any pose near the start be heard better
   than the start pose? The best SI-SDR of the mixture and of f_M's estimate M~ over every
   heading of the nodes nearest the start, with no policy: is there anything for pi_Q to learn?
@@ -15,6 +19,6 @@ evaluation (m2h_jax.eval) does not ask, each a command line writing `<name>.{md,
 * `tools`: what they share (command-line shell, loading a task's config and frozen
   separators f_B / f_M, writing the outputs).
 
-Run them as `python -m m2h_jax.eval.diagnostics.<name>`, or by their older names
-`python -m m2h_jax.eval.<name>` (aliases kept for existing command lines).
+Run them as `python -m m2h_jax.diagnostics.<name>`; `calibrate` (the calibration of the world
+and the separators against the paper's figures) is run the same way.
 """

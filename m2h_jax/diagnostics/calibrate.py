@@ -1,4 +1,4 @@
-"""`python -m m2h_jax.eval.calibrate`: does the world let moving help? Statistics of a world
+"""`python -m m2h_jax.diagnostics.calibrate`: does the world let moving help? Statistics of a world
 config and its separators, measured against the paper's passive baselines (val split, heard
 sounds, fixed episodes), with f_B and f_M alone: no policy and no f_R is trained.
 
@@ -20,7 +20,7 @@ one pose, SI-SDR at the GT phase as in the tables:
 * `near_stand_db`, `far_stand_db` and `near_minus_far_stand_db`, and the three again on
   unheard sounds (`unheard`: the val clips, the same episodes otherwise), the sound condition
   training's val curves report beside heard;
-* `far_cue_accuracy_by_distance`: the best-neighbour probe of m2h_jax.eval.diagnostics.
+* `far_cue_accuracy_by_distance`: the best-neighbour probe of m2h_jax.diagnostics.
   cue_probe (linear, on one frame of f_B's output; fitted on train scenes, scored on val) per
   band of the current geodesic distance to the target, against the majority class (`chance`);
   `above_chance`: the 95 % lower bound of accuracy - chance, resampling val walks, is > 0;
@@ -44,34 +44,35 @@ import sys
 import time
 from pathlib import Path
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from m2h_jax import dsp
-from m2h_jax.acoustics.bake import acoustics_hash, scene_inputs, source_positions
-from m2h_jax.agents.episodes import score_mixture
-from m2h_jax.agents.policies import heuristic
+from m2h_jax.acoustics.bake import acoustics_hash
 from m2h_jax.config import ConfigError, add_config_args
 from m2h_jax.data import load_env_banks
+from m2h_jax.diagnostics import cue_probe, walks
+from m2h_jax.diagnostics.collectors import (
+    make_agent_runner,
+    make_oracle_scorer,
+    make_walk_collector,
+    source_table,
+)
 from m2h_jax.env import core
-from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState, describe_sounds, sound_split
+from m2h_jax.env.types import EnvParams, describe_sounds, sound_split
 from m2h_jax.errors import exit_process, guard
-from m2h_jax.eval.diagnostics import cue_probe, oracle, walks
 from m2h_jax.files import atomic_write_json
 from m2h_jax.nets import NetConfig
-from m2h_jax.paths import data_dir, enable_compile_cache
+from m2h_jax.paths import enable_compile_cache
 from m2h_jax.report.plots import finish_axes, new_figure, save_figure
 from m2h_jax.rl.learners import spec_from_config
-from m2h_jax.rl.pretrain import SeparatorState, separate
+from m2h_jax.rl.pretrain import SeparatorState
 from m2h_jax.runs import PRESETS, resolve_config, separator_run_dir
 from m2h_jax.training.separators import ensure_separators, load_separators
-from m2h_jax.world.scene import ensure_world, world_hash
+from m2h_jax.world.scene import world_hash
 
 ORACLE_RADIUS = 2.0  # m geodesic around the near-target start
-ORACLE_NODES = 16  # nearest nodes scored: >= the 13 within 2 m of a 1 m grid
 MOVERS = ("doa", "random", "proximity")
 CUE_BANDS = ((4.0, 6.0), (6.0, 8.0), (8.0, 10.0), (10.0, 12.0))
 CUE_MIN_SAMPLES = 200  # val steps in a band
@@ -137,142 +138,65 @@ def cue_accuracy(train: dict, val: dict, kind: str = "frame", bands=CUE_BANDS) -
     return rows
 
 
-def source_ear_distance(state: EnvState, banks: Banks, source_xyz: chex.Array,
-                        ear_height: float) -> chex.Array:  # fmt: skip
-    """Unclamped 3-D distance [N] from the target source (its baked position, `source_xyz`
-    [S, Nn, 3]: beside its node with acoustics.source_offset) to the ears' centre (m)."""
-    src = source_xyz[state.scene, state.src_nodes[:, 0]]
-    ear = banks.scenes.node_xy[state.scene, state.node]
-    d = src[:, :2] - ear
-    return jnp.sqrt(jnp.sum(d**2, axis=-1) + (src[:, 2] - ear_height) ** 2)
-
-
-def source_table(cfg, split: str, num_nodes: int, progress: bool) -> np.ndarray:
-    """Every node's source position [S, num_nodes, 3] as the acoustics bake placed it
-    (acoustics.bake.source_positions on the split's floorplans; padded nodes 0)."""
-    world = ensure_world(cfg, data_dir(), (split,), progress=progress)[split]
-    scenes = scene_inputs(world)
-    out = np.zeros((len(scenes), num_nodes, 3), np.float32)
-    for i, (fp, xy, seed) in enumerate(scenes):
-        out[i, : len(xy)] = source_positions(fp, xy, cfg.acoustics, seed)
-    return out
-
-
-# --------------------------------------------------------------------------------------------
-# Episodes (jitted)
-# --------------------------------------------------------------------------------------------
-
-
-def redraw_clips(key: chex.PRNGKey, state: EnvState, env: EnvParams, banks: Banks) -> EnvState:
-    """The same episode (scene, sources, classes, pose) with another draw of each class's clip."""
-    idx = core.sample_clips(key, env, banks, state.src_classes)
-    clips = banks.sounds.clips[idx]
-    mag, phase = core.mono_target(clips[0])
-    return state.replace(src_clips=idx.astype(jnp.int32), target_mono_mag=mag,
-                         target_mono_phase=phase,
-                         src_spec=jnp.fft.rfft(clips, axis=-1).astype(jnp.complex64))  # fmt: skip
-
-
-def make_oracle_scorer(net: NetConfig, env: EnvParams, k: int = ORACLE_NODES):
-    """jit: (keys [B, 2], seps, banks) -> the oracle's pose scores (diagnostics.oracle
-    .pose_scores) of B near-target episodes, with `f_M_b` and `mixture_b`: the scores under a
-    second draw of the episode's clips."""
-
-    def one(key, seps, banks):
-        k_ep, k_clip = jax.random.split(key)
-        _, state, _ = core.reset_with_info(k_ep, env, banks)
-        a = oracle.pose_scores(net, seps, state, banks, k)
-        b = oracle.pose_scores(net, seps, redraw_clips(k_clip, state, env, banks), banks, k)
-        return {**a, "f_M_b": b["f_M"], "mixture_b": b["mixture"],
-                "target_alone_b": b["target_alone"]}  # fmt: skip
-
-    return jax.jit(jax.vmap(one, in_axes=(0, None, None)))
-
-
-def final_scores(net: NetConfig, seps: SeparatorState, obs, state: EnvState) -> dict:
-    """SI-SDR [N] of f_M's M~ and of the raw mixture at the current poses (GT phase)."""
-    _, mono, _ = separate(net, seps.params, seps.batch_stats, obs.mix_mag, obs.target_class,
-                          False)  # fmt: skip
-    tm, tp = state.target_mono_mag, state.target_mono_phase
-    return {"f_M": dsp.separation_metrics(mono, tm, tp, stft_kind="orig")["si_sdr"]}
-
-
-def make_agent_runner(net: NetConfig, env: EnvParams, kinds: tuple[str, ...], n_envs: int):
-    """jit: (key, seps, banks) -> {kind: f_M's SI-SDR [n_envs] at the last step} for heuristic
-    agents on the same `n_envs` episodes (the reset key is shared; each agent acts with its
-    own key stream)."""
-    agents = {kd: heuristic(kd, net) for kd in kinds}
-
-    def last_step(agent, key, obs, state, seps, banks):
-        def body(c, k):
-            obs, state, memory = c
-            k_act, k_env = jax.random.split(k)
-            action, memory = agent.rule(k_act, memory, state, banks)
-            obs, state, _, _, _ = jax.vmap(core.step, in_axes=(0, 0, 0, None, None))(
-                jax.random.split(k_env, n_envs), state, action, env, banks)  # fmt: skip
-            return (obs, state, memory), None
-
-        keys = jax.random.split(key, env.max_steps)
-        (obs, state, _), _ = jax.lax.scan(body, (obs, state, agent.init_memory(n_envs)), keys)
-        return final_scores(net, seps, obs, state)["f_M"]
-
-    def run(key, seps, banks):
-        k_reset, k_run = jax.random.split(key)
-        obs, state = jax.vmap(core.reset, in_axes=(0, None, None))(
-            jax.random.split(k_reset, n_envs), env, banks)  # fmt: skip
-        return {name: last_step(agent, k_run, obs, state, seps, banks)
-                for name, agent in agents.items()}  # fmt: skip
-
-    return jax.jit(run)
-
-
-def make_walk_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int,
-                        ear_height: float):  # fmt: skip
-    """jit: (key, seps, banks, source_xyz [S, Nn, 3]) -> per-step records [steps, n_envs] of
-    uniformly random walks: cue_probe's features and labels, the walk, step and action taken
-    (walks.walk_fields), the 3-D distance from the target's baked position (source_table) to
-    the ears and the SI-SDR of f_M, of the raw mixture and of the target alone at each pose."""
-
-    def observe(obs, state, seps, banks, source_xyz):
-        bin_sep, mono, _ = separate(net, seps.params, seps.batch_stats, obs.mix_mag,
-                                    obs.target_class, False)  # fmt: skip
-        tm, tp = state.target_mono_mag, state.target_mono_phase
-        per_source = jax.vmap(lambda s: core.binaural_sources(s, banks))(state)  # [N, k, 2, L]
-        mixture = jnp.mean(per_source, axis=1)
-        return {"b_sep": cue_probe.band_log_power(bin_sep),
-                "mixture": cue_probe.band_log_power(jnp.expm1(obs.mix_mag)),
-                "f_M_db": dsp.separation_metrics(mono, tm, tp, stft_kind="orig")["si_sdr"],
-                "mixture_db": score_mixture(dsp.stft(mixture), tm, tp)["si_sdr"],
-                # the target's own binaural sound, no distractor: what reverberation and the
-                # head alone leave of it at this pose
-                "target_alone_db": score_mixture(dsp.stft(per_source[:, 0]), tm, tp)["si_sdr"],
-                "distance_3d": source_ear_distance(state, banks, source_xyz, ear_height),
-                "onset_share_db": cue_probe.target_onset_share_db(state, banks),
-                **core.direction_labels(state, banks)}  # fmt: skip
-
-    def collect(key, seps, banks, source_xyz):
-        k0, k1 = jax.random.split(key)
-        obs, state = jax.vmap(core.reset, in_axes=(0, None, None))(
-            jax.random.split(k0, n_envs), env, banks)  # fmt: skip
-
-        def body(c, k):
-            obs, state = c
-            ka, ks = jax.random.split(k)
-            action = jax.random.randint(ka, (n_envs,), 0, NUM_ACTIONS)
-            rec = {**observe(obs, state, seps, banks, source_xyz),
-                   **walks.walk_fields(state, action)}  # fmt: skip
-            obs, state, _, _, _ = jax.vmap(core.step, in_axes=(0, 0, 0, None, None))(
-                jax.random.split(ks, n_envs), state, action, env, banks)  # fmt: skip
-            return (obs, state), rec
-
-        return jax.lax.scan(body, (obs, state), jax.random.split(k1, steps))[1]
-
-    return jax.jit(collect)
-
-
 # --------------------------------------------------------------------------------------------
 # The measurement
 # --------------------------------------------------------------------------------------------
+
+
+def _oracle_part(net: NetConfig, seps: SeparatorState, near: EnvParams, banks, base,
+                 args) -> tuple[dict, int]:  # fmt: skip
+    """1. The near-target listening-pose oracle, with a second clip draw for cross-validation:
+    (its gains, episodes scored)."""
+    scorer = make_oracle_scorer(net, near)
+    keys = jax.random.split(jax.random.fold_in(base, 1), args.episodes)
+    parts = [jax.device_get(scorer(keys[i : i + args.batch], seps, banks["val"]))
+             for i in range(0, args.episodes, args.batch)]  # fmt: skip
+    r = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    covered = bool(np.all(~r["valid"][:, -1] | (r["distance"][:, -1] > ORACLE_RADIUS)))
+
+    def gain(choose: str, score: str) -> float:
+        return oracle_gain(r[choose], r[score], r["distance"], r["valid"], r["start_heading"])
+
+    both = lambda a, b: 0.5 * (gain(a, b) + gain(b, a))  # noqa: E731
+    return {"mixture": gain("mixture", "mixture"), "f_M": gain("f_M", "f_M"),
+            # the pose chosen on one draw of the clips, scored on the other; both directions
+            "f_M_cross_validated": both("f_M", "f_M_b"),
+            "mixture_cross_validated": both("mixture", "mixture_b"),
+            # The mixture's gain split: the target alone (its reverberation and the head; no
+            # distractor) and what is left, the distractor's share.
+            "target_alone_cross_validated": both("target_alone", "target_alone_b"),
+            "nodes_within_2m_all_scored": covered}, int(len(r["distance"]))  # fmt: skip
+
+
+def _walk_part(cfg, net: NetConfig, seps: SeparatorState, near: EnvParams, far: EnvParams,
+               banks, base, args, progress: bool) -> tuple[dict, dict, list, dict]:  # fmt: skip
+    """3. Random walks: the far cue probe (fitted on train, scored on val) and f_M vs the
+    mixture by distance band: (cue rows, delta-cue rows, bands, walk steps)."""
+    ear = cfg.acoustics.ear_height
+    walk_far = make_walk_collector(net, far, args.walk_episodes, far.max_steps, ear)
+    walk_near = make_walk_collector(net, near, 2 * args.walk_episodes, near.max_steps, ear)
+    src = {s: jnp.asarray(source_table(cfg, s, banks[s].scenes.node_xy.shape[1], progress))
+           for s in banks}  # fmt: skip
+    flat = lambda recs: {k: np.asarray(v).reshape(-1, *v.shape[2:]) for k, v in recs.items()}
+    far_train = flat(jax.device_get(walk_far(jax.random.fold_in(base, 4), seps, banks["train"],
+                                             src["train"])))  # fmt: skip
+    far_val = flat(jax.device_get(walk_far(jax.random.fold_in(base, 5), seps, banks["val"],
+                                           src["val"])))  # fmt: skip
+    near_val = flat(jax.device_get(walk_near(jax.random.fold_in(base, 6), seps, banks["val"],
+                                             src["val"])))  # fmt: skip
+    cue = cue_accuracy(far_train, far_val)
+    cue_delta = cue_accuracy(far_train, far_val, "delta")
+    pooled = {k: np.concatenate([far_val[k], near_val[k]]) for k in
+              ("distance_3d", "f_M_db", "mixture_db", "target_alone_db")}  # fmt: skip
+    bands = by_band(pooled["distance_3d"], pooled["f_M_db"] - pooled["mixture_db"],
+                    DISTANCE_BANDS)  # fmt: skip
+    for key, column in (("mixture_db", "mixture_db"), ("target_alone_db", "target_alone_db")):
+        for row, band in zip(bands, by_band(pooled["distance_3d"], pooled[key],
+                                            DISTANCE_BANDS)):  # fmt: skip
+            row[column] = band["mean_db"]
+    steps = {"far_train": len(far_train["distance"]), "far_val": len(far_val["distance"]),
+             "near_val": len(near_val["distance"])}  # fmt: skip
+    return cue, cue_delta, bands, steps
 
 
 def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> dict:
@@ -282,27 +206,7 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
     banks = {s: jax.device_put(load_env_banks(cfg, s, progress)) for s in ("train", "val")}
     base = jax.random.PRNGKey(args.seed)
     bar = tqdm(total=5, desc="calibrate", unit="part", disable=not progress, file=sys.stderr)
-
-    # 1. The near-target listening-pose oracle, with a second clip draw for cross-validation.
-    scorer = make_oracle_scorer(net, near)
-    keys = jax.random.split(jax.random.fold_in(base, 1), args.episodes)
-    parts = [jax.device_get(scorer(keys[i : i + args.batch], seps, banks["val"]))
-             for i in range(0, args.episodes, args.batch)]  # fmt: skip
-    r = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    covered = bool(np.all(~r["valid"][:, -1] | (r["distance"][:, -1] > ORACLE_RADIUS)))
-    def gain(choose: str, score: str) -> float:
-        return oracle_gain(r[choose], r[score], r["distance"], r["valid"], r["start_heading"])
-
-    o = {"mixture": gain("mixture", "mixture"), "f_M": gain("f_M", "f_M"),
-         # the pose chosen on one draw of the clips, scored on the other; both directions
-         "f_M_cross_validated": 0.5 * (gain("f_M", "f_M_b") + gain("f_M_b", "f_M")),
-         "mixture_cross_validated": 0.5 * (gain("mixture", "mixture_b")
-                                           + gain("mixture_b", "mixture")),
-         # The mixture's gain split: the target alone (its reverberation and the head; no
-         # distractor) and what is left, the distractor's share.
-         "target_alone_cross_validated": 0.5 * (gain("target_alone", "target_alone_b")
-                                                + gain("target_alone_b", "target_alone")),
-         "nodes_within_2m_all_scored": covered}  # fmt: skip
+    o, oracle_episodes = _oracle_part(net, seps, near, banks, base, args)
     bar.update()
 
     # 2. Heuristic agents on the same near-target episodes; Stand In-Place far-target.
@@ -322,36 +226,10 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
     unheard = {t: agents(env, ("stand",), fold, "unheard")["stand"]
                for t, env, fold in (("near", near, 2), ("far", far, 3))}  # fmt: skip
     bar.update()
-
-    # 3. Random walks: the far cue probe (fitted on train, scored on val) and f_M vs mixture.
-    ear = cfg.acoustics.ear_height
-    walk_far = make_walk_collector(net, far, args.walk_episodes, far.max_steps, ear)
-    walk_near = make_walk_collector(net, near, 2 * args.walk_episodes, near.max_steps, ear)
-    src = {s: jnp.asarray(source_table(cfg, s, banks[s].scenes.node_xy.shape[1], progress))
-           for s in banks}  # fmt: skip
-    flat = lambda recs: {k: np.asarray(v).reshape(-1, *v.shape[2:]) for k, v in recs.items()}
-    far_train = flat(jax.device_get(walk_far(jax.random.fold_in(base, 4), seps, banks["train"],
-                                             src["train"])))  # fmt: skip
-    far_val = flat(jax.device_get(walk_far(jax.random.fold_in(base, 5), seps, banks["val"],
-                                           src["val"])))  # fmt: skip
-    near_val = flat(jax.device_get(walk_near(jax.random.fold_in(base, 6), seps, banks["val"],
-                                             src["val"])))  # fmt: skip
-    bar.update()
-    cue = cue_accuracy(far_train, far_val)
-    cue_delta = cue_accuracy(far_train, far_val, "delta")
-    pooled = {k: np.concatenate([far_val[k], near_val[k]]) for k in
-              ("distance_3d", "f_M_db", "mixture_db", "target_alone_db")}  # fmt: skip
-    bands = by_band(pooled["distance_3d"], pooled["f_M_db"] - pooled["mixture_db"],
-                    DISTANCE_BANDS)  # fmt: skip
-    for row, mix in zip(bands, by_band(pooled["distance_3d"], pooled["mixture_db"],
-                                       DISTANCE_BANDS)):  # fmt: skip
-        row["mixture_db"] = mix["mean_db"]
-    for row, own in zip(bands, by_band(pooled["distance_3d"], pooled["target_alone_db"],
-                                       DISTANCE_BANDS)):  # fmt: skip
-        row["target_alone_db"] = own["mean_db"]
-    bar.update()
+    cue, cue_delta, bands, steps = _walk_part(cfg, net, seps, near, far, banks, base, args,
+                                              progress)  # fmt: skip
+    bar.update(2)
     bar.close()
-
     stand_near = float(np.mean(near_scores["stand"]))
     stand_far = float(np.mean(far_scores["stand"]))
     return {
@@ -370,10 +248,7 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
         "far_cue_delta_accuracy_by_distance": cue_delta,
         "separator_minus_mixture_db_by_band": bands,
         "episodes": {"near": len(near_scores["stand"]), "far": len(far_scores["stand"]),
-                     "oracle": int(len(r["distance"])),
-                     "walk_steps": {"far_train": len(far_train["distance"]),
-                                    "far_val": len(far_val["distance"]),
-                                    "near_val": len(near_val["distance"])}},  # fmt: skip
+                     "oracle": oracle_episodes, "walk_steps": steps},
     }
 
 
@@ -431,7 +306,7 @@ def plot(path: Path, s: dict) -> Path:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m m2h_jax.eval.calibrate",
+        prog="python -m m2h_jax.diagnostics.calibrate",
         description="Calibration statistics of a world and its separators on val scenes with "
         "heard sounds (issue 26): the near-target pose oracle, the passive baselines' "
         "ordering, near vs far Stand In-Place, the far direction cue by distance and f_M "

@@ -1,4 +1,4 @@
-"""`python -m m2h_jax.eval.cue_probe` (or `m2h_jax.eval.diagnostics.cue_probe`): is the target's
+"""`python -m m2h_jax.diagnostics.cue_probe` (or `m2h_jax.diagnostics.cue_probe`): is the target's
 direction in pi_N's audio observation?
 
 pi_N must find a target 4-12 m away from what it hears. This probe asks, with no policy
@@ -20,7 +20,7 @@ uniformly random actions (what an untrained pi_N does), and at every step record
 Linear probes (standardised multinomial logistic regression, fitted on train scenes, scored
 on val scenes) then measure, per band of geodesic distance, how well the features predict
 left/right of the target and the best relative direction, against the majority class, with
-95 % intervals that resample whole val walks (m2h_jax.eval.diagnostics.walks: a walk's steps
+95 % intervals that resample whole val walks (m2h_jax.diagnostics.walks: a walk's steps
 are not independent). A linear probe is a lower bound on what a network could extract from
 one observation; pi_N's GRU may also integrate over steps, which `delta_features` (the change
 since the walk's previous step, per action taken) stands in for in calibrate's second probe.
@@ -44,12 +44,12 @@ import optax
 from m2h_jax.acoustics.bake import acoustics_hash
 from m2h_jax.config import add_config_args
 from m2h_jax.data import load_env_banks
+from m2h_jax.diagnostics import walks
+from m2h_jax.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
 from m2h_jax.env import core
 from m2h_jax.env.core import direction_labels
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState
 from m2h_jax.errors import exit_process
-from m2h_jax.eval.diagnostics import walks
-from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
 from m2h_jax.nets import NetConfig
 from m2h_jax.paths import enable_compile_cache
 from m2h_jax.report.plots import finish_axes, new_figure, save_figure
@@ -353,7 +353,7 @@ def plot(path: Path, res: dict) -> Path:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m m2h_jax.eval.cue_probe",
+        prog="python -m m2h_jax.diagnostics.cue_probe",
         description="Far-target direction-cue probe: how well linear probes on f_B's output "
         "(and the mixture) predict where the target is, per geodesic distance. Needs finished "
         "separators (python -m m2h_jax.train --stage pretrain).",

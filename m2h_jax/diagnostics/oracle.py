@@ -1,4 +1,4 @@
-"""`python -m m2h_jax.eval.oracle` (or `m2h_jax.eval.diagnostics.oracle`): the listening-pose
+"""`python -m m2h_jax.diagnostics.oracle` (or `m2h_jax.diagnostics.oracle`): the listening-pose
 oracle of the near-target task.
 
 How much better could an agent hear, at best, from a pose near where the episode starts? For
@@ -33,10 +33,10 @@ from m2h_jax.acoustics.bake import acoustics_hash
 from m2h_jax.agents.episodes import score_mixture
 from m2h_jax.config import add_config_args
 from m2h_jax.data import load_env_banks
+from m2h_jax.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
 from m2h_jax.env import core
 from m2h_jax.env.types import Banks, EnvParams, describe_sounds, sound_split
 from m2h_jax.errors import exit_process
-from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
 from m2h_jax.nets import NetConfig
 from m2h_jax.paths import enable_compile_cache
 from m2h_jax.report.plots import finish_axes, new_figure, save_figure
@@ -157,7 +157,7 @@ def plot(path: Path, summary: dict, radii=RADII) -> Path:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m m2h_jax.eval.oracle",
+        prog="python -m m2h_jax.diagnostics.oracle",
         description="Near-target listening-pose oracle: the best SI-SDR (mixture and f_M) over "
         "every heading of the nodes nearest the start, against the start pose. Needs finished "
         "separators (python -m m2h_jax.train --stage pretrain).",

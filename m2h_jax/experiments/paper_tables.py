@@ -1,20 +1,16 @@
-"""`python -m m2h_jax.eval.paper_tables`: the paper's Tables 1-3 in its layout, our numbers
-beside the paper's, read from the evaluations that `m2h_jax.eval.reproduce` runs.
-
-    python -m m2h_jax.eval.paper_tables                 # print; also writes runs/tables.md
-    python -m m2h_jax.eval.paper_tables --out -         # print only
+"""`python -m m2h_jax.experiments.paper_tables` (`--out -`: print only, else also
+runs/tables.md): the paper's Tables 1-3 in its layout, our numbers beside the paper's, read
+from the evaluations that `m2h_jax.experiments.reproduce` runs.
 
 Each table comes from one evaluation's `<table>.json` (written by `python -m m2h_jax.eval`):
-Table 1 from `eval-near`'s `table_near.json`, Table 2 from `eval-far-table2`'s
-`table_far.json` with the privileged bound of `eval-far-bound`, Table 3 from the ablation
-tables of `eval-near` and `eval-far-table3`. A cell reads "mean ± std over seeds / STFT
-distance"; p is the two-sided KS p-value of Move2Hear against the row, in SI-SDR (the paper's
-test); **bold** marks our best row per column. An evaluation not run yet is named with the
-command that runs it, so the output never mixes in numbers from elsewhere.
-
-The paper's numbers (Matterport3D scenes, recorded sounds, 38 M training steps per policy) are
-copied from its Tables 1-3 (Majumder et al., "Move2Hear", ICCV 2021); tests check them
-against the paper's source where it is available.
+Table 1 from `eval-near`'s `table_near.json`, Table 2 from `eval-far-table2`'s `table_far.json`
+with the privileged bound of `eval-far-bound`, Table 3 from the ablation tables of `eval-near`
+and `eval-far-table3`. A cell reads "mean ± std over seeds / STFT distance"; p is the two-sided
+KS p-value of Move2Hear against the row, in SI-SDR (the paper's test); **bold** marks our best
+row per column. An evaluation not run yet is named with the command that runs it, so the
+output never mixes in numbers from elsewhere. The paper's numbers (Matterport3D scenes,
+recorded sounds, 38 M training steps per policy) are copied from its Tables 1-3 (Majumder et
+al., "Move2Hear", ICCV 2021); tests check them against the paper's source where available.
 """
 
 from __future__ import annotations
@@ -29,40 +25,41 @@ from pathlib import Path
 import numpy as np
 
 from m2h_jax import published
-from m2h_jax.eval import reproduce
+from m2h_jax.constants import SOUNDS
+from m2h_jax.experiments import reproduce
 from m2h_jax.files import atomic_write_json, atomic_write_text
 from m2h_jax.report import stats
-from m2h_jax.report.tables import Row, format_pvalue, tables_from_json
+from m2h_jax.report.names import BLOCKS, SOUND_LABELS, name
+from m2h_jax.report.stats import format_pvalue
+from m2h_jax.report.tables import Row, tables_from_json
 
 Paper = dict[str, tuple[float, float, float, float]]  # row -> heard SI-SDR, STFT, unheard ...
 
+
+def _named(rows: dict[str, tuple]) -> Paper:
+    """The paper's rows, keyed by method identifier, under their display names (report.names)."""
+    return {name(k): v for k, v in rows.items()}
+
+
 # Table 1 (near-target), Table 2 (far-target) and Table 3 (far-target ablations).
-PAPER_NEAR: Paper = {
-    "Stand In-Place": (3.49, 0.287, 2.40, 0.325),
-    "Rotate In-Place": (3.45, 0.285, 2.50, 0.321),
-    "DoA": (3.63, 0.280, 2.59, 0.316),
-    "Random": (3.68, 0.280, 2.57, 0.319),
-    "Proximity Prior": (3.74, 0.276, 2.63, 0.315),
-    "Novelty": (3.82, 0.276, 2.86, 0.318),
-    "Move2Hear": (4.31, 0.260, 3.20, 0.298),
-}
-PAPER_FAR: Paper = {
-    "Stand In-Place": (0.74, 0.390, 0.09, 0.416),
-    "Rotate In-Place": (1.01, 0.382, 0.26, 0.412),
-    "Random": (1.15, 0.378, 0.46, 0.402),
-    "Novelty": (1.74, 0.356, 1.31, 0.367),
-    "AV Navigator": (1.46, 0.368, 0.72, 0.396),
-    "Move2Hear": (3.50, 0.291, 2.33, 0.333),
-}
-PAPER_ABLATIONS: Paper = {
-    "Move2Hear": (3.50, 0.291, 2.33, 0.333),
-    "w/o f_R": (2.64, 0.320, 1.57, 0.361),
-    "w/o vision": (3.32, 0.300, 2.12, 0.343),
-    "w/o pi_N": (2.64, 0.318, 1.88, 0.347),
-    "w/o pi_Q": (3.08, 0.304, 1.99, 0.343),
-}
-BOUND = "Bound (privileged, not a baseline)"  # the far ablation table's block (eval.cli)
-GROUPS = ("Heard", "Unheard")
+PAPER_NEAR: Paper = _named({
+    "stand": (3.49, 0.287, 2.40, 0.325), "rotate": (3.45, 0.285, 2.50, 0.321),
+    "doa": (3.63, 0.280, 2.59, 0.316), "random": (3.68, 0.280, 2.57, 0.319),
+    "proximity": (3.74, 0.276, 2.63, 0.315), "novelty": (3.82, 0.276, 2.86, 0.318),
+    "move2hear": (4.31, 0.260, 3.20, 0.298),
+})  # fmt: skip
+PAPER_FAR: Paper = _named({
+    "stand": (0.74, 0.390, 0.09, 0.416), "rotate": (1.01, 0.382, 0.26, 0.412),
+    "random": (1.15, 0.378, 0.46, 0.402), "novelty": (1.74, 0.356, 1.31, 0.367),
+    "avnav": (1.46, 0.368, 0.72, 0.396), "move2hear": (3.50, 0.291, 2.33, 0.333),
+})  # fmt: skip
+PAPER_ABLATIONS: Paper = _named({
+    "move2hear": (3.50, 0.291, 2.33, 0.333), "no_refiner": (2.64, 0.320, 1.57, 0.361),
+    "novision": (3.32, 0.300, 2.12, 0.343), "no_pi_n": (2.64, 0.318, 1.88, 0.347),
+    "no_pi_q": (3.08, 0.304, 1.99, 0.343),
+})  # fmt: skip
+BOUND = BLOCKS["bound"]  # the far ablation table's block (eval.parts)
+GROUPS = tuple(SOUND_LABELS.values())
 
 
 @dataclass(frozen=True)
@@ -74,11 +71,11 @@ class Source:
     file: str
 
     def path(self, root: Path) -> Path:
-        step = next(s for s in reproduce.STEPS if s.name == self.step)
+        step = next(s for s in reproduce.steps("round11") if s.name == self.step)
         return root / Path(step.done).parent / self.file
 
     def command(self) -> str:
-        return f"python -m m2h_jax.eval.reproduce --only {self.step}"
+        return f"python -m m2h_jax.experiments.reproduce --only {self.step}"
 
 
 SOURCES = {
@@ -233,19 +230,17 @@ def render(root: Path) -> str:
 # --------------------------------------------------------------------------------------------
 
 # Per task: the evaluation of seed 0's Move2Hear with every baseline and the ablations, and
-# seed 1's Move2Hear alone, on the same episodes.
+# seed 1's Move2Hear alone, on the same episodes (far_from_target: the far start's other rule).
 TABLES_EVALS = {"near": ("eval-near-s0", "eval-near-s1"), "far": ("eval-far-s0", "eval-far-s1"),
-                # the far start 4-12 m from the target alone (the rule's other reading)
                 "far_from_target": ("eval-far-s0-target", "eval-far-s1-target")}
-CONDS = ("heard", "unheard")
-MAIN = "Move2Hear"
-SEED_ROWS = ("Move2Hear (seed 0)", "Move2Hear (seed 1)")
+MAIN = name("move2hear")
+SEED_ROWS = (f"{MAIN} (seed 0)", f"{MAIN} (seed 1)")
 
 
 def eval_folder(root: Path, step_name: str) -> Path:
     """The output folder of one of the tables plan's evaluation steps (in its run folder, or
     in that run's publication where the run folder does not hold it)."""
-    step = next(s for s in reproduce.TABLES if s.name == step_name)
+    step = next(s for s in reproduce.steps("tables") if s.name == step_name)
     return published.locate(root, Path(step.done).parent)
 
 
@@ -291,8 +286,8 @@ def task_rows(r0: dict, r1: dict | None, budgets0: dict, budgets1: dict) -> dict
     seeds = [r0[MAIN]] + ([r1[MAIN]] if r1 is not None else [])
     ref = {k: [s[k] for s in seeds] for k in ("si_sdr", "stft_distance")}
     rows = {m: json_row(v, budgets0.get(m, {}), ref) for m, v in r0.items() if m != MAIN}
-    for name, values, budget in zip(SEED_ROWS, seeds, (budgets0, budgets1), strict=False):
-        rows[name] = json_row(values, budget.get(MAIN, {}), None)
+    for row, values, budget in zip(SEED_ROWS, seeds, (budgets0, budgets1), strict=False):
+        rows[row] = json_row(values, budget.get(MAIN, {}), None)
     pooled = {k: np.concatenate(v) for k, v in ref.items()}
     rows[MAIN] = json_row(pooled, budgets0.get(MAIN, {}), None)
     rows[MAIN]["seeds"] = len(seeds)
@@ -316,7 +311,7 @@ def tables_json(root: Path) -> dict:
         b0 = json.loads((f0 / "summary.json").read_text()).get("budgets", {})
         b1 = (json.loads((f1 / "summary.json").read_text()).get("budgets", {})
               if (f1 / "summary.json").is_file() else {})  # fmt: skip
-        for cond in CONDS:
+        for cond in SOUNDS:
             if not (f0 / f"results_{cond}.npz").is_file():
                 continue
             r1 = (load_results(f1 / f"results_{cond}.npz")
@@ -335,14 +330,15 @@ def ablation_rows(rows: dict, budgets: dict) -> dict:
     main = budgets.get(MAIN, {})
     out = {}
     for m, v in rows.items():
-        budget = {**main, "refiner_env_steps": 0} if m == "w/o f_R" else budgets.get(m, main)
+        budget = ({**main, "refiner_env_steps": 0} if m == name("no_refiner")
+                  else budgets.get(m, main))  # fmt: skip
         out[SEED_ROWS[0] if m == MAIN else m] = json_row(v, budget, None if m == MAIN else ref)
     return out
 
 
 # The Markdown of tables.json: RESULTS.md holds it between these markers, and a test
 # regenerates it from docs/results/tables.json (nothing in it is typed by hand).
-JSON_BEGIN = "<!-- tables.json: begin (python -m m2h_jax.eval.paper_tables --from-json) -->"
+JSON_BEGIN = "<!-- tables.json: begin (python -m m2h_jax.experiments.paper_tables --from-json) -->"
 JSON_END = "<!-- tables.json: end -->"
 JSON_TITLES = {"near": ("Table 1: near-target", PAPER_NEAR),
                "far": ("Table 2: far-target", PAPER_FAR),
@@ -362,20 +358,20 @@ def _json_table(title: str, by_cond: dict, paper: Paper) -> str:
     condition ours (SI-SDR mean ± std over seeds / STFT), the KS and paired p of pooled
     Move2Hear against the row, and the paper's; then each row's budgets."""
     names = [m for m in paper if m != MAIN] + [
-        m for c in CONDS for m in by_cond.get(c, {})
+        m for c in SOUNDS for m in by_cond.get(c, {})
         if m not in paper and m not in (MAIN, *SEED_ROWS)] + [MAIN, *SEED_ROWS]  # fmt: skip
-    names = [m for m in dict.fromkeys(names) if any(m in by_cond.get(c, {}) for c in CONDS)]
-    n = sorted({r["n"] for c in CONDS for r in by_cond.get(c, {}).values()})
+    names = [m for m in dict.fromkeys(names) if any(m in by_cond.get(c, {}) for c in SOUNDS)]
+    n = sorted({r["n"] for c in SOUNDS for r in by_cond.get(c, {}).values()})
     lines = [f"### {title} (test scenes; episode results per cell: {'/'.join(map(str, n))})",
              "", "| Model | *Heard* SI-SDR ± std / STFT | KS p | paired p | paper | *Unheard* "
              "SI-SDR ± std / STFT | KS p | paired p | paper | env steps | f_R env steps |",
              "|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     for m in names:
         cells: list[str] = []
-        for i, c in enumerate(CONDS):
+        for i, c in enumerate(SOUNDS):
             cells += _json_cell(by_cond.get(c, {}).get(m))
             cells.append(_paper(paper.get(m), i))
-        any_cell = next(by_cond[c][m] for c in CONDS if m in by_cond.get(c, {}))
+        any_cell = next(by_cond[c][m] for c in SOUNDS if m in by_cond.get(c, {}))
         cells += [f"{any_cell['env_steps']:,}", f"{any_cell['refiner_env_steps']:,}"]
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -411,9 +407,10 @@ def results_block(text: str) -> str | None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m m2h_jax.eval.paper_tables",
+        prog="python -m m2h_jax.experiments.paper_tables",
         description="Print the paper's Tables 1-3 in its layout, ours beside the paper's, from "
-        "the evaluations of python -m m2h_jax.eval.reproduce (run from the repository root).",
+        "the evaluations of python -m m2h_jax.experiments.reproduce (run from the repository "
+        "root).",
     )
     p.add_argument("--root", type=Path, default=Path("."),
                    help="the repository root, where runs/ lives (default: the current folder)")

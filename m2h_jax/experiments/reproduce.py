@@ -1,10 +1,11 @@
-"""`python -m m2h_jax.eval.reproduce`: every training run and evaluation behind RESULTS.md's
-current tables ("The tables as they stand"), each after the runs it reads, skipped once done.
+"""`python -m m2h_jax.experiments.reproduce`: every training run and evaluation behind
+RESULTS.md's current tables ("The tables as they stand"), each after the runs it reads,
+skipped once done.
 
-    python -m m2h_jax.eval.reproduce --list          # the steps, their commands and status
-    python -m m2h_jax.eval.reproduce                 # run what is not done yet, in order
-    python -m m2h_jax.eval.reproduce --jobs 2        # two at once (logs in runs/logs/reproduce/)
-    python -m m2h_jax.eval.reproduce --only far-m2h-1 far-m2h-2 --dry-run
+    python -m m2h_jax.experiments.reproduce --list      # the steps, their commands and status
+    python -m m2h_jax.experiments.reproduce             # run what is not done yet, in order
+    python -m m2h_jax.experiments.reproduce --jobs 2    # two at once (runs/logs/reproduce/)
+    python -m m2h_jax.experiments.reproduce --only far-m2h-1 far-m2h-2 --dry-run
 
 Each step is one `python -m m2h_jax.train` or `python -m m2h_jax.eval` command line, exactly as
 RESULTS.md gives it. A training step whose run holds a checkpoint is started with `--resume`,
@@ -37,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import re
 import shlex
 import subprocess
@@ -45,17 +47,12 @@ import time
 from pathlib import Path
 
 from m2h_jax import published
-from m2h_jax.rl.learners import LEARNERS, baselines
+from m2h_jax.experiments.plans import PLANS, Planned
+from m2h_jax.rl.learners import LEARNERS, MOVE2HEAR
 from m2h_jax.runs import policy_run_dir, resolve_config, separator_run_dir
 
 POLL_S = 5.0  # seconds between checks on running steps
 HEARTBEAT_S = 900.0  # seconds between the lines that say how far the running steps are
-
-# Round 6's pi_N settings: its own entropy, the auxiliary direction head, 10x the learning rate.
-NAV = "--set ppo.nav_entropy_coef=0.01 --set ppo.nav_aux_coef=1.0"
-LR1 = f"{NAV} --set ppo.nav_lr=1e-3"
-FAR_EVAL = "--env far --episodes 64 --seeds 3 --batch 32"
-
 
 @dataclasses.dataclass(frozen=True)
 class Step:
@@ -129,7 +126,7 @@ class Step:
 
 _FLAGS = argparse.ArgumentParser(add_help=False)
 _FLAGS.add_argument("--env", default=None)
-_FLAGS.add_argument("--learner", default="move2hear")
+_FLAGS.add_argument("--learner", default=MOVE2HEAR.name)
 _FLAGS.add_argument("--preset", default="cpu")
 _FLAGS.add_argument("--stage", default=None)
 _FLAGS.add_argument("--set", dest="overrides", action="append", default=[])
@@ -151,175 +148,42 @@ def run_dir_of(args: tuple[str, ...]) -> str:
     return str(policy_run_dir(cfg, flags.preset, flags.env, LEARNERS[flags.learner]))
 
 
-_RUN_DIRS: dict[str, str] = {}  # step name -> run folder, filled as the steps are defined
-
-
-def _args(text: str) -> tuple[str, ...]:
+def _args(text: str, run_dirs: dict[str, str]) -> tuple[str, ...]:
     """Split a flag string, replacing `{step}` by that (earlier) step's run folder."""
-    return tuple(shlex.split(re.sub(r"\{([\w-]+)\}", lambda m: _RUN_DIRS[m.group(1)], text)))
+    return tuple(shlex.split(re.sub(r"\{([\w-]+)\}", lambda m: run_dirs[m.group(1)], text)))
 
 
-def _train(name: str, feeds: str, args: str, *needs: str, table: bool = True) -> Step:
-    """A training step into the run folder its flags name; every one reads the separators.
-    `table=False`: a budget that only seeds a warm start skips its final table (and so does
-    not wait for pi_Q)."""
-    argv = (*_args(args), *(() if table else ("--no-final-table",)))
-    _RUN_DIRS[name] = run = run_dir_of(argv)
+def _resolve(p: Planned, run_dirs: dict[str, str]) -> Step:
+    """A planned step with its run folder and marker derived from its flags (runs.py);
+    records a training step's folder in `run_dirs` for the steps after it."""
+    argv = (*_args(p.args, run_dirs), *(() if p.table else ("--no-final-table",)))
+    needs = p.needs if p.name == "separators" else ("separators", *p.needs)
+    if p.module == "m2h_jax.eval":
+        return Step(p.name, p.module, argv, f"{run_dir_of(argv)}/{p.out}", p.feeds, p.holds, needs)
+    run_dirs[p.name] = run = run_dir_of(argv)
     marker = "pretrain_metrics.json" if "--stage" in argv else "final_eval.json"
-    return Step(name, "m2h_jax.train", argv, f"{run}/{marker}", feeds,
-                needs=needs if name == "separators" else ("separators", *needs))  # fmt: skip
+    return Step(p.name, p.module, argv, f"{run}/{marker}", p.feeds, needs=needs)
 
 
-def _eval(name: str, out: str, feeds: str, args: str, needs: tuple[str, ...], *holds: str) -> Step:
-    """An evaluation step; `out` is its marker inside the evaluated Move2Hear run's folder."""
-    argv = _args(args)
-    return Step(name, "m2h_jax.eval", argv, f"{run_dir_of(argv)}/{out}", feeds, holds,
-                ("separators", *needs))  # fmt: skip
-
-
-# In priority order: with --jobs 2 the far Move2Hear budgets (which must run one after the
-# other) take one lane and everything Table 2 needs beside them the other.
-STEPS: tuple[Step, ...] = (
-    _train("separators", "the bake, f_B and f_M (every run reads them)", "--stage pretrain"),
-    _train("far-m2h-1", "Table 3 far (first budget)", f"--env far {LR1}", table=False),
-    _train("near-m2h", "Table 1 Move2Hear (pi_Q + f_R); pi_Q of the far composite",
-           "--env near"),
-    _train("far-m2h-2", "the privileged bound (second budget)",
-           f"--env far {LR1} --set ppo.nav_init_from={{far-m2h-1}}", "far-m2h-1", table=False),
-    _train("far-novelty", "Table 2 Novelty",
-           # The learned far baselines keep rounds 3-4's settings: pi_N's entropy only.
-           "--env far --learner novelty --set ppo.nav_entropy_coef=0.01"),
-    _train("far-m2h-3", "Table 2 Move2Hear (third budget)",
-           f"--env far {NAV} --set ppo.nav_lr=5e-4 --set ppo.nav_init_from={{far-m2h-2}}",
-           "far-m2h-2", "near-m2h"),
-    _train("far-avnav", "Table 2 AV Navigator",
-           "--env far --learner avnav --set ppo.nav_entropy_coef=0.01"),
-    _eval("eval-far-table2", "eval/far-test/table_far.md", "Table 2, per-step curves",
-          f"{FAR_EVAL} --methods stand rotate random novelty avnav --suites main {NAV} "
-          "--set ppo.nav_lr=5e-4 --set ppo.nav_init_from={far-m2h-2} "
-          "--baseline-set ppo.nav_entropy_coef=0.01",
-          ("far-m2h-3", "near-m2h", "far-novelty", "far-avnav"), "| Novelty", "| AV Navigator"),
-    _train("near-novelty", "Table 1 Novelty", "--env near --learner novelty"),
-    _train("near-novision", "Table 3 near w/o vision", "--env near --learner novision"),
-    _train("far-novision", "Table 3 far w/o vision", f"--env far --learner novision {LR1}"),
-    _eval("eval-near", "eval/near-test/ablations_near.md",
-          "Table 1, Table 3 near, near noise and k = 3",
-          "--env near --episodes 128 --seeds 3 --batch 64 --extra-episodes 64 --snrs 20 10 0",
-          ("near-m2h", "near-novelty", "near-novision"), "| w/o vision"),
-    _eval("eval-far-table3", "eval/far-test/ablations_far.md",
-          "Table 3 far", f"{FAR_EVAL} --methods stand rotate random --suites main ablations {LR1}",
-          ("far-m2h-1", "near-m2h", "far-novision"), "| w/o vision"),
-    _eval("eval-far-bound", "eval/far-test/ablations_far.md", "the privileged bound",
-          f"{FAR_EVAL} --methods stand rotate random --suites main ablations {LR1} "
-          "--set ppo.nav_init_from={far-m2h-1}",
-          ("far-m2h-2", "near-m2h"), "| oracle pi_N"),
-    _eval("eval-far-noise", "eval/far-test/k3.png", "far noise and k = 3",
-          f"{FAR_EVAL} --methods stand proximity --suites noise k3 --extra-methods "
-          "'Stand In-Place' 'Proximity Prior' Move2Hear --extra-episodes 32 --snrs 20 10 0 "
-          f"{LR1}", ("far-m2h-1", "near-m2h")),
-)  # fmt: skip
-
-
-# Issue 27's tables: every policy and every baseline's f_R at >= 1 M env steps (3126 updates
-# of 16 envs x 20 steps = 1,000,320; a multiple of the cycle U = 6), Move2Hear with two
-# training seeds near and far (seed s's far composite uses seed s's pi_Q), in the issue's
-# priority order. pi_N keeps round 6's settings (docs/departures.md). The evaluation steps
-# follow once these runs exist.
-M1 = "--set ppo.updates=3126 --set ppo.eval_every=312 --set ppo.ckpt_every=48"
-SEED1 = "--set ppo.seed=1"
-_TABLES_FAR = f"{M1} {LR1}"
-# The heuristic baselines' --learner names per task (their own f_R runs).
-_HEURISTIC = {t: [r.name for r in baselines(t, learned=False)] for t in ("near", "far")}
-_TABLES_EVAL = "--episodes 256 --seeds 3 --batch 64"
-_TABLES_EVAL_FAR = "--episodes 256 --seeds 3 --batch 32"
-_TABLES_EXTRA = ("--methods stand proximity --extra-methods 'Stand In-Place' 'Proximity Prior' "
-                 "Move2Hear --extra-episodes 64 --snrs 20 10 0")
-# The far learned baselines' own flags (they read pi_N's entropy, not its lr or aux head).
-_TABLES_BASE = ("--baseline-set ppo.updates=3126 --baseline-set ppo.eval_every=312 "
-                "--baseline-set ppo.ckpt_every=48 --baseline-set ppo.nav_entropy_coef=0.01")
-TABLES: tuple[Step, ...] = (
-    _train("separators", "the bake, f_B and f_M (every run reads them)", "--stage pretrain"),
-    _train("near-m2h-s0", "Table 1 Move2Hear, seed 0 (pi_Q + f_R)", f"--env near {M1}"),
-    _train("near-m2h-s1", "Table 1 Move2Hear, seed 1", f"--env near {M1} {SEED1}"),
-    _train("far-m2h-s0", "Table 2 Move2Hear, seed 0 (pi_N + f_R; composite with seed 0's pi_Q)",
-           f"--env far {_TABLES_FAR}", "near-m2h-s0"),
-    _train("far-m2h-s1", "Table 2 Move2Hear, seed 1", f"--env far {_TABLES_FAR} {SEED1}",
-           "near-m2h-s1"),
-    _train("near-novelty-1m", "Table 1 Novelty", f"--env near --learner novelty {M1}"),
-    _train("far-novelty-1m", "Table 2 Novelty",
-           f"--env far --learner novelty {M1} --set ppo.nav_entropy_coef=0.01"),
-    _train("far-avnav-1m", "Table 2 AV Navigator",
-           f"--env far --learner avnav {M1} --set ppo.nav_entropy_coef=0.01"),
-    *(_train(f"near-{k}-fr", f"Table 1 {k}'s own f_R (Move2Hear's refiner budget)",
-             f"--env near --learner {k} {M1}")
-      for k in _HEURISTIC["near"]),
-    *(_train(f"far-{k}-fr", f"Table 2 {k}'s own f_R (Move2Hear's refiner budget)",
-             f"--env far --learner {k} {M1}")
-      for k in _HEURISTIC["far"]),
-    _train("near-novision-1m", "Table 3 near w/o vision", f"--env near --learner novision {M1}"),
-    _train("far-novision-1m", "Table 3 far w/o vision",
-           f"--env far --learner novision {_TABLES_FAR}"),
-    # Test split, every method on the same episodes (256 x 3 seeds per cell). Seed 0's run is
-    # evaluated with every baseline and the ablations; seed 1's alone (--methods Move2Hear),
-    # on the same episodes (they depend on policy_eval.seed, not ppo.seed): paper_tables
-    # pools the two.
-    _eval("eval-near-s0", "eval/near-test/ablations_near.md", "Table 1, Table 3 near",
-          f"--env near {M1} {_TABLES_EVAL} --suites main ablations",
-          ("near-m2h-s0", "near-novelty-1m", "near-novision-1m",
-           *(f"near-{k}-fr" for k in _HEURISTIC["near"])),
-          "| w/o vision"),
-    _eval("eval-near-s1", "eval/near-test/table_near.md", "Table 1, Move2Hear seed 1",
-          f"--env near {M1} {SEED1} {_TABLES_EVAL} --methods Move2Hear --suites main",
-          ("near-m2h-s1",)),
-    _eval("eval-far-s0", "eval/far-test/ablations_far.md", "Table 2, Table 3 far",
-          f"--env far {_TABLES_FAR} {_TABLES_EVAL_FAR} --suites main ablations {_TABLES_BASE}",
-          ("far-m2h-s0", "near-m2h-s0", "far-novelty-1m", "far-avnav-1m", "far-novision-1m",
-           *(f"far-{k}-fr" for k in _HEURISTIC["far"])),
-          "| w/o vision"),
-    _eval("eval-far-s1", "eval/far-test/table_far.md", "Table 2, Move2Hear seed 1",
-          f"--env far {_TABLES_FAR} {SEED1} {_TABLES_EVAL_FAR} --methods Move2Hear --suites main",
-          ("far-m2h-s1", "near-m2h-s1")),
-    # Table 2 again under the other reading of the far start rule (4-12 m from the target
-    # alone), reported beside it (docs/departures.md, row 12).
-    _eval("eval-far-s0-target", "eval/far-test-from-target/table_far.md",
-          "Table 2, starts 4-12 m from the target alone",
-          f"--env far {_TABLES_FAR} {_TABLES_EVAL_FAR} --suites main --far-start-from target "
-          f"{_TABLES_BASE}",
-          ("far-m2h-s0", "near-m2h-s0", "far-novelty-1m", "far-avnav-1m",
-           *(f"far-{k}-fr" for k in _HEURISTIC["far"]))),
-    _eval("eval-far-s1-target", "eval/far-test-from-target/table_far.md",
-          "Table 2 from the target alone, Move2Hear seed 1",
-          f"--env far {_TABLES_FAR} {SEED1} {_TABLES_EVAL_FAR} --methods Move2Hear --suites main "
-          "--far-start-from target", ("far-m2h-s1", "near-m2h-s1")),
-    # The figures beside the tables, on seed 0's runs: microphone noise (Fig. 4) and k = 3
-    # sources (Fig. 3b) near and far, the far AV-navigation SPL / SR (supp.), and T_N swept on
-    # val (supp.; the tables read policy_eval.switch_step, which this sweep is there to check),
-    # and the media the episode viewer pages show (docs/viewer.md).
-    _eval("eval-near-extra", "eval/near-test/k3.png", "near noise and k = 3",
-          f"--env near {M1} {_TABLES_EVAL} --suites noise k3 media {_TABLES_EXTRA}",
-          ("near-m2h-s0", "near-stand-fr", "near-proximity-fr")),
-    _eval("eval-far-extra", "eval/far-test/switch_time.png",
-          "far noise, k = 3, navigation SPL / SR, T_N on val",
-          f"--env far {_TABLES_FAR} {_TABLES_EVAL_FAR} --suites noise k3 nav switch media "
-          f"{_TABLES_EXTRA}", ("far-m2h-s0", "near-m2h-s0", "far-stand-fr", "far-proximity-fr")),
-)  # fmt: skip
-
-# --plan: round11 holds the commands of RESULTS.md's tables (at today's defaults, which name
-# new run folders since the world and separators changed); tables is issue 27's (training).
-PLANS: dict[str, tuple[Step, ...]] = {"round11": STEPS, "tables": TABLES}
+@functools.cache
+def steps(plan: str = "round11") -> tuple[Step, ...]:
+    """The steps of `plan` (a key of plans.PLANS) with their run folders, resolved on first use
+    (each reads the config its flags name)."""
+    run_dirs: dict[str, str] = {}
+    return tuple(_resolve(p, run_dirs) for p in PLANS[plan])
 
 
 def select(names: list[str] | None, plan: str = "round11") -> list[Step]:
     """The steps named (all when None) of `plan`, in the reproduction's order."""
-    steps = PLANS[plan]
+    planned = steps(plan)
     if not names:
-        return list(steps)
-    known = {s.name for s in steps}
+        return list(planned)
+    known = {s.name for s in planned}
     bad = [n for n in names if n not in known]
     if bad:
         raise SystemExit(f"error: --only: unknown step(s) {', '.join(bad)} in --plan {plan}; "
-                         f"known: {', '.join(s.name for s in steps)}")  # fmt: skip
-    return [s for s in steps if s.name in names]
+                         f"known: {', '.join(s.name for s in planned)}")  # fmt: skip
+    return [s for s in planned if s.name in names]
 
 
 def _positive(text: str) -> int:
@@ -331,7 +195,7 @@ def _positive(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m m2h_jax.eval.reproduce",
+        prog="python -m m2h_jax.experiments.reproduce",
         description="Run every training and evaluation behind RESULTS.md's current tables, each "
         "after the steps it reads, skipping the steps already done (run from the repository "
         "root).",
@@ -390,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _check_needs(todo: list[Step], root: Path, plan: str = "round11") -> None:
     """Every step's needs are either done already or among the steps to run."""
     names = {s.name for s in todo}
-    by_name = {s.name: s for s in PLANS[plan]}
+    by_name = {s.name: s for s in steps(plan)}
     for s in todo:
         missing = [n for n in s.needs if n not in names and not by_name[n].is_done(root)]
         if missing:
@@ -510,7 +374,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     rc = run_steps(todo, args.root, args.jobs, args.publish)
     if rc == 0:
-        print("the tables, beside the paper's: python -m m2h_jax.eval.paper_tables")
+        print("the tables, beside the paper's: python -m m2h_jax.experiments.paper_tables")
     return rc
 
 

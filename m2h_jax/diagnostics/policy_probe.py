@@ -1,4 +1,4 @@
-"""`python -m m2h_jax.eval.policy_probe` (or `m2h_jax.eval.diagnostics.policy_probe`): does a
+"""`python -m m2h_jax.diagnostics.policy_probe` (or `m2h_jax.diagnostics.policy_probe`): does a
 trained far-target policy act on where the target is?
 
 The cue probe (`diagnostics.cue_probe`) asks whether the direction is in pi_N's input; this asks
@@ -35,6 +35,8 @@ import numpy as np
 
 from m2h_jax.config import ConfigError, add_config_args
 from m2h_jax.data import load_env_banks
+from m2h_jax.diagnostics.cue_probe import DISTANCE_BINS, in_bin
+from m2h_jax.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
 from m2h_jax.env.core import direction_labels
 from m2h_jax.env.types import (
     MOVE_FORWARD,
@@ -46,8 +48,6 @@ from m2h_jax.env.types import (
 )
 from m2h_jax.errors import exit_process
 from m2h_jax.eval import suite
-from m2h_jax.eval.diagnostics.cue_probe import DISTANCE_BINS, in_bin
-from m2h_jax.eval.diagnostics.tools import add_tool_args, load_task, tool_main, write_outputs
 from m2h_jax.paths import enable_compile_cache
 from m2h_jax.report.plots import finish_axes, new_figure, save_figure
 from m2h_jax.rl import ppo
@@ -181,7 +181,7 @@ def plot(path: Path, res: dict) -> Path:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m m2h_jax.eval.policy_probe",
+        prog="python -m m2h_jax.diagnostics.policy_probe",
         description="Does a trained far-target policy (pi_N, or the AV Navigator's) turn and "
         "walk toward the target? Action probabilities by the target's side and distance, and "
         "the auxiliary direction head's accuracy where the run has one. Needs the finished "
