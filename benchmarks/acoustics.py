@@ -40,6 +40,37 @@ def _job(args):
     return arrays, stats
 
 
+def _synth_rate(first: dict, cfg, n: int, b: int) -> tuple[float, float]:
+    """(compile seconds, RIR spectra per second) of the jitted binaural synthesis on batches of
+    `b` random (node, heading, source) of the first scene."""
+    import jax
+    import jax.numpy as jnp
+
+    from m2h_jax.acoustics import synth
+    from m2h_jax.acoustics.bake import assemble_acoustic_bank
+
+    bank = jax.tree.map(jnp.asarray, assemble_acoustic_bank([first], cfg.acoustics))
+    f = jax.jit(jax.vmap(synth.binaural_rir_spectrum, in_axes=(None, 0, 0, 0, 0)))
+    rng = np.random.default_rng(0)
+
+    def batch():
+        return (jnp.zeros(b, jnp.int32), jnp.asarray(rng.integers(0, n, b), jnp.int32),
+                jnp.asarray(rng.integers(0, 4, b), jnp.int32),
+                jnp.asarray(rng.integers(0, n, b), jnp.int32))  # fmt: skip
+
+    t = time.perf_counter()
+    jax.block_until_ready(f(bank, *batch()))
+    compile_s = time.perf_counter() - t
+    inputs = [batch() for _ in range(20)]
+    best = 1e9
+    for _ in range(5):
+        t = time.perf_counter()
+        for x in inputs:
+            jax.block_until_ready(f(bank, *x))
+        best = min(best, (time.perf_counter() - t) / len(inputs))
+    return compile_s, b / best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", type=int, default=None, help="bake only the first K scenes")
@@ -47,11 +78,6 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=64)
     args = ap.parse_args()
 
-    import jax
-    import jax.numpy as jnp
-
-    from m2h_jax.acoustics import synth
-    from m2h_jax.acoustics.bake import assemble_acoustic_bank
     from m2h_jax.config import Config
 
     cfg = Config()
@@ -78,54 +104,20 @@ def main() -> None:
     n_max = max(r[0]["node_room"].shape[0] for r in results)
     r_max = max(r[0]["room_rt60"].shape[0] for r in results)
     scene_bytes = per_pair * n_max**2 + r_max * 2 * 8001 * 8
-
-    bank = jax.tree.map(jnp.asarray, assemble_acoustic_bank([first], cfg.acoustics))
-    f = jax.jit(jax.vmap(synth.binaural_rir_spectrum, in_axes=(None, 0, 0, 0, 0)))
-    rng = np.random.default_rng(0)
-    b = args.batch
-
-    def batch():
-        return (
-            jnp.zeros(b, jnp.int32),
-            jnp.asarray(rng.integers(0, n, b), jnp.int32),
-            jnp.asarray(rng.integers(0, 4, b), jnp.int32),
-            jnp.asarray(rng.integers(0, n, b), jnp.int32),
-        )
-
-    t = time.perf_counter()
-    jax.block_until_ready(f(bank, *batch()))
-    compile_s = time.perf_counter() - t
-    inputs = [batch() for _ in range(20)]
-    best = 1e9
-    for _ in range(5):
-        t = time.perf_counter()
-        for x in inputs:
-            jax.block_until_ready(f(bank, *x))
-        best = min(best, (time.perf_counter() - t) / len(inputs))
-    print(
-        json.dumps(
-            {
-                "benchmark": "acoustics",
-                "machine": machine_info(),
-                "scenes": len(jobs),
-                "pairs": pairs,
-                "bake_wall_s": round(wall, 1),
-                "bake_s_per_scene": round(wall / len(jobs), 2),
-                "bake_s_per_1000_pairs": round(1000 * wall / pairs, 3),
-                "bake_pairs_per_s": round(pairs / wall, 1),
-                "bake_cpu_s_breakdown": {k: round(v, 1) for k, v in parts.items()},
-                "paths_per_pair_mean": round(
-                    float(np.mean([s["paths_per_pair_mean"] for s in stats])), 2
-                ),
-                "max_paths": cfg.acoustics.max_paths,
-                "bytes_per_pair": per_pair,
-                "bytes_per_scene_padded": int(scene_bytes),
-                "synth_batch": b,
-                "synth_compile_s": round(compile_s, 2),
-                "synth_rirs_per_s": round(b / best, 1),
-            }
-        )
-    )
+    compile_s, rate = _synth_rate(first, cfg, n, args.batch)
+    print(json.dumps({
+        "benchmark": "acoustics", "machine": machine_info(), "scenes": len(jobs),
+        "pairs": pairs, "bake_wall_s": round(wall, 1),
+        "bake_s_per_scene": round(wall / len(jobs), 2),
+        "bake_s_per_1000_pairs": round(1000 * wall / pairs, 3),
+        "bake_pairs_per_s": round(pairs / wall, 1),
+        "bake_cpu_s_breakdown": {k: round(v, 1) for k, v in parts.items()},
+        "paths_per_pair_mean": round(float(np.mean([s["paths_per_pair_mean"] for s in stats])),
+                                     2),
+        "max_paths": cfg.acoustics.max_paths, "bytes_per_pair": per_pair,
+        "bytes_per_scene_padded": int(scene_bytes), "synth_batch": args.batch,
+        "synth_compile_s": round(compile_s, 2), "synth_rirs_per_s": round(rate, 1),
+    }))  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -126,131 +126,98 @@ def time_parts(banks, batch: int) -> dict:
     return out
 
 
-def main() -> None:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--batches", type=int, nargs="+", default=[1, 16, 64, 256])
     p.add_argument("--ks", type=int, nargs="+", default=[2, 3])
     p.add_argument("--seconds", type=float, default=3.0, help="measurement time per cell")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument(
-        "--split",
-        default="test",
-        choices=["train", "val", "test"],
-        help="split whose smallest scene is used (default: test)",
-    )
-    p.add_argument(
-        "--rir-length",
-        type=int,
-        default=8000,
-        help="samples of each dense RIR kept for the reference (default 0.5 s: "
-        "beyond the default rooms' RT60; the path-table env keeps the full 1 s)",
-    )
+    p.add_argument("--split", default="test", choices=["train", "val", "test"],
+                   help="split whose smallest scene is used (default: test)")
+    p.add_argument("--rir-length", type=int, default=8000,
+                   help="samples of each dense RIR kept for the reference (default 0.5 s: "
+                   "beyond the default rooms' RT60; the path-table env keeps the full 1 s)")
     add_config_args(p)
-    args = p.parse_args()
-    cfg = load_config(args.config, args.overrides)
-    full = load_env_banks(cfg, args.split, progress=True)
+    return p
+
+
+def _smallest_scene(full):
+    """(the banks of the split's smallest scene alone, node padding trimmed to its nodes: the
+    dense RIRs are N x 4 x N; its scene bank; its node count)."""
     s = int(np.argmin(np.asarray(full.scenes.num_nodes)))
     n = int(np.asarray(full.scenes.num_nodes)[s])
     scenes = select_scenes(full.scenes, [s], SCENE_SPECS)
-    # Trim node padding to this scene's nodes (the dense RIRs are N x 4 x N).
-    trim = {
-        k: v
-        for k, v in {
-            "node_mask": scenes.node_mask[:, :n],
-            "node_xy": scenes.node_xy[:, :n],
-            "node_room": scenes.node_room[:, :n],
-            "next_node": scenes.next_node[:, :n],
-            "geodesic": scenes.geodesic[:, :n, :n],
-            "rgb": scenes.rgb[:, :n],
-        }.items()
-    }
-    scenes = scenes.replace(**trim)
+    scenes = scenes.replace(node_mask=scenes.node_mask[:, :n], node_xy=scenes.node_xy[:, :n],
+                            node_room=scenes.node_room[:, :n],
+                            next_node=scenes.next_node[:, :n],
+                            geodesic=scenes.geodesic[:, :n, :n], rgb=scenes.rgb[:, :n])
     acoustics = select_scenes(full.acoustics, [s], ACOUSTIC_SPECS)
-    ours = jax.device_put(full.replace(scenes=scenes, acoustics=acoustics))
+    return jax.device_put(full.replace(scenes=scenes, acoustics=acoustics)), scenes, n
+
+
+def _rows(ours, dense, rb, args) -> list[dict]:
+    """Env-steps/s of ours (path tables, dense RIRs) and the reference per (k, batch)."""
+    rows = []
+    for k in args.ks:
+        params = EnvParams(task="near", num_sources=k, max_steps=20)
+        for b in args.batches:
+            o, c = time_ours(ours, params, b, args.seconds)
+            d, _ = time_ours(dense, params, b, args.seconds)
+            r = time_reference(rb, k, b, args.workers, args.seconds)
+            rows.append({"k": k, "batch": b, "ours_path_tables": round(o, 1),
+                         "ours_dense": round(d, 1), "reference": round(r, 1),
+                         "ratio_path_tables": round(o / r, 2), "ratio_dense": round(d / r, 2),
+                         "compile_s": round(c, 2)})  # fmt: skip
+            print(f"k={k} batch={b:4d}: ours {o:9.1f}/s  ours-dense {d:9.1f}/s  "
+                  f"reference {r:8.1f}/s  ratio {o / r:6.2f}x (dense {d / r:6.2f}x)",
+                  flush=True)  # fmt: skip
+    return rows
+
+
+def _memory(full, ours, spec, split: str) -> dict:
+    """MB of the split's banks, one scene's dense RIRs, a batch of 64 states and observations."""
+    obs, state = jax.eval_shape(jax.vmap(core.reset, in_axes=(0, None, None)),
+                                jax.random.split(jax.random.PRNGKey(0), 64), EnvParams(), ours)
+    return {
+        f"default_{split}_banks": {
+            "scenes": round(nbytes(full.scenes) / 2**20, 1),
+            "acoustics": round(nbytes(full.acoustics) / 2**20, 1),
+            "sounds": round(nbytes(full.sounds) / 2**20, 1),
+        },
+        "dense_rirs_one_scene": round(float(np.prod(spec.shape)) * 2 / 2**20, 1),
+        "batch64_state": round(nbytes(state) / 2**20, 2),
+        "batch64_observation": round(nbytes(obs) / 2**20, 2),
+    }
+
+
+def main() -> None:
+    args = _parser().parse_args()
+    cfg = load_config(args.config, args.overrides)
+    full = load_env_banks(cfg, args.split, progress=True)
+    ours, scenes, n = _smallest_scene(full)
     shm = Path("/dev/shm") if Path("/dev/shm").is_dir() else Path(tempfile.gettempdir())
     rir_path = shm / f"m2h_dense_rir_{os.getpid()}.f16"
     t0 = time.perf_counter()
     spec = export_dense(ours.acoustics, n, rir_path, args.rir_length)
     export_s = time.perf_counter() - t0
     try:
-        dense_rir = jnp.asarray(spec.open())
-        dense = ours.replace(acoustics=DenseRIRBank(rir=dense_rir))
-        rb = RefBanks(
-            next_node=np.asarray(scenes.next_node),
-            geodesic=np.asarray(scenes.geodesic),
-            num_nodes=np.asarray(scenes.num_nodes),
-            rgb=np.asarray(scenes.rgb),
-            rir=spec,
-            clips=np.asarray(full.sounds.clips),
-            clip_table=np.asarray(full.clips.table),
-            clip_count=np.asarray(full.clips.count),
-        )
-        rows = []
-        for k in args.ks:
-            params = EnvParams(task="near", num_sources=k, max_steps=20)
-            for b in args.batches:
-                o, c = time_ours(ours, params, b, args.seconds)
-                d, _ = time_ours(dense, params, b, args.seconds)
-                r = time_reference(rb, k, b, args.workers, args.seconds)
-                rows.append(
-                    {
-                        "k": k,
-                        "batch": b,
-                        "ours_path_tables": round(o, 1),
-                        "ours_dense": round(d, 1),
-                        "reference": round(r, 1),
-                        "ratio_path_tables": round(o / r, 2),
-                        "ratio_dense": round(d / r, 2),
-                        "compile_s": round(c, 2),
-                    }
-                )
-                print(
-                    f"k={k} batch={b:4d}: ours {o:9.1f}/s  ours-dense {d:9.1f}/s  "
-                    f"reference {r:8.1f}/s  ratio {o / r:6.2f}x (dense {d / r:6.2f}x)",
-                    flush=True,
-                )
-        parts = time_parts(ours, 64)
-        b64 = 64
-        state_bytes = nbytes(
-            jax.eval_shape(
-                jax.vmap(core.reset, in_axes=(0, None, None)),
-                jax.random.split(jax.random.PRNGKey(0), b64),
-                EnvParams(),
-                ours,
-            )[1]
-        )
-        obs_bytes = nbytes(
-            jax.eval_shape(
-                jax.vmap(core.reset, in_axes=(0, None, None)),
-                jax.random.split(jax.random.PRNGKey(0), b64),
-                EnvParams(),
-                ours,
-            )[0]
-        )
+        dense = ours.replace(acoustics=DenseRIRBank(rir=jnp.asarray(spec.open())))
+        rb = RefBanks(next_node=np.asarray(scenes.next_node), geodesic=np.asarray(scenes.geodesic),
+                      num_nodes=np.asarray(scenes.num_nodes), rgb=np.asarray(scenes.rgb),
+                      rir=spec, clips=np.asarray(full.sounds.clips),
+                      clip_table=np.asarray(full.clips.table),
+                      clip_count=np.asarray(full.clips.count))  # fmt: skip
+        rows = _rows(ours, dense, rb, args)
         result = {
-            "benchmark": "env_throughput",
-            "scene_nodes": n,
-            "split": args.split,
-            "dense_rir_length": args.rir_length,
-            "rows": rows,
+            "benchmark": "env_throughput", "scene_nodes": n, "split": args.split,
+            "dense_rir_length": args.rir_length, "rows": rows,
             "batch64_k2_ratio": next(
-                (r["ratio_path_tables"] for r in rows if r["k"] == 2 and r["batch"] == 64), None
-            ),
+                (r["ratio_path_tables"] for r in rows if r["k"] == 2 and r["batch"] == 64), None),
             "target_ratio": 5.0,
-            "step_parts_batch64": {k: round(v, 2) for k, v in parts.items()},
-            "memory_mb": {
-                f"default_{args.split}_banks": {
-                    "scenes": round(nbytes(full.scenes) / 2**20, 1),
-                    "acoustics": round(nbytes(full.acoustics) / 2**20, 1),
-                    "sounds": round(nbytes(full.sounds) / 2**20, 1),
-                },
-                "dense_rirs_one_scene": round(float(np.prod(spec.shape)) * 2 / 2**20, 1),
-                "batch64_state": round(state_bytes / 2**20, 2),
-                "batch64_observation": round(obs_bytes / 2**20, 2),
-            },
-            "dense_export_seconds": round(export_s, 1),
-            "machine": machine_info(),
-        }
+            "step_parts_batch64": {k: round(v, 2) for k, v in time_parts(ours, 64).items()},
+            "memory_mb": _memory(full, ours, spec, args.split),
+            "dense_export_seconds": round(export_s, 1), "machine": machine_info(),
+        }  # fmt: skip
         print(json.dumps(result))
     finally:
         rir_path.unlink(missing_ok=True)

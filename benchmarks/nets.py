@@ -187,28 +187,19 @@ def torch_fns(widths: tuple[int, ...], batch: int) -> tuple[Callable[[], Any], C
 # ----------------------------------------------------------------------------- driver
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--presets", nargs="+", default=["paper", "cpu"])
-    ap.add_argument("--batches", nargs="+", type=int, default=[16, 64])
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds over all columns")
-    ap.add_argument("--reps", type=int, default=3, help="timed calls per column per round")
-    ap.add_argument("--no-torch", action="store_true")
-    ap.add_argument("--no-plain", action="store_true", help="skip the (slow) plain XLA convs")
-    args = ap.parse_args()
-    load_start = os.getloadavg()[0]  # other processes slow both sides, torch's threads most
+def _torch(no_torch: bool) -> tuple[str | None, str | None]:
+    """(torch's version or None, the note that says why its columns are skipped)."""
+    if no_torch:
+        return None, "--no-torch: torch columns skipped"
+    try:
+        import torch
+    except ImportError:
+        return None, "torch not importable: torch columns skipped"
+    return torch.__version__, None
 
-    torch_note = None
-    if not args.no_torch:
-        try:
-            import torch
 
-            torch_version: str | None = torch.__version__
-        except ImportError:
-            torch_version, torch_note = None, "torch not importable: torch columns skipped"
-    else:
-        torch_version, torch_note = None, "--no-torch: torch columns skipped"
-
+def _columns(args, torch_version: str | None):
+    """The timed calls per (preset, batch, impl, mode) and the compile seconds of ours."""
     impls = ["fast"] + ([] if args.no_plain else ["plain"])
     fns: dict[tuple[str, int, str, str], Callable[[], Any]] = {}
     compile_s: dict[str, float] = {}
@@ -223,47 +214,49 @@ def main() -> None:
                 fns[(name, b, "torch", "fwd")], fns[(name, b, "torch", "fwd+bwd")] = torch_fns(
                     widths, b
                 )
-    peak = measure_peak()
+    return fns, compile_s
 
+
+def _timed_rounds(fns: dict, rounds: int, reps: int, peak: float):
+    """Every column timed in interleaved rounds (the matmul peak re-measured between them):
+    (all times per column, each round's best per column, the peak)."""
     times: dict[tuple[str, int, str, str], list[float]] = {k: [] for k in fns}
     round_best: dict[tuple[str, int, str, str], list[float]] = {k: [] for k in fns}
-    for _ in range(args.rounds):
+    for _ in range(rounds):
         for key, fn in fns.items():
             ts = []
-            reps = 1 if key[2] == "plain" and key[3] == "fwd+bwd" else args.reps  # plain is slow
-            for _ in range(reps):
+            n = 1 if key[2] == "plain" and key[3] == "fwd+bwd" else reps  # plain is slow
+            for _ in range(n):
                 t0 = time.perf_counter()
                 fn()
                 ts.append(time.perf_counter() - t0)
             times[key] += ts
             round_best[key].append(min(ts))
-        peak = max(peak, measure_peak(reps=2))  # peak re-measured between rounds as well
+        peak = max(peak, measure_peak(reps=2))
+    return times, round_best, peak
 
-    results: dict[str, Any] = {}
-    cpu = machine_info()["cpu"]
-    print(f"machine: {cpu}, {os.cpu_count()} cores; matmul peak {peak / 1e9:.1f} GFLOP/s; "
-          f"load average {load_start:.2f} at start, {os.getloadavg()[0]:.2f} now")
-    if torch_note:
-        print(f"note: {torch_note}")
+
+def _figures(times: dict, round_best: dict, peak: float) -> dict[str, Any]:
+    """Samples/s, ms/sample, GFLOP/s, fraction of peak and round spread per column, printed."""
     hdr = f"{'preset':6s} {'batch':>5s} {'mode':8s} {'impl':6s} {'samples/s':>10s} "
-    hdr += f"{'ms/sample':>9s} {'GFLOP/s':>8s} {'%peak':>6s} {'spread':>7s}"
-    print(hdr)
+    print(hdr + f"{'ms/sample':>9s} {'GFLOP/s':>8s} {'%peak':>6s} {'spread':>7s}")
+    results: dict[str, Any] = {}
     for (name, b, impl, mode), ts in times.items():
         best = min(ts)
         fl = unet_flops(nets.preset(name).unet_widths) * (3 if mode == "fwd+bwd" else 1) * b
         rb = round_best[(name, b, impl, mode)]
         spread = (max(rb) - min(rb)) / min(rb)
-        entry = {
-            "samples_per_s": round(b / best, 2),
-            "ms_per_sample": round(best / b * 1e3, 3),
-            "gflops": round(fl / best / 1e9, 2),
-            "frac_peak": round(fl / best / peak, 4),
-            "round_spread": round(spread, 3),
-        }
+        entry = {"samples_per_s": round(b / best, 2), "ms_per_sample": round(best / b * 1e3, 3),
+                 "gflops": round(fl / best / 1e9, 2), "frac_peak": round(fl / best / peak, 4),
+                 "round_spread": round(spread, 3)}  # fmt: skip
         results[f"{name}/b{b}/{mode}/{impl}"] = entry
         print(f"{name:6s} {b:5d} {mode:8s} {impl:6s} {entry['samples_per_s']:10.1f} "
               f"{entry['ms_per_sample']:9.2f} {entry['gflops']:8.1f} "
               f"{100 * entry['frac_peak']:5.1f}% {100 * spread:6.1f}%")
+    return results
+
+
+def _ratios(results: dict, args) -> dict[str, float]:
     ratios: dict[str, float] = {}
     for name in args.presets:
         for b in args.batches:
@@ -275,6 +268,29 @@ def main() -> None:
                         ratios[f"{name}/b{b}/{mode}/fast_over_{other}"] = round(
                             ours / results[key]["samples_per_s"], 3
                         )
+    return ratios
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--presets", nargs="+", default=["paper", "cpu"])
+    ap.add_argument("--batches", nargs="+", type=int, default=[16, 64])
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds over all columns")
+    ap.add_argument("--reps", type=int, default=3, help="timed calls per column per round")
+    ap.add_argument("--no-torch", action="store_true")
+    ap.add_argument("--no-plain", action="store_true", help="skip the (slow) plain XLA convs")
+    args = ap.parse_args()
+    load_start = os.getloadavg()[0]  # other processes slow both sides, torch's threads most
+    torch_version, torch_note = _torch(args.no_torch)
+    fns, compile_s = _columns(args, torch_version)
+    times, round_best, peak = _timed_rounds(fns, args.rounds, args.reps, measure_peak())
+    cpu = machine_info()["cpu"]
+    print(f"machine: {cpu}, {os.cpu_count()} cores; matmul peak {peak / 1e9:.1f} GFLOP/s; "
+          f"load average {load_start:.2f} at start, {os.getloadavg()[0]:.2f} now")
+    if torch_note:
+        print(f"note: {torch_note}")
+    results = _figures(times, round_best, peak)
+    ratios = _ratios(results, args)
     print("ratios (samples/s, ours fast / other):")
     for k, v in ratios.items():
         print(f"  {k:40s} {v:6.3f}")

@@ -86,6 +86,19 @@ def fidelity(root: Path, scene: str, tmp: Path, pairs: int = 150) -> dict:
     return out
 
 
+def _extrapolated(L: int, gbps: float) -> dict:
+    """Per scene of 100-1000 nodes at this RIR length: float16 RIRs and views (GiB) and the
+    load time at the measured rate."""
+    return {
+        str(nodes): {
+            "rir_GiB_float16": round(nodes * 4 * nodes * 2 * L * 2 / 2**30, 2),
+            "views_GiB_rgb_depth": round(nodes * 4 * 128 * 128 * (3 + 4) / 2**30, 3),
+            "load_s_at_measured_rate": round(nodes * 4 * nodes * 2 * L * 2 / 2**30 / gbps, 1),
+        }
+        for nodes in (100, 200, 300, 500, 1000)
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", type=int, default=4)
@@ -132,14 +145,6 @@ def main() -> None:
 
     s, n, _, _, _, L = bank.rir.shape
     gbps = (bank.rir.nbytes + scene_bytes) / 2**30 / load_s
-    extrap = {
-        str(nodes): {
-            "rir_GiB_float16": round(nodes * 4 * nodes * 2 * L * 2 / 2**30, 2),
-            "views_GiB_rgb_depth": round(nodes * 4 * 128 * 128 * (3 + 4) / 2**30, 3),
-            "load_s_at_measured_rate": round(nodes * 4 * nodes * 2 * L * 2 / 2**30 / gbps, 1),
-        }
-        for nodes in (100, 200, 300, 500, 1000)
-    }
     print(
         json.dumps(
             {
@@ -163,7 +168,7 @@ def main() -> None:
                 "peak_rss_MiB_before_load": round(rss0 / 1024, 1),
                 "peak_rss_MiB_after_load": round(rss1 / 1024, 1),
                 "fidelity": fid,
-                "extrapolated_per_scene_at_this_L": extrap,
+                "extrapolated_per_scene_at_this_L": _extrapolated(L, gbps),
                 "machine": machine_info(),
             }
         )

@@ -6,7 +6,7 @@
 
 Nothing here is Move2Hear-specific beyond the observation encoder: the loop only calls gymnax's
 `reset` / `step` (vmapped over envs, and over seeds) and reads gymnax's action space, as any
-third-party JAX RL code would. The default task is pi_N's (m2h_jax.env.gymnax_wrapper):
+third-party JAX RL code would. The default task is pi_N's (m2h_jax.rl.gymnax_env):
 far-target episodes (starts 4-12 m from every source, T = ppo.far_steps of the preset: 40
 steps for smoke) with the navigation reward, +1 per metre of geodesic distance gained toward
 the target and -1 per metre lost, so an episode's return is the metres it ends closer than it
@@ -299,8 +299,8 @@ def check_args(args: argparse.Namespace, cfg: PPOConfig, horizon: int) -> None:
 def make_env(args: argparse.Namespace, cfg: Any):
     """The gymnax env and its params for --reward (banks baked on first use)."""
     from m2h_jax.data import load_env_banks
-    from m2h_jax.env.gymnax_wrapper import Move2HearGymnax
     from m2h_jax.env.types import far_params, near_params
+    from m2h_jax.rl.gymnax_env import Move2HearGymnax
     from m2h_jax.training.separators import load_separators
 
     seps = load_separators(cfg, args.preset) if args.reward == "quality" else None

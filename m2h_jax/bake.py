@@ -18,9 +18,9 @@ from m2h_jax.acoustics.soundspaces_cli import add_soundspaces_parser
 from m2h_jax.banks import SPLITS, load_cached, load_scene_bank
 from m2h_jax.config import ConfigError
 from m2h_jax.errors import exit_process, guard
+from m2h_jax.global_flags import add_global_args, global_config, hoist_global_flags
 from m2h_jax.paths import data_dir as data_root
 from m2h_jax.report.scene import save_scene_png
-from m2h_jax.runs import add_global_args, global_config, hoist_global_flags
 from m2h_jax.sounds.cli import add_sounds_parser
 from m2h_jax.world.floorplan import floorplan_from_arrays
 from m2h_jax.world.mesh import build_mesh, export_mesh

@@ -196,7 +196,7 @@ def publish(run_dir: Path, kind: str, weights: Any, root: Path = ROOT) -> Path:
             raise PublishedError(f"{run_dir}: no config.yaml (not a run folder of train?)")
         if (dest / "eval").is_dir():  # evaluations published earlier stay
             shutil.copytree(dest / "eval", tmp / "eval")
-        from m2h_jax.runs import git_revision
+        from m2h_jax.records import git_revision
 
         manifest = _manifest(tmp, {"run": run_dir.name, "kind": kind, "weights": names,
                                    "published": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -266,10 +266,16 @@ def verify(pub: Path) -> dict:
 
 def config_differences(pub: Path, current: dict) -> list[str]:
     """The dotted keys (with both values) where the published run's config.yaml differs from
-    the flattened config `current` in a key that changes the math (runs.free_keys are
+    the flattened config `current` in a key that changes the math (records.free_keys are
     evaluation cadences and sample counts; a key recorded before it existed counts at the
-    value its run had, runs.later_defaults)."""
-    from m2h_jax.runs import _is_free, config_changes, free_keys, later_defaults, recorded_config
+    value its run had, records.later_defaults)."""
+    from m2h_jax.records import (
+        _is_free,
+        config_changes,
+        free_keys,
+        later_defaults,
+        recorded_config,
+    )
 
     recorded = recorded_config(pub) or {}
     later, free = later_defaults(), free_keys()

@@ -43,11 +43,11 @@ from m2h_jax import distributed, published
 from m2h_jax.config import Config, ConfigError, add_config_args
 from m2h_jax.errors import M2HError, exit_process, guard, one_line
 from m2h_jax.paths import enable_compile_cache
+from m2h_jax.records import check_resume
 from m2h_jax.rl.learners import LEARNERS, MOVE2HEAR
 from m2h_jax.runlog import run_lock
 from m2h_jax.runs import (
     PRESETS,
-    check_resume,
     policy_run_dir,
     preset_help,
     resolve_config,

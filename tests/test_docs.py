@@ -1,9 +1,11 @@
 """The documents a reader starts from: README.md and RESULTS.md stay short (issue 30: at most
-2,000 and 3,000 words, as `wc -w` counts them), and every relative link and every figure or
-result file they and docs/ name exists."""
+2,000 and 3,000 words, as `wc -w` counts them), every relative link and every figure or
+result file they and docs/ name exists, and every `python -m m2h_jax...` command they give
+names a module that exists (the history's rounds keep the names of their day)."""
 
 from __future__ import annotations
 
+import importlib.util
 import re
 from pathlib import Path
 
@@ -27,6 +29,14 @@ def test_links_and_named_result_files_exist(doc):
     missing += [t for t in re.findall(r"`(docs/(?:results/)?[\w./-]+\.(?:png|json|md))`", text)
                 if not (ROOT / t).exists()]  # fmt: skip
     assert not missing, f"{doc.name} names files that do not exist: {missing}"
+
+
+@pytest.mark.parametrize("doc", [d for d in DOCS if d.name != "history.md"],
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_commands_named_exist(doc):
+    mods = set(re.findall(r"python -m (m2h_jax(?:\.\w+)*)", doc.read_text()))
+    missing = sorted(m for m in mods if importlib.util.find_spec(m) is None)
+    assert not missing, f"{doc.name} gives commands of modules that do not exist: {missing}"
 
 
 def test_history_keeps_every_round():

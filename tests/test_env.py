@@ -12,8 +12,8 @@ import pytest
 import scipy.signal
 
 from m2h_jax.env import core
-from m2h_jax.env.gymnax_wrapper import Move2HearGymnax
 from m2h_jax.env.types import EnvParams, far_params, near_params
+from m2h_jax.rl.gymnax_env import Move2HearGymnax
 from m2h_jax.world.navgraph import step_pose
 
 

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 import yaml
 
-from m2h_jax import bake, runs, train
+from m2h_jax import bake, global_flags, records, runs, train
 from m2h_jax.banks import (
     BankError,
     load_acoustic_bank,
@@ -69,10 +69,10 @@ def test_run_dir_records_config_and_a_changed_resume_is_refused(tmp_path, capsys
     cfg = runs.resolve_config("smoke", "near")
     run_dir = tmp_path / "near-run"
     current = runs.run_config(cfg, "near", MOVE2HEAR)
-    runs.record_run(run_dir, current, {"world": "w", "acoustics": "a", "sounds": "s"})
+    records.record_run(run_dir, current, {"world": "w", "acoustics": "a", "sounds": "s"})
     (run_dir / "ckpt").mkdir()
     # What the run directory records: the resolved config, versions, git revision, banks.
-    assert runs.recorded_config(run_dir) == current
+    assert records.recorded_config(run_dir) == current
     assert yaml.safe_load((run_dir / "config.yaml").read_text())["ppo"]["lr"] == cfg.ppo.lr
     session = json.loads((run_dir / "run.json").read_text())["sessions"][0]
     assert session["versions"]["jax"] == jax.__version__
@@ -91,14 +91,14 @@ def test_run_dir_records_config_and_a_changed_resume_is_refused(tmp_path, capsys
     cfg2 = runs.resolve_config("smoke", "near", None, ["ppo.eval_every=4", "ppo.lr=3e-4"])
     new = runs.run_config(cfg2, "near", MOVE2HEAR)
     with pytest.raises(ConfigError, match=r"ppo.lr \(0.0001 -> 0.0003\)"):
-        runs.check_resume(run_dir, new)
-    changes = runs.check_resume(run_dir, new, ("ppo.lr",))
+        records.check_resume(run_dir, new)
+    changes = records.check_resume(run_dir, new, ("ppo.lr",))
     assert set(changes) == {"ppo.eval_every", "ppo.lr"}
-    runs.record_run(run_dir, new, {}, ("ppo.lr",), changes)
+    records.record_run(run_dir, new, {}, ("ppo.lr",), changes)
     last = json.loads((run_dir / "run.json").read_text())["sessions"][-1]
     assert last["allowed_changes"] == ["ppo.lr"] and last["config_changes"]["ppo.lr"][1] == 3e-4
     with pytest.raises(ConfigError, match="--allow-change: ppo.nope is not a key"):
-        runs.check_resume(run_dir, new, ("ppo.nope",))
+        records.check_resume(run_dir, new, ("ppo.nope",))
 
 
 def test_resume_of_a_run_recorded_before_a_field_was_added(tmp_path):
@@ -111,12 +111,12 @@ def test_resume_of_a_run_recorded_before_a_field_was_added(tmp_path):
     current = runs.run_config(runs.resolve_config("smoke", None, None, legacy), None)
     assert all(k in current for k in added)
     old = {k: v for k, v in current.items() if k not in added}
-    runs.record_run(tmp_path, old, {})
-    assert runs.check_resume(tmp_path, current) == {}
+    records.record_run(tmp_path, old, {})
+    assert records.check_resume(tmp_path, current) == {}
     default = runs.run_config(runs.resolve_config("smoke", None, None, []), None)
     assert default["acoustics.source_offset"] == 0.5
     with pytest.raises(ConfigError, match=r"acoustics.source_offset \(None -> 0.5\)"):
-        runs.check_resume(tmp_path, default)
+        records.check_resume(tmp_path, default)
 
 
 # --------------------------------------------------------------------------------------------
@@ -278,8 +278,8 @@ def test_a_bank_error_during_train_is_one_line_and_leaves_no_run_dir(tmp_path, c
 
 
 def _bake_cfg(argv: list[str]):
-    args = bake.build_parser().parse_args(runs.hoist_global_flags(argv))
-    return runs.global_config(args, True, "bake")
+    args = bake.build_parser().parse_args(global_flags.hoist_global_flags(argv))
+    return global_flags.global_config(args, True, "bake")
 
 
 def test_global_flags_work_in_any_position_and_bake_takes_a_preset(tmp_path, capsys):

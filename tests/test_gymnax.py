@@ -1,4 +1,4 @@
-"""The gymnax face (m2h_jax.env.gymnax_wrapper): a real gymnax Environment with gymnax's own
+"""The gymnax face (m2h_jax.rl.gymnax_env): a real gymnax Environment with gymnax's own
 spaces, which match what reset / step / an auto-reset return; the self-contained quality reward
 with frozen separators; and the example PPO (examples/gymnax_ppo.py) trains on it."""
 
@@ -15,10 +15,10 @@ import pytest
 gymnax = pytest.importorskip("gymnax")
 from gymnax.environments import environment, spaces  # noqa: E402
 
-from m2h_jax.env.gymnax_wrapper import GymnaxState, Move2HearGymnax  # noqa: E402
 from m2h_jax.env.types import EnvParams  # noqa: E402
 from m2h_jax.nets import preset  # noqa: E402
 from m2h_jax.rl import pretrain as pt  # noqa: E402
+from m2h_jax.rl.gymnax_env import GymnaxState, Move2HearGymnax  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 NET = preset("smoke", impl="plain")

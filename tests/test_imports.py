@@ -1,5 +1,6 @@
 """The import graph of m2h_jax: no cycle among its modules, none among its packages, every
-import counted (those inside functions too), and no library importing a command line.
+import counted (those inside functions too), every package on its floor with imports pointing
+to lower floors only, report/ free of JAX, and no library importing a command line.
 
 A "package" is a first-level part of m2h_jax: a subpackage (m2h_jax.rl) or a top-level module
 (m2h_jax.config). The checker proves itself on planted cycles in a temporary package.
@@ -16,6 +17,22 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent / "m2h_jax"
 # Command lines: nothing inside m2h_jax may import these.
 ENTRY_POINTS = {"m2h_jax.train", "m2h_jax.bake", "m2h_jax.eval.__main__"}
+# The floors of the package graph (docs/architecture.md): every import points to a lower
+# floor, so nothing on a floor imports anything on its own or a higher one.
+FLOORS = {
+    0: ("constants", "errors", "paths", "workers"),
+    1: ("banks", "config", "dsp", "files", "runlog"),
+    2: ("nets", "runs", "world"),
+    3: ("global_flags", "records", "report"),
+    4: ("acoustics", "published", "sounds"),
+    5: ("bake", "env"),
+    6: ("data", "rl"),
+    7: ("agents", "distributed", "experiments"),
+    8: ("training",),
+    9: ("eval", "train"),
+    10: ("diagnostics",),
+}
+JAX = {"jax", "jaxlib", "flax", "optax", "chex", "orbax"}
 
 
 def module_name(root: Path, path: Path) -> str:
@@ -88,6 +105,36 @@ def test_no_package_cycles():
 def test_libraries_never_import_entry_points():
     g = import_graph(ROOT)
     bad = [(a, b) for a, b in g.edges if b in ENTRY_POINTS]
+    assert not bad, bad
+
+
+def test_every_import_goes_down_the_floors():
+    floor = {f"m2h_jax.{n}": f for f, names in FLOORS.items() for n in names}
+    g = import_graph(ROOT)
+    assert {package_of(m) for m in g.nodes} - {"m2h_jax"} == set(floor), "a package without a floor"
+    up = sorted((a, b) for a, b in package_graph(g).edges if floor[a] <= floor[b])
+    assert not up, f"imports that do not go down a floor: {up}"
+
+
+def _external(path: Path) -> set[str]:
+    """The top-level names of the packages outside m2h_jax that a file imports (anywhere)."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            out.add(node.module.split(".")[0])
+    return out - {"m2h_jax"}
+
+
+def test_report_imports_no_jax():
+    """report/ (tables, statistics, figures, media, the viewer) and everything it imports read
+    no JAX, even inside functions: a report is rebuilt from saved results anywhere."""
+    g = import_graph(ROOT)
+    paths = {module_name(ROOT, p): p for p in ROOT.rglob("*.py")}
+    mods = [m for m in g.nodes if package_of(m) == "m2h_jax.report"]
+    reach = set(mods).union(*(nx.descendants(g, m) for m in mods))
+    bad = {m: sorted(_external(paths[m]) & JAX) for m in sorted(reach) if _external(paths[m]) & JAX}
     assert not bad, bad
 
 

@@ -10,7 +10,7 @@ from typing import Literal
 from m2h_jax.errors import require as _require
 
 # Field metadata of a key that leaves the training math alone (cadences, sample counts,
-# evaluation settings): `--resume` accepts a change of it (runs.check_resume); every other key
+# evaluation settings): `--resume` accepts a change of it (records.check_resume); every other key
 # changes the math, `ppo.updates` too (it sets the lr decay).
 FREE = {"math": False}
 

@@ -15,8 +15,8 @@ from pathlib import Path
 
 from m2h_jax.banks import cache_state, check_writable, load_cached, load_sound_bank, save_sound_bank
 from m2h_jax.errors import exit_process, guard
+from m2h_jax.global_flags import add_global_args, global_config, hoist_global_flags
 from m2h_jax.paths import data_dir
-from m2h_jax.runs import add_global_args, global_config, hoist_global_flags
 from m2h_jax.sounds.build import load_or_build
 from m2h_jax.sounds.importer import import_folder, import_hash
 from m2h_jax.sounds.preview import write_preview

@@ -24,9 +24,9 @@ from typing import Any
 from tqdm import tqdm
 
 from m2h_jax.errors import ConfigError
+from m2h_jax.records import check_resume, record_run
 from m2h_jax.rl.sharding import to_host
 from m2h_jax.runlog import Checkpoints, DamagedCheckpoint
-from m2h_jax.runs import check_resume, record_run
 
 
 @dataclass
@@ -103,7 +103,7 @@ def open_run(ckpts: Checkpoints, run_dir: Path, resume: bool, unit: str, current
              banks: dict, allow_changes: tuple[str, ...]) -> bool:  # fmt: skip
     """Refuse or record a run (process 0's job in a multi-process run): an existing run only
     with --resume, a resume under a changed config only for `allow_changes`; records this
-    session (runs.record_run). Returns whether it resumes from a checkpoint."""
+    session (records.record_run). Returns whether it resumes from a checkpoint."""
     refuse_existing(ckpts, run_dir, resume, unit)
     resuming = resume and ckpts.latest_step() is not None
     changes = check_resume(run_dir, current, allow_changes) if resuming else {}

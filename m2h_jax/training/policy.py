@@ -101,7 +101,7 @@ def train_policy(
     learned baseline; or a Recipe of the user's own); returns (state, spec, history).
 
     The run directory records its config (a resume under another one is refused unless
-    `allow_changes` names the keys) and each session's versions and banks (runs.record_run).
+    `allow_changes` names the keys) and each session's versions and banks (records.record_run).
     `max_chunks` stops early (tests: a run "killed" after a checkpoint).
 
     Several processes (m2h_jax.distributed): every process calls this with the same

@@ -103,7 +103,7 @@ def run_pretrain(cfg: Config, run_dir: Path, resume: bool, progress: bool = True
                  banks: tuple | None = None) -> dict:  # fmt: skip
     """Passive pretraining loop around jitted chunks (training.driver); returns the final
     validation metrics. The run directory records its config and each session
-    (runs.record_run); a resume under another config is refused unless `allow_changes` names
+    (records.record_run); a resume under another config is refused unless `allow_changes` names
     the keys. `banks` (train, val) replaces the baked ones (tests).
 
     Each batch is sharded over `devices` devices (default all; of every process with

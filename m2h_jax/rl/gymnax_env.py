@@ -17,10 +17,11 @@ Rewards. Without separators, the env's own: 0 for every near-target step (the pa
 reward needs f_R, which lives in the learner) and, with `EnvParams(reward="nav")`, the
 navigation reward of pi_N (+1 per metre gained toward the target). With frozen separators in
 `params.seps`, near-target episodes get a self-contained quality reward: the paper's
-r_t = L_t - L_{t+1} (and -10 L_T after the last action) with f_M's own estimate M~_t in
-place of f_R's M''_t (the "w/o f_R" variant): L_t is the L1 distance (or `loss="nmse"`, the
-original's normalised MSE) between M~_t and the target's monaural magnitude M^G. Far-target
-episodes keep the navigation reward.
+r_t = L_t - L_{t+1} (and -10 L_T after the last action, `ppo.terminal_coef`) with f_M's own
+estimate M~_t in place of f_R's M''_t (the "w/o f_R" variant): L_t is f_R's loss
+(m2h_jax.rl.refiner.refiner_loss: the L1 distance, or `loss="nmse"`, the original's normalised
+MSE) between M~_t (m2h_jax.rl.pretrain.separate) and the target's monaural magnitude M^G.
+Far-target episodes keep the navigation reward.
 
 gymnax is an optional extra: `pip install -e ".[gymnax]"` (part of `dev`).
 """
@@ -38,14 +39,17 @@ try:
     from gymnax.environments import environment, spaces
 except ImportError as e:  # pragma: no cover - the extra is part of dev
     raise ImportError(
-        "m2h_jax.env.gymnax_wrapper needs gymnax: pip install -e \".[gymnax]\""
+        "m2h_jax.rl.gymnax_env needs gymnax: pip install -e \".[gymnax]\""
     ) from e
 
+from m2h_jax.config import PPOConfig
 from m2h_jax.constants import N_BINS, N_FRAMES, NUM_ACTIONS, NUM_CLASSES
 from m2h_jax.env import core, rewards
 from m2h_jax.env.types import Banks, EnvParams, EnvState, Observation
+from m2h_jax.rl.pretrain import separate
+from m2h_jax.rl.refiner import refiner_loss
 
-QUALITY_TERMINAL_COEF = 10.0  # paper: -10 L_T after the episode's last action
+_PPO = PPOConfig()  # the quality reward's defaults are training's (loss, terminal coefficient)
 
 
 @struct.dataclass
@@ -75,17 +79,18 @@ class Move2HearGymnax(environment.Environment):
     """Active audio-visual source separation (Move2Hear) as a gymnax environment.
 
     `net` (a NetConfig) is needed only with separators in `params.seps` (it fixes f_B's and
-    f_M's architecture); `loss` is "l1" (paper) or "nmse" (orig) for the quality reward."""
+    f_M's architecture); `loss` is "l1" (paper) or "nmse" (orig) for the quality reward, and
+    `terminal_coef` its weight of -L_T after the last action (both: the ppo section's)."""
 
     def __init__(self, env_params: EnvParams, banks: Banks, seps: Any = None, net: Any = None,
-                 loss: str = "l1"):  # fmt: skip
+                 loss: str = _PPO.reward, terminal_coef: float = _PPO.terminal_coef):  # fmt: skip
         super().__init__()
         if loss not in ("l1", "nmse"):
             raise ValueError(f"loss: expected 'l1' or 'nmse', got {loss!r}")
         if seps is not None and net is None:
             raise ValueError("net: the separators' NetConfig is needed with seps")
         self._default = GymnaxParams(env=env_params, banks=banks, seps=seps)
-        self.net, self.loss = net, loss
+        self.net, self.loss, self.terminal_coef = net, loss, terminal_coef
 
     @property
     def name(self) -> str:
@@ -122,22 +127,9 @@ class Move2HearGymnax(environment.Environment):
         """L_t: f_M's estimate M~_t of this observation against M^G (0 without separators)."""
         if params.seps is None:
             return jnp.float32(0.0)
-        from m2h_jax.nets import BinauralSeparator, MonauralPredictor, apply_mask
-
-        p, stats = params.seps.params, params.seps.batch_stats
-        mix = obs.mix_mag[None]
-        # f_B then f_M in eval mode, as m2h_jax.rl.pretrain.separate (env does not import rl)
-        mask = BinauralSeparator(self.net).apply(
-            {"params": p["f_B"], "batch_stats": stats["f_B"]}, mix, obs.target_class[None],
-            train=False,
-        )  # fmt: skip
-        mono = MonauralPredictor(self.net).apply(
-            {"params": p["f_M"], "batch_stats": stats["f_M"]}, apply_mask(mask, mix), train=False
-        )[0]
-        mono, target = jax.lax.stop_gradient(mono), state.target_mono_mag
-        if self.loss == "l1":  # as m2h_jax.rl.refiner.refiner_loss: paper L1, or orig NMSE
-            return jnp.mean(jnp.abs(mono - target))
-        return jnp.mean((mono - target) ** 2) / jnp.maximum(jnp.mean(target**2), 1e-8)
+        _, mono, _ = separate(self.net, params.seps.params, params.seps.batch_stats,
+                              obs.mix_mag[None], obs.target_class[None], train=False)
+        return refiner_loss(jax.lax.stop_gradient(mono[0]), state.target_mono_mag, self.loss)
 
     def reset_env(self, key: chex.PRNGKey, params: GymnaxParams):
         obs, st = core.reset(key, params.env, params.banks)
@@ -149,7 +141,7 @@ class Move2HearGymnax(environment.Environment):
         loss = self.separation_loss(obs, st, params)
         if self.quality_reward(params):
             last = st.t >= params.env.max_steps
-            reward = rewards.quality(state.loss, loss, last, QUALITY_TERMINAL_COEF)
+            reward = rewards.quality(state.loss, loss, last, self.terminal_coef)
         info = {**info, "separation_loss": loss}
         new = GymnaxState(time=st.t, env=st, loss=loss)
         return obs, new, jnp.asarray(reward, jnp.float32), jnp.bool_(False), info
