@@ -25,8 +25,12 @@ from pathlib import Path
 
 
 def _load(tree: Path):
-    """The tree's train_throughput module, with the tree first on the path."""
-    sys.path[:0] = [str(tree), str(tree / "tests")]
+    """The tree's train_throughput module, with the tree first on the path (and, for a
+    revision before issue 42, whose benchmark built its world from the tests' fixture, that
+    revision's tests/)."""
+    old = not (tree / "m2h_jax" / "data.py").is_file() or "synthetic_banks" not in (
+        tree / "m2h_jax" / "data.py").read_text()
+    sys.path[:0] = [str(tree), *([str(tree / "tests")] if old else [])]
     spec = importlib.util.spec_from_file_location(
         "tree_train_throughput", tree / "benchmarks" / "train_throughput.py"
     )
@@ -41,16 +45,21 @@ def _load(tree: Path):
 
 
 def _api():
-    """(PRESETS, policy_run_dir, net_of(cfg)) at this revision (runs.py since the redesign)."""
+    """(PRESETS, run_dir(cfg, preset, env) of Move2Hear, net_of(cfg)) at this revision (runs.py
+    since the redesign; the learner an object since issue 42)."""
     try:
         from m2h_jax.runs import PRESETS, policy_run_dir
-
-        return PRESETS, policy_run_dir, lambda cfg: cfg.nets
     except ImportError:  # before the redesign: train.py and nets.from_config
         from m2h_jax.nets import from_config
         from m2h_jax.train import PRESETS, policy_run_dir
 
         return PRESETS, policy_run_dir, lambda cfg: from_config(cfg.nets)
+    try:
+        from m2h_jax.rl.learners import MOVE2HEAR
+    except ImportError:  # before issue 42: the learner a string, Move2Hear's by default
+        return PRESETS, policy_run_dir, lambda cfg: cfg.nets
+    return (PRESETS, lambda cfg, preset, env: policy_run_dir(cfg, preset, env, MOVE2HEAR),
+            lambda cfg: cfg.nets)
 
 
 def _config(preset: str, overrides: tuple[str, ...] = ()):

@@ -1,4 +1,5 @@
-"""Run-directory plumbing for the drivers: checkpoints, TensorBoard, atomic JSON (not jitted).
+"""Run-directory plumbing for the drivers: the run lock, checkpoints, TensorBoard (not jitted;
+the atomic file writes every module shares are m2h_jax.files).
 
 Checkpoints are orbax `CheckpointManager` steps (each written to a temporary folder and
 renamed, so a run killed mid-save keeps its previous checkpoint). Restores go into the
@@ -16,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import hashlib
-import io
 import json
 import logging
 import os
@@ -29,42 +29,6 @@ import jax
 import numpy as np
 
 from m2h_jax.errors import ConfigError, MuteRefusedWrites, replacing, writing
-
-
-def atomic_write_text(path: Path, text: str) -> Path:
-    with replacing(path, "writing a run record") as tmp:
-        tmp.write_text(text)
-    return Path(path)
-
-
-def atomic_write_wav(path: Path, x: np.ndarray, rate: int, subtype: str = "PCM_16") -> Path:
-    """A WAV (`x` [frames] or [frames, channels]) rendered in memory, then written through a
-    temporary file: a full disk is then an OSError naming it (libsndfile says "System
-    error" alone)."""
-    import soundfile as sf
-
-    buf = io.BytesIO()
-    sf.write(buf, x, rate, subtype=subtype, format="WAV")
-    with replacing(path, "writing a WAV") as tmp:
-        tmp.write_bytes(buf.getvalue())
-    return Path(path)
-
-
-def atomic_save_figure(fig: Any, path: Path, **kw: Any) -> Path:
-    """`fig.savefig` (PNG) through a temporary file: never a torn figure."""
-    with replacing(path, "writing a figure") as tmp:
-        fig.savefig(tmp, format="png", **kw)
-    return Path(path)
-
-
-def atomic_write_json(path: Path, obj: Any) -> Path:
-    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=_plain) + "\n")
-
-
-def _plain(x: Any) -> Any:
-    if isinstance(x, np.generic | np.ndarray) or hasattr(x, "__array__"):
-        return np.asarray(x).tolist()
-    raise TypeError(f"not JSON serialisable: {type(x)}")
 
 
 @contextlib.contextmanager

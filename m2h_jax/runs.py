@@ -16,7 +16,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import yaml
 
@@ -29,6 +29,7 @@ from m2h_jax.config import (
     load_config,
     to_dict,
 )
+from m2h_jax.files import atomic_write_text
 
 # Presets: config overrides applied below --config and --set.
 PRESETS: dict[str, tuple[str, ...]] = {
@@ -139,6 +140,20 @@ PRESETS: dict[str, tuple[str, ...]] = {
 }
 
 
+# What each preset is for: the command lines' --preset help.
+PRESET_NOTES: dict[str, str] = {
+    "smoke": "a tiny world and nets, a few updates (minutes: CI and trying out)",
+    "cpu": "the default world, half-width separators, a CPU budget",
+    "mini": "the paper's task at quarter width, 1 M env steps per policy on 2 cores",
+    "paper": "the paper's widths and scale, a GPU budget",
+}
+
+
+def preset_help() -> str:
+    """The presets and what each is for, as one line of a --preset help."""
+    return "; ".join(f"{k}: {PRESET_NOTES[k]}" for k in PRESETS)
+
+
 # Net options the separators f_B, f_M do not read (left out of their run's name and record).
 POLICY_NET_KEYS = ("refiner_residual", "conv_taps")
 
@@ -167,17 +182,27 @@ def separator_run_dir(cfg: Config, preset: str) -> Path:
     return Path("runs") / f"separators-{preset}-{h[:8]}"
 
 
-def policy_run_dir(cfg: Config, preset: str, env: str, learner: str = "move2hear") -> Path:
-    """A policy run: hashes everything it reads. The research options of the far learners
-    (the nav section) count only for the runs that read them (NavConfig.for_run), so a far run
-    that sets one finds the same near run."""
-    ppo = hash_view(dataclasses.replace(cfg, nav=cfg.nav.for_run(env, learner)))["ppo"]
+class Learner(Protocol):
+    """What a run folder reads of the learner it trains (an m2h_jax.rl.learners.Recipe)."""
+
+    def run_name(self, env: str) -> str: ...
+
+    def hash_extra(self, env: str) -> str: ...
+
+    def reads_nav(self, env: str) -> bool: ...
+
+
+def policy_run_dir(cfg: Config, preset: str, env: str, learner: Learner) -> Path:
+    """A policy run (or a heuristic baseline's f_R run) of `learner`: hashes everything it
+    reads. The research options of the far learners (the nav section) count only for the runs
+    that read them (NavConfig.for_run), so a far run that sets one finds the same near run."""
+    nav = cfg.nav.for_run(env, learner.reads_nav(env))
+    ppo = hash_view(dataclasses.replace(cfg, nav=nav))["ppo"]
     h = config_hash(
         cfg.world, cfg.render, cfg.acoustics, cfg.sounds, cfg.nets, cfg.pretrain, ppo,
-        cfg.policy_eval, extra=env if learner == "move2hear" else f"{env}/{learner}",
+        cfg.policy_eval, extra=learner.hash_extra(env),
     )  # fmt: skip
-    name = env if learner == "move2hear" else f"{learner}-{env}"
-    return Path("runs") / f"{name}-{preset}-{h[:8]}"
+    return Path("runs") / f"{learner.run_name(env)}-{preset}-{h[:8]}"
 
 
 # --------------------------------------------------------------------------------------------
@@ -189,17 +214,18 @@ RUN_INFO = "run.json"  # one entry per session: versions, git revision, banks, c
 _PACKAGES = ("m2h_jax", "jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "numpy", "scipy")
 
 
-def run_config(cfg: Config, env: str | None = None, learner: str = "move2hear") -> dict:
-    """The config a run reads, flattened to dotted keys: every section for a policy run (the
-    nav options it reads, NavConfig.for_run), the separators' sections for a pretraining
-    run (`env` None)."""
+def run_config(cfg: Config, env: str | None = None, learner: Learner | None = None) -> dict:
+    """The config a run reads, flattened to dotted keys: every section for a policy run of
+    `learner` (the nav options it reads, NavConfig.for_run), the separators' sections for a
+    pretraining run (`env` None)."""
     if env is None:
         keep = ("world", "render", "acoustics", "sounds", "nets", "pretrain", "soundspaces")
         flat = _flatten({k: v for k, v in to_dict(cfg).items() if k in keep})
         for k in POLICY_NET_KEYS:  # f_R and the policy encoders only
             flat.pop(f"nets.{k}", None)
         return flat
-    return _flatten(to_dict(dataclasses.replace(cfg, nav=cfg.nav.for_run(env, learner))))
+    nav = cfg.nav.for_run(env, learner.reads_nav(env))
+    return _flatten(to_dict(dataclasses.replace(cfg, nav=nav)))
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -298,8 +324,6 @@ def record_run(run_dir: Path, current: dict, banks: dict, allow: tuple[str, ...]
     """Write the config this session trains with (config.yaml) and append the session to
     run.json: package versions, git revision, the bank hashes read, config changes
     accepted on resume (free keys and --allow-change). Both written atomically."""
-    from m2h_jax.runlog import atomic_write_text  # (jax) only when a run starts
-
     run_dir = Path(run_dir)
     info_path = run_dir / RUN_INFO
     info = json.loads(info_path.read_text()) if info_path.is_file() else {"sessions": []}

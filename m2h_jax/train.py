@@ -41,30 +41,100 @@ import jax
 
 from m2h_jax import distributed, published
 from m2h_jax.config import Config, ConfigError, add_config_args
-from m2h_jax.config.training import HEURISTIC_LEARNERS
 from m2h_jax.errors import M2HError, exit_process, guard, one_line
 from m2h_jax.paths import enable_compile_cache
+from m2h_jax.rl.learners import LEARNERS, MOVE2HEAR
 from m2h_jax.runlog import run_lock
 from m2h_jax.runs import (
     PRESETS,
     check_resume,
     policy_run_dir,
+    preset_help,
     resolve_config,
     run_config,
     separator_run_dir,
 )
+from m2h_jax.training import warm_start
 from m2h_jax.training.baseline_refiner import (
     check_baseline,
     publish_baseline,
     train_baseline_refiner,
 )
-from m2h_jax.training.policy import (
-    check_warm_start_source,
-    publish_policy,
-    run_policy,
-    warm_start_source,
-)
+from m2h_jax.training.driver import check_divisible
+from m2h_jax.training.orchestrate import run_policy
+from m2h_jax.training.policy import publish_policy
 from m2h_jax.training.separators import publish_separators, run_pretrain, val_summary
+
+
+def _learner_help() -> str:
+    """--learner's help: every registry entry and what it trains (rl.learners.LEARNERS)."""
+    return ("which policy to train with --env (or, for a heuristic baseline, its own f_R, "
+            "trained on its own episodes with Move2Hear's refiner budget: ppo.updates refiner "
+            "updates): " + "; ".join(f"{n}: {r.note}" for n, r in LEARNERS.items()))
+
+
+def _run_args(p: argparse.ArgumentParser) -> None:
+    """What to train: the task, the stage, the learner, the preset and config."""
+    p.add_argument("--env", choices=["near", "far"], default=None,
+                   help="near: pi_Q on near-target episodes; far: pi_N on far-target episodes "
+                   "and the composite pi_N -> pi_Q (pi_N first, then pi_Q if no near run "
+                   "exists). Implies --stage all.")  # fmt: skip
+    p.add_argument("--stage", choices=["pretrain", "policy", "all"], default=None,
+                   help="pretrain: f_B, f_M only; policy / all: the policy (pretraining first "
+                   "if no separator checkpoint exists). Default: all with --env, else pretrain")
+    p.add_argument("--learner", choices=list(LEARNERS), default=MOVE2HEAR.name,
+                   help=_learner_help())
+    p.add_argument("--preset", choices=sorted(PRESETS), default="cpu", help=preset_help())
+    add_config_args(p, "YAML config applied over the preset (default with --env: "
+                    "configs/<env>.yaml)", "pretrain.steps=500")
+
+
+def _device_args(p: argparse.ArgumentParser) -> None:
+    """Devices, and several processes (hosts) on jax.distributed."""
+    p.add_argument("--devices", type=int, default=None,
+                   help="shard the env batch (and pretraining batches) over this many devices "
+                   "(default all; with several processes: of all processes together, a "
+                   "multiple of their count)")  # fmt: skip
+    dist = p.add_argument_group(
+        "several processes (hosts), on jax.distributed; see docs/multihost.md")
+    dist.add_argument("--coordinator", metavar="HOST:PORT", default=None,
+                      help="address of process 0's coordinator (the same on every host; process "
+                      "0 listens on PORT). With --num-processes and --process-id: one run over "
+                      "N processes")  # fmt: skip
+    dist.add_argument("--num-processes", type=int, default=None, metavar="N",
+                      help="how many processes take part (one per host, typically)")
+    dist.add_argument("--process-id", type=int, default=None, metavar="I",
+                      help="this process's index in [0, N); process 0 writes the run directory")
+    dist.add_argument("--distributed", action="store_true",
+                      help="start jax.distributed from the cluster's own environment (SLURM, "
+                      "...: jax.distributed.initialize() auto-detection; also "
+                      "M2H_DISTRIBUTED=1)")  # fmt: skip
+
+
+def _folder_args(p: argparse.ArgumentParser) -> None:
+    """The run folder: where, resumed or not, and what a finished run leaves."""
+    p.add_argument("--run-dir", type=Path, default=None,
+                   help="where checkpoints, logs and samples go (default: "
+                   "runs/separators-<preset>-<hash> or runs/<env>-<preset>-<hash>)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from the run directory's latest checkpoint")
+    p.add_argument("--allow-change", dest="allow_changes", action="append", default=[],
+                   metavar="KEY",
+                   help="with --resume: accept this key's change from the config the run "
+                   "recorded (config.yaml; repeatable; recorded in run.json). Without it a "
+                   "resume under a config that changes the math is refused")  # fmt: skip
+    p.add_argument("--no-final-table", action="store_true",
+                   help="end a finished policy run without its final val table (and a far run "
+                   "without waiting for or training pi_Q): for a budget that only seeds a warm "
+                   "start (nav.init_from); final_eval.json then holds the training history "
+                   "only")  # fmt: skip
+    p.add_argument("--publish", action="store_true",
+                   help="once the run is finished, copy its final weights (no optimizer state) "
+                   "and its record (config.yaml, run.json, history.json, final_eval.json) into "
+                   "published/<run-name>/ with a manifest of checksums, to commit to git; a "
+                   "policy run publishes the separators it read too. Every command that looks "
+                   "the run up then finds it on a fresh clone (m2h_jax.published)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -75,107 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
         "and sound banks are baked on first use and cached under $M2H_DATA (default "
         "~/.cache/m2h_jax); runs go under runs/ unless --run-dir.",
     )
-    p.add_argument(
-        "--env",
-        choices=["near", "far"],
-        default=None,
-        help="near: pi_Q on near-target episodes; far: pi_N on far-target episodes and the "
-        "composite pi_N -> pi_Q (pi_N first, then pi_Q if no near run exists). "
-        "Implies --stage all.",
-    )
-    p.add_argument(
-        "--stage",
-        choices=["pretrain", "policy", "all"],
-        default=None,
-        help="pretrain: f_B, f_M only; policy / all: the policy (pretraining first if no "
-        "separator checkpoint exists). Default: all with --env, else pretrain",
-    )
-    p.add_argument(
-        "--learner",
-        choices=["move2hear", "novelty", "avnav", "novision", *HEURISTIC_LEARNERS],
-        default="move2hear",
-        help="which policy to train with --env: move2hear (pi_Q / pi_N and f_R), or a learned "
-        "baseline with its own f_R: novelty (count reward 1/sqrt(n(s)), vision only) or avnav "
-        "(AV Navigator: mixture + class, Stop action, navigation reward; far-target), or "
-        "novision (Move2Hear with blank views: Table 3's w/o vision ablation); or the own f_R "
-        "of a heuristic baseline, trained on its own episodes with Move2Hear's refiner budget "
-        "(ppo.updates refiner updates): stand, rotate, doa (near only), random, proximity",
-    )
-    p.add_argument(
-        "--devices", type=int, default=None,
-        help="shard the env batch (and pretraining batches) over this many devices (default "
-        "all; with several processes: of all processes together, a multiple of their count)",
-    )  # fmt: skip
-    dist = p.add_argument_group(
-        "several processes (hosts), on jax.distributed; see docs/multihost.md"
-    )
-    dist.add_argument(
-        "--coordinator", metavar="HOST:PORT", default=None,
-        help="address of process 0's coordinator (the same on every host; process 0 listens "
-        "on PORT). With --num-processes and --process-id: one run over N processes",
-    )  # fmt: skip
-    dist.add_argument(
-        "--num-processes", type=int, default=None, metavar="N",
-        help="how many processes take part (one per host, typically)",
-    )  # fmt: skip
-    dist.add_argument(
-        "--process-id", type=int, default=None, metavar="I",
-        help="this process's index in [0, N); process 0 writes the run directory",
-    )  # fmt: skip
-    dist.add_argument(
-        "--distributed", action="store_true",
-        help="start jax.distributed from the cluster's own environment (SLURM, ...: "
-        "jax.distributed.initialize() auto-detection; also M2H_DISTRIBUTED=1)",
-    )  # fmt: skip
-    p.add_argument(
-        "--preset",
-        choices=sorted(PRESETS),
-        default="cpu",
-        help="smoke: tiny world and nets (minutes); cpu: the default world, CPU "
-        "budget; paper: the paper's widths and scale",
-    )
-    add_config_args(
-        p,
-        "YAML config applied over the preset (default with --env: configs/<env>.yaml)",
-        "pretrain.steps=500",
-    )
-    p.add_argument(
-        "--run-dir",
-        type=Path,
-        default=None,
-        help="where checkpoints, logs and samples go (default: "
-        "runs/separators-<preset>-<hash> or runs/<env>-<preset>-<hash>)",
-    )
-    p.add_argument(
-        "--resume", action="store_true", help="continue from the run directory's latest checkpoint"
-    )
-    p.add_argument(
-        "--allow-change",
-        dest="allow_changes",
-        action="append",
-        default=[],
-        metavar="KEY",
-        help="with --resume: accept this key's change from the config the run recorded "
-        "(config.yaml; repeatable; recorded in run.json). Without it a resume under a config "
-        "that changes the math is refused",
-    )
-    p.add_argument(
-        "--no-final-table",
-        action="store_true",
-        help="end a finished policy run without its final val table (and a far run without "
-        "waiting for or training pi_Q): for a budget that only seeds a warm start "
-        "(ppo.nav_init_from); final_eval.json then holds the training history only",
-    )
-    p.add_argument(
-        "--publish",
-        action="store_true",
-        help="once the run is finished, copy its final weights (no optimizer state) and its "
-        "record (config.yaml, run.json, history.json, final_eval.json) into "
-        "published/<run-name>/ with a manifest of checksums, to commit to git; a policy run "
-        "publishes the separators it read too. Every command that looks the run up then finds "
-        "it on a fresh clone (m2h_jax.published)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    _run_args(p)
+    _device_args(p)
+    _folder_args(p)
     return p
 
 
@@ -194,14 +166,15 @@ def publish_finished(args: argparse.Namespace, stage: str, cfg: Config, run_dir:
     sep_dir = separator_run_dir(cfg, args.preset)
     if (sep_dir / "ckpt").is_dir():
         publish_separators(cfg, sep_dir)
-    if args.learner in HEURISTIC_LEARNERS:
-        publish_baseline(cfg, args.env, args.learner, run_dir)
+    learner = LEARNERS[args.learner]
+    if not learner.trains_policy:
+        publish_baseline(cfg, args.env, run_dir)
         return
-    publish_policy(cfg, args.preset, args.env, run_dir, args.learner)
-    near_dir = policy_run_dir(cfg, args.preset, "near")
-    if (args.env == "far" and args.learner == "move2hear" and (near_dir / "ckpt").is_dir()
+    publish_policy(cfg, args.preset, args.env, run_dir, learner)
+    near_dir = policy_run_dir(cfg, args.preset, "near", learner)
+    if (args.env == "far" and learner.final_table and (near_dir / "ckpt").is_dir()
             and (near_dir / "final_eval.json").is_file()):  # the pi_Q its table composed with
-        publish_policy(cfg, args.preset, "near", near_dir)
+        publish_policy(cfg, args.preset, "near", near_dir, learner)
 
 
 def resolve(args: argparse.Namespace) -> tuple[str, Config]:
@@ -224,9 +197,10 @@ def preflight(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) 
     if args.devices is not None and args.devices % procs:
         raise ConfigError(f"--devices: {args.devices} is not a multiple of the {procs} processes")
     devices = args.devices or n
-    heuristic = stage != "pretrain" and args.learner in HEURISTIC_LEARNERS
+    learner = LEARNERS[args.learner]
+    heuristic = stage != "pretrain" and not learner.trains_policy
     if heuristic:
-        check_baseline(args.env, args.learner)
+        check_baseline(args.env, learner)
         if procs > 1:
             raise ConfigError(f"--learner {args.learner}: a baseline's f_R run is one process "
                               "(start it without --coordinator / --distributed)")  # fmt: skip
@@ -235,13 +209,10 @@ def preflight(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) 
             if given:
                 raise ConfigError(f"{flag}: not for --learner {args.learner} (a baseline's f_R "
                                   "run is one device and has no final table)")  # fmt: skip
-    if stage != "pretrain" and not heuristic and cfg.ppo.num_envs % devices:
-        raise ConfigError(
-            f"ppo.num_envs: {cfg.ppo.num_envs} is not divisible by {devices} devices (--devices)"
-        )
-    if stage == "pretrain" and cfg.pretrain.batch_size % devices:
-        raise ConfigError(f"pretrain.batch_size: {cfg.pretrain.batch_size} is not divisible by "
-                          f"{devices} devices (--devices)")  # fmt: skip
+    if stage != "pretrain" and not heuristic:
+        check_divisible("ppo.num_envs", cfg.ppo.num_envs, devices)
+    if stage == "pretrain":
+        check_divisible("pretrain.batch_size", cfg.pretrain.batch_size, devices)
     if cfg.sounds.bank and not Path(cfg.sounds.bank).is_file():
         raise ConfigError(f"sounds.bank: {cfg.sounds.bank} is not a file")
     if cfg.soundspaces.root and not Path(cfg.soundspaces.root).is_dir():
@@ -250,10 +221,10 @@ def preflight(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) 
         raise ConfigError("--allow-change: only applies with --resume")
     resuming = args.resume and (run_dir / "ckpt").is_dir()
     if stage != "pretrain":
-        source = warm_start_source(cfg.nav, args.env, args.learner)
+        source = warm_start.source(cfg.nav, args.env, learner)
         if source is not None and not resuming:
-            check_warm_start_source(source)
-        current = run_config(cfg, args.env, args.learner)
+            warm_start.check_source(source)
+        current = run_config(cfg, args.env, learner)
     else:
         current = run_config(cfg)
     if resuming:
@@ -265,7 +236,8 @@ def already_published(args: argparse.Namespace, stage: str, cfg: Config, run_dir
     this config is done, as a finished local run would be: say so and train nothing."""
     if (run_dir / "ckpt").is_dir():
         return False
-    current = run_config(cfg) if stage == "pretrain" else run_config(cfg, args.env, args.learner)
+    current = (run_config(cfg) if stage == "pretrain"
+               else run_config(cfg, args.env, LEARNERS[args.learner]))  # fmt: skip
     pub = published.open_published(run_dir, current)
     if pub is None:
         return False
@@ -341,7 +313,8 @@ def train(args: argparse.Namespace, made: list[Path]) -> int:
     try:
         stage, cfg = resolve(args)
         if stage != "pretrain":
-            run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env, args.learner)
+            run_dir = args.run_dir or policy_run_dir(cfg, args.preset, args.env,
+                                                     LEARNERS[args.learner])  # fmt: skip
         else:
             run_dir = args.run_dir or separator_run_dir(cfg, args.preset)
         preflight(args, stage, cfg, run_dir)
@@ -374,8 +347,9 @@ def train(args: argparse.Namespace, made: list[Path]) -> int:
 def train_stage(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path) -> dict:
     """Train what `stage` and --learner name into `run_dir`; returns the run's outcome."""
     progress, allow = not args.no_progress, tuple(args.allow_changes)
-    if stage != "pretrain" and args.learner in HEURISTIC_LEARNERS:
-        out = train_baseline_refiner(cfg, args.preset, args.env, args.learner, run_dir,
+    learner = LEARNERS[args.learner]
+    if stage != "pretrain" and not learner.trains_policy:
+        out = train_baseline_refiner(cfg, args.preset, args.env, learner, run_dir,
                                      args.resume, progress=progress,
                                      allow_changes=allow)  # fmt: skip
         print(out["table"])
@@ -384,7 +358,7 @@ def train_stage(args: argparse.Namespace, stage: str, cfg: Config, run_dir: Path
     if stage != "pretrain":
         out = run_policy(
             cfg, args.preset, args.env, run_dir, args.resume, progress=progress,
-            devices=args.devices, learner=args.learner, with_table=not args.no_final_table,
+            devices=args.devices, learner=learner, with_table=not args.no_final_table,
             allow_changes=allow,
         )  # fmt: skip
         print(out["table"])

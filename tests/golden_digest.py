@@ -64,12 +64,12 @@ from m2h_jax.acoustics.bake import (  # noqa: E402
     bake_scene_acoustics,
 )
 from m2h_jax.agents import episodes as ev  # noqa: E402
-from m2h_jax.agents.policies import Agent  # noqa: E402
+from m2h_jax.agents.policies import Composite, heuristic  # noqa: E402
 from m2h_jax.banks import SoundBank  # noqa: E402
-from m2h_jax.config import config_hash, load_config  # noqa: E402
+from m2h_jax.config import ALIASES, config_hash, load_config  # noqa: E402
 from m2h_jax.env import core  # noqa: E402
 from m2h_jax.env.types import EnvParams, make_banks  # noqa: E402
-from m2h_jax.eval import reproduce  # noqa: E402
+from m2h_jax.experiments import reproduce  # noqa: E402
 from m2h_jax.rl import cyclic, learners  # noqa: E402
 from m2h_jax.rl import pretrain as pt  # noqa: E402
 from m2h_jax.runs import policy_run_dir, separator_run_dir  # noqa: E402
@@ -157,7 +157,7 @@ def pretraining(cfg, banks):
 
 def policy_chunk(cfg, task, learner, seps, banks):
     net = cfg.nets
-    spec = learners.spec_from_config(cfg, task, net, learner)
+    spec = learners.spec_from_config(cfg, task, net, learners.LEARNERS[learner])
     base = jax.random.PRNGKey(cfg.ppo.seed)
     init_fn, chunk = cyclic.make_train(spec)
     state = init_fn(jax.random.fold_in(base, 0), seps, banks)
@@ -167,7 +167,7 @@ def policy_chunk(cfg, task, learner, seps, banks):
 
 
 def baseline_adaptation(cfg, spec, refiner, seps, banks):
-    adapt = ev.make_refiner_adapter(spec, Agent("random", spec.net))
+    adapt = ev.make_refiner_adapter(spec, heuristic("random", spec.net))
     r = ev.fresh_refiner_opt(spec, refiner)
     r, m = adapt(jax.random.PRNGKey(cfg.policy_eval.seed + 10_001), {}, r, seps, banks)
     return {"refiner": r, "metrics": m}
@@ -175,8 +175,7 @@ def baseline_adaptation(cfg, spec, refiner, seps, banks):
 
 def evaluation(cfg, far_spec, far_state, near_state, seps, banks):
     pe = cfg.policy_eval
-    agent = Agent("composite", far_spec.net, switch_step=pe.switch_step,
-                  deterministic=pe.deterministic)  # fmt: skip
+    agent = Composite(far_spec.net, learners.MOVE2HEAR, pe.switch_step, pe.deterministic)
     params = {"pi_N": far_state.policy.params, "pi_Q": near_state.policy.params}
     val_spec = far_spec.with_env(sound_split=1)
     out, data = jax.jit(
@@ -193,11 +192,20 @@ def readme_train_commands() -> list[str]:
     return sorted({c.strip() for c in lines + quoted})
 
 
+def recorded_spelling(cmd: str) -> str:
+    """`cmd` with the nav section's keys spelled as the digest recorded them: `ppo.nav_<name>`,
+    the alias that still names the same key (config.ALIASES), so a command that now writes
+    `nav.<name>` is compared with its own record."""
+    for old, new in ALIASES.items():
+        cmd = re.sub(rf"(?<![\w.]){re.escape(new)}=", f"{old}=", cmd)
+    return cmd
+
+
 def names_and_hashes() -> dict:
     """Run directories and bank hashes of the README's train commands and reproduce's steps."""
     out: dict = {}
     commands = [("readme", c) for c in readme_train_commands()]
-    commands += [(f"reproduce:{s.name}", shlex.join(s.args)) for s in reproduce.STEPS
+    commands += [(f"reproduce:{s.name}", shlex.join(s.args)) for s in reproduce.steps("round11")
                  if s.module == "m2h_jax.train"]  # fmt: skip
     for origin, cmd in commands:
         args = build_parser().parse_args(shlex.split(cmd))
@@ -211,9 +219,10 @@ def names_and_hashes() -> dict:
             "config": config_hash(cfg),
         }
         if stage != "pretrain":
-            rec["run_dir"] = str(policy_run_dir(cfg, args.preset, args.env, args.learner))
-        out[f"{origin}: {cmd}"] = rec
-    out["reproduce:done"] = {s.name: s.done for s in reproduce.STEPS}
+            rec["run_dir"] = str(policy_run_dir(cfg, args.preset, args.env,
+                                                learners.LEARNERS[args.learner]))
+        out[f"{origin}: {recorded_spelling(cmd)}"] = rec
+    out["reproduce:done"] = {s.name: s.done for s in reproduce.steps("round11")}
     return out
 
 
