@@ -44,6 +44,7 @@ from m2h_jax.config import Config, ConfigError, add_config_args
 from m2h_jax.errors import M2HError, exit_process, guard, one_line
 from m2h_jax.paths import enable_compile_cache
 from m2h_jax.records import check_resume
+from m2h_jax.report.names import name as display_name
 from m2h_jax.rl.learners import LEARNERS, MOVE2HEAR
 from m2h_jax.runlog import run_lock
 from m2h_jax.runs import (
@@ -70,7 +71,8 @@ def _learner_help() -> str:
     """--learner's help: every registry entry and what it trains (rl.learners.LEARNERS)."""
     return ("which policy to train with --env (or, for a heuristic baseline, its own f_R, "
             "trained on its own episodes with Move2Hear's refiner budget: ppo.updates refiner "
-            "updates): " + "; ".join(f"{n}: {r.note}" for n, r in LEARNERS.items()))
+            "updates): " + "; ".join(f"{n} ({display_name(n)}): {r.note}"
+                                     for n, r in LEARNERS.items()))  # fmt: skip
 
 
 def _run_args(p: argparse.ArgumentParser) -> None:

@@ -30,6 +30,7 @@ from typing import Any, Literal
 import numpy as np
 
 from m2h_jax.files import atomic_write_json, atomic_write_text
+from m2h_jax.report.names import name
 from m2h_jax.report.stats import (
     KSMethod,
     KSResult,
@@ -108,7 +109,7 @@ def _pooled(values: np.ndarray) -> np.ndarray:
 
 def results_table(
     results: Results,
-    reference: str | None = "Move2Hear",
+    reference: str | None = name("move2hear"),
     metrics: Sequence[str] = ("si_sdr", "stft_distance"),
     ks_method: KSMethod = "auto",
 ) -> list[Row]:

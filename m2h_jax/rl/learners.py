@@ -325,23 +325,23 @@ class Recipe:
         return "" if self.default else f" --learner {self.name}"
 
 
-def _baseline(name: str, note: str, tasks: tuple[str, ...] = TASKS) -> Recipe:
-    return Recipe(name, baseline_in=tasks, note=f"the own f_R of {note} (a heuristic baseline)")
+def _baseline(name: str, tasks: tuple[str, ...] = TASKS) -> Recipe:
+    only = "" if tasks == TASKS else f", {'/'.join(tasks)}-target only"
+    return Recipe(name, baseline_in=tasks, note=f"its own f_R (a heuristic baseline{only})")
 
 
 # In the order of the paper's tables (baselines first; Move2Hear, then its ablation).
 LEARNERS: dict[str, Recipe] = {r.name: r for r in (
-    _baseline("stand", "Stand In-Place"), _baseline("rotate", "Rotate In-Place"),
-    _baseline("doa", "DoA, near-target only", ("near",)), _baseline("random", "Random"),
-    _baseline("proximity", "Proximity Prior"),
+    _baseline("stand"), _baseline("rotate"), _baseline("doa", ("near",)), _baseline("random"),
+    _baseline("proximity"),
     Recipe("novelty", NoveltyLearner, NoveltyLearner, baseline_in=TASKS,
-           note="Novelty, count reward 1/sqrt(n(s)), vision only, with its own f_R"),
+           note="count reward 1/sqrt(n(s)), vision only, with its own f_R"),
     Recipe("avnav", AVNavLearner, AVNavLearner, baseline_in=("far",),
-           note="the AV Navigator: mixture + class, Stop action, navigation reward"),
+           note="mixture + class, Stop action, navigation reward, with its own f_R"),
     Recipe("move2hear", QualityLearner, NavLearner, default=True, final_table=True,
-           note="Move2Hear, pi_Q near or pi_N far, and f_R (the default)"),
+           note="pi_Q near or pi_N far, and f_R (the default)"),
     Recipe("novision", QualityLearner, NavLearner, vision=False,
-           note="Move2Hear with blank views (Table 3's w/o vision)"),
+           note="Move2Hear with blank views (Table 3's ablation)"),
 )}  # fmt: skip
 MOVE2HEAR = LEARNERS["move2hear"]  # the paper's: pi_Q near, pi_N far
 
