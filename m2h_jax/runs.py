@@ -99,7 +99,10 @@ PRESETS: dict[str, tuple[str, ...]] = {
         "nets.conv_taps=smallest",
         "render.width=64",
         "render.height=64",
-        "pretrain.steps=10000",
+        # 15000 steps (480k samples): at 10000 f_M beat the mixture by +0.40 dB within 1 m of
+        # the source, under target 4's 0.5; at 15000 by +0.97 dB and by >= +2.45 dB beyond,
+        # the other targets unchanged within noise (docs/calibration.md, M0 against M2).
+        "pretrain.steps=15000",
         "pretrain.batch_size=32",
         "pretrain.near_fraction=0.5",
         "ppo.num_envs=32",

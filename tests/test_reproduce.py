@@ -169,6 +169,42 @@ def test_tables_plan_budgets_and_seeds():
                          | {("far", k) for k in ("stand", "rotate", "random", "proximity")})
 
 
+def test_tables_mini_plan_budgets_seeds_and_episodes():
+    """Issue 44: at the mini preset every policy trains >= 1 M env steps (the heuristic
+    baselines' f_R too), Move2Hear with three seeds per task (each far seed with its own
+    pi_Q), Novelty and AV Navigator with two, in the issue's priority order; every cell is
+    evaluated on the test split at 1000 episodes x 3 seeds."""
+    from m2h_jax.rl import learners
+    from m2h_jax.training import baseline_refiner as br
+
+    steps = [s for s in R.steps("tables-mini") if s.name != "separators"]
+    train = [s for s in steps if s.module == "m2h_jax.train"]
+    for step in train:
+        args = _parse(step)
+        assert args.preset == "mini", step.name
+        cfg = _config(args)
+        spec = learners.spec_from_config(cfg, args.env, cfg.nets)
+        assert step.updates() * spec.rollout * spec.num_envs >= 1_000_000, step.name
+        if args.learner in {r.name for r in baselines(args.env, learned=False)}:
+            assert br.refiner_env_steps(spec, step.updates()) >= 1_000_000, step.name
+    seeds = {}
+    for step in train:
+        args = _parse(step)
+        seeds.setdefault((args.env, args.learner), set()).add(_config(args).ppo.seed)
+    assert seeds[("near", "move2hear")] == seeds[("far", "move2hear")] == {0, 1, 2}
+    assert seeds[("near", "novelty")] == seeds[("far", "novelty")] == {0, 1}
+    assert seeds[("far", "avnav")] == {0, 1}
+    for s in (0, 1, 2):  # seed s's far composite reads seed s's pi_Q
+        assert f"near-m2h-s{s}" in next(t for t in train if t.name == f"far-m2h-s{s}").needs
+    # Priority: Move2Hear near, Move2Hear far, the heuristics' f_R, learned baselines, ablations.
+    kind = [("m2h-" in t.name and t.name.startswith("near")) * 1 or ("m2h-" in t.name) * 2
+            or t.name.endswith("-fr") * 3 or ("novision" in t.name) * 5 or 4 for t in train]
+    assert kind == sorted(kind)
+    for step in (s for s in steps if s.module == "m2h_jax.eval"):
+        args = _parse(step)
+        assert (args.split, args.episodes, args.seeds) == ("test", 1000, 3), step.name
+
+
 def test_tables_plan_runs_every_suite_on_the_test_split():
     """Issue 27's evaluation: every part of the paper's (main tables, ablations, noise, k = 3,
     the far navigation, T_N on val) and the viewer's media, each after the runs it reads."""

@@ -170,6 +170,97 @@ TABLES: tuple[Planned, ...] = (
           f"{_TABLES_EXTRA}", ("far-m2h-s0", "near-m2h-s0", "far-stand-fr", "far-proximity-fr")),
 )  # fmt: skip
 
+
+# Issue 44's tables at the mini preset, whose 1566 updates of 32 envs x 20 steps are 1,002,240
+# env steps per policy: Move2Hear with three training seeds per task (seed s's far composite
+# uses seed s's pi_Q), Novelty near and far and AV Navigator far with two, every heuristic
+# baseline's own f_R, the w/o-vision ablations, in the issue's priority order; then the test
+# split at the paper's 1000 episodes x 3 evaluation seeds per cell, heard and unheard.
+MINI = "--preset mini"
+MINI_SEEDS = (0, 1, 2)
+MINI_BASELINE_SEEDS = (0, 1)
+_MINI_FAR = f"{MINI} {LR1}"
+_MINI_EVAL = "--episodes 1000 --seeds 3 --batch 100"
+_MINI_EVAL_FAR = "--episodes 1000 --seeds 3 --batch 50"
+_MINI_EXTRA = _TABLES_EXTRA.replace("--extra-episodes 64", "--extra-episodes 250")
+# The far learned baselines read pi_N's entropy, not its lr or aux head; a --baseline-set
+# replaces --set for them, so their seed is given there too.
+_MINI_BASE = "--baseline-set nav.entropy_coef=0.01"
+
+
+def _seed(s: int) -> str:
+    return f" --set ppo.seed={s}" if s else ""
+
+
+def _base_seed(s: int) -> str:
+    return f" --baseline-set ppo.seed={s}" if s else ""
+
+
+def _mini_eval(task: str, s: int) -> Planned:
+    """Seed s's evaluation: seed 0's with every baseline and the ablations, a later seed's
+    Move2Hear (and, where it was trained, that seed's learned baselines) alone, on the same
+    episodes (they depend on policy_eval.seed, not ppo.seed)."""
+    far = task == "far"
+    flags = f"--env {task} {_MINI_FAR if far else MINI}{_seed(s)} "
+    flags += _MINI_EVAL_FAR if far else _MINI_EVAL
+    learned = ("novelty", "avnav") if far else ("novelty",)
+    base = f" {_MINI_BASE}{_base_seed(s)}" if far else ""
+    pi_q = (f"near-m2h-s{s}",) if far else ()
+    if s == 0:
+        needs = (f"{task}-m2h-s0", *pi_q, *(f"{task}-{k}-s0" for k in learned),
+                 f"{task}-novision", *(f"{task}-{k}-fr" for k in _HEURISTIC[task]))
+        return _eval(f"eval-{task}-s0", f"eval/{task}-test/ablations_{task}.md",
+                     f"Table {2 if far else 1}, Table 3 {task}",
+                     f"{flags} --suites main ablations{base}", needs, "| w/o vision")
+    own = learned if s in MINI_BASELINE_SEEDS else ()
+    methods = " ".join(("Move2Hear", *own))
+    return _eval(f"eval-{task}-s{s}", f"eval/{task}-test/table_{task}.md",
+                 f"Table {2 if far else 1}, Move2Hear seed {s}",
+                 f"{flags} --methods {methods} --suites main{base}",
+                 (f"{task}-m2h-s{s}", *pi_q, *(f"{task}-{k}-s{s}" for k in own)),
+                 *(f"| {n}" for n in ("Novelty", "AV Navigator")[: len(own)]))
+
+
+TABLES_MINI: tuple[Planned, ...] = (
+    _train("separators", "the bake, f_B and f_M (every run reads them)",
+           f"--stage pretrain {MINI}"),
+    *(_train(f"near-m2h-s{s}", f"Table 1 Move2Hear, seed {s} (pi_Q + f_R)",
+             f"--env near {MINI}{_seed(s)}") for s in MINI_SEEDS),
+    *(_train(f"far-m2h-s{s}", f"Table 2 Move2Hear, seed {s} (pi_N + f_R; composite with "
+             f"seed {s}'s pi_Q)", f"--env far {_MINI_FAR}{_seed(s)}", f"near-m2h-s{s}")
+      for s in MINI_SEEDS),
+    *(_train(f"{task}-{k}-fr", f"Table {1 if task == 'near' else 2} {k}'s own f_R "
+             "(Move2Hear's refiner budget)", f"--env {task} --learner {k} {MINI}")
+      for task in ("near", "far") for k in _HEURISTIC[task]),
+    *(_train(f"near-novelty-s{s}", f"Table 1 Novelty, seed {s}",
+             f"--env near --learner novelty {MINI}{_seed(s)}") for s in MINI_BASELINE_SEEDS),
+    *(_train(f"far-{k}-s{s}", f"Table 2 {name}, seed {s}",
+             f"--env far --learner {k} {MINI} --set nav.entropy_coef=0.01{_seed(s)}")
+      for k, name in (("novelty", "Novelty"), ("avnav", "AV Navigator"))
+      for s in MINI_BASELINE_SEEDS),
+    _train("near-novision", "Table 3 near w/o vision", f"--env near --learner novision {MINI}"),
+    _train("far-novision", "Table 3 far w/o vision",
+           f"--env far --learner novision {_MINI_FAR}"),
+    *(_mini_eval(task, s) for task in ("near", "far") for s in MINI_SEEDS),
+    # Table 2 again under the other reading of the far start rule (docs/departures.md, row 12).
+    _eval("eval-far-s0-target", "eval/far-test-from-target/table_far.md",
+          "Table 2, starts 4-12 m from the target alone",
+          f"--env far {_MINI_FAR} {_MINI_EVAL_FAR} --suites main --far-start-from target "
+          f"{_MINI_BASE}",
+          ("far-m2h-s0", "near-m2h-s0", "far-novelty-s0", "far-avnav-s0",
+           *(f"far-{k}-fr" for k in _HEURISTIC["far"]))),
+    # Noise, k = 3, the far navigation SPL / SR, T_N on val and the viewer's media, on seed 0.
+    _eval("eval-near-extra", "eval/near-test/k3.png", "near noise and k = 3",
+          f"--env near {MINI} {_MINI_EVAL} --suites noise k3 media {_MINI_EXTRA}",
+          ("near-m2h-s0", "near-stand-fr", "near-proximity-fr")),
+    _eval("eval-far-extra", "eval/far-test/switch_time.png",
+          "far noise, k = 3, navigation SPL / SR, T_N on val",
+          f"--env far {_MINI_FAR} {_MINI_EVAL_FAR} --suites noise k3 nav switch media "
+          f"{_MINI_EXTRA}", ("far-m2h-s0", "near-m2h-s0", "far-stand-fr", "far-proximity-fr")),
+)  # fmt: skip
+
 # --plan: round11 holds the commands of RESULTS.md's tables (at today's defaults, which name
-# new run folders since the world and separators changed); tables is issue 27's (training).
-PLANS: dict[str, tuple[Planned, ...]] = {"round11": ROUND11, "tables": TABLES}
+# new run folders since the world and separators changed); tables is issue 27's (training);
+# tables-mini is issue 44's, at the mini preset.
+PLANS: dict[str, tuple[Planned, ...]] = {"round11": ROUND11, "tables": TABLES,
+                                         "tables-mini": TABLES_MINI}  # fmt: skip
