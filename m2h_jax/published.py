@@ -35,7 +35,10 @@ from m2h_jax.errors import M2HError
 ROOT = Path("published")
 MANIFEST = "manifest.json"
 MAX_FILE_BYTES = 5 * 1024**2  # each file (git stays light; issue 40)
-MAX_TOTAL_BYTES = 60 * 1024**2  # all of published/
+# All of published/: issue 40's 60 MB held one plan's few runs; issue 44's tables-mini plan
+# publishes 23 runs (~1 MB each), the mini separators (33 MB) and its evaluations (per-episode
+# arrays, ~0.4 MB per method and condition at 1000 x 3 episodes): about 100 MB.
+MAX_TOTAL_BYTES = 150 * 1024**2
 SHARD_BYTES = 4 * 1024**2  # weights per .npz shard
 # The record files of a run folder that are published where present.
 RECORDS = ("config.yaml", "run.json", "history.json", "final_eval.json", "pretrain_metrics.json",

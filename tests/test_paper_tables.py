@@ -130,14 +130,15 @@ def test_paper_numbers_are_the_papers():
         assert abl["Move2Hear" if name == "Move2Hear" else TEX_NAMES[name]] == nums, name
 
 
-def _write_eval(root: Path, step: str, results: dict, budgets: dict, ablations=None) -> None:
+def _write_eval(root: Path, step: str, results: dict, budgets: dict, ablations=None,
+                plan: str = "tables-mini") -> None:
     """An evaluation folder as `python -m m2h_jax.eval` leaves it: per-episode results per
     condition, summary.json with the methods' budgets (and the ablations' per-episode rows)."""
     import json
 
     from m2h_jax.eval import runner
 
-    folder = P.eval_folder(root, step)
+    folder = P.eval_folder(root, step, plan)
     folder.mkdir(parents=True)
     for cond in SOUNDS:
         runner.save_results(folder / f"results_{cond}.npz", results)
@@ -147,42 +148,59 @@ def _write_eval(root: Path, step: str, results: dict, budgets: dict, ablations=N
 
 
 def test_tables_json_pools_the_seeds_and_tests_every_row_against_the_pool(tmp_path):
-    """tables.json (issue 27's shape): Move2Hear per seed and pooled over both training seeds,
-    each baseline tested against the pool, by hand with NumPy and SciPy on the same arrays;
-    budgets from the evaluations' summaries; a task not evaluated is named as missing."""
+    """tables.json (issue 44's shape): Move2Hear per seed and pooled over its three training
+    seeds, a learned baseline pooled over its two, each baseline tested against the pool, by
+    hand with NumPy and SciPy on the same arrays; budgets from the evaluations' summaries;
+    the plan's preset; the evaluations not run are named as missing."""
     rng = np.random.default_rng(1)
-    s0 = _results(["Stand In-Place", "Random", "Move2Hear"], rng, shift=0.5)
-    s1 = _results(["Move2Hear"], rng, shift=0.8)
-    b0 = {"Move2Hear": {"env_steps": 1000320, "refiner_env_steps": 1000320},
-          "Stand In-Place": {"env_steps": 0, "refiner_env_steps": 1000320},
-          "Random": {"env_steps": 0, "refiner_env_steps": 2000}}  # fmt: skip
+    s0 = _results(["Stand In-Place", "Random", "Novelty", "Move2Hear"], rng, shift=0.5)
+    s1 = _results(["Novelty", "Move2Hear"], rng, shift=0.8)
+    s2 = _results(["Move2Hear"], rng, shift=0.2)
+    b0 = {"Move2Hear": {"env_steps": 1002240, "refiner_env_steps": 1002240},
+          "Stand In-Place": {"env_steps": 0, "refiner_env_steps": 1002240},
+          "Random": {"env_steps": 0, "refiner_env_steps": 2000},
+          "Novelty": {"env_steps": 1002240, "refiner_env_steps": 1002240}}  # fmt: skip
     abl = {"Move2Hear": s0["Move2Hear"], "w/o f_R": _results(["x"], rng)["x"]}
     _write_eval(tmp_path, "eval-near-s0", s0, b0, abl)
-    _write_eval(tmp_path, "eval-near-s1", s1, {"Move2Hear": {"env_steps": 1000320}})
+    _write_eval(tmp_path, "eval-near-s1", s1, {"Move2Hear": {"env_steps": 1002240}})
+    _write_eval(tmp_path, "eval-near-s2", s2, {"Move2Hear": {"env_steps": 1002240}})
     out = P.tables_json(tmp_path)
-    assert out["missing"] == ["eval-far-s0", "eval-far-s0-target"] and out["far"] == {}
+    assert out["preset"] == "mini" and out["far"] == {}
+    assert out["missing"] == ["eval-far-s0", "eval-far-s1", "eval-far-s2", "eval-far-s0-target",
+                              "eval-far-s1-target", "eval-far-s2-target"]  # fmt: skip
     heard = out["near"]["heard"]
-    assert set(heard) == {"Stand In-Place", "Random", "Move2Hear", "Move2Hear (seed 0)",
-                          "Move2Hear (seed 1)"}  # fmt: skip
+    assert set(heard) == {"Stand In-Place", "Random", "Novelty", "Move2Hear",
+                          "Move2Hear (seed 0)", "Move2Hear (seed 1)", "Move2Hear (seed 2)"}
     keys = {"si_sdr_mean", "si_sdr_std", "stft_mean", "n", "env_steps", "refiner_env_steps",
             "ks_p", "paired_p"}  # fmt: skip
     assert all(keys <= set(r) for r in heard.values())
-    pooled = np.concatenate([s0["Move2Hear"]["si_sdr"], s1["Move2Hear"]["si_sdr"]])  # [6, 8]
+    runs = [s0, s1, s2]
+    pooled = np.concatenate([s["Move2Hear"]["si_sdr"] for s in runs])  # [9, 8]
     m = heard["Move2Hear"]
     assert m["si_sdr_mean"] == pytest.approx(pooled.mean(), abs=1e-12)
     assert m["si_sdr_std"] == pytest.approx(np.std(pooled.mean(1), ddof=1), abs=1e-12)
-    assert m["n"] == 48 and m["seeds"] == 2 and m["ks_p"] is None
-    assert heard["Move2Hear (seed 1)"]["si_sdr_mean"] == pytest.approx(
-        s1["Move2Hear"]["si_sdr"].mean())
+    assert m["n"] == 72 and m["seeds"] == 3 and m["ks_p"] is None
+    assert heard["Move2Hear (seed 2)"]["si_sdr_mean"] == pytest.approx(
+        s2["Move2Hear"]["si_sdr"].mean())
     stand = s0["Stand In-Place"]["si_sdr"]
     r = heard["Stand In-Place"]
     assert r["ks_p"] == pytest.approx(
         stats.ks_2samp(pooled.ravel(), stand.ravel(), method="exact").pvalue, rel=1e-6)
-    d = np.concatenate([s0["Move2Hear"]["si_sdr"] - stand, s1["Move2Hear"]["si_sdr"] - stand])
+    d = np.concatenate([s["Move2Hear"]["si_sdr"] - stand for s in runs])
     wil = stats.wilcoxon(d.ravel(), method="approx", correction=False, zero_method="wilcox")
     assert r["paired_p"] == pytest.approx(wil.pvalue, rel=1e-6)
-    assert (r["env_steps"], r["refiner_env_steps"], r["n"]) == (0, 1000320, 24)
+    assert (r["env_steps"], r["refiner_env_steps"], r["n"]) == (0, 1002240, 24)
     assert heard["Random"]["refiner_env_steps"] == 2000
+    # Novelty: pooled over its two training seeds, paired on its per-episode seed mean.
+    nov = np.concatenate([s0["Novelty"]["si_sdr"], s1["Novelty"]["si_sdr"]])
+    r = heard["Novelty"]
+    assert (r["n"], r["seeds"]) == (48, 2) and r["si_sdr_mean"] == pytest.approx(nov.mean())
+    assert r["ks_p"] == pytest.approx(
+        stats.ks_2samp(pooled.ravel(), nov.ravel(), method="exact").pvalue, rel=1e-6)
+    nov_mean = (s0["Novelty"]["si_sdr"] + s1["Novelty"]["si_sdr"]) / 2
+    d = np.concatenate([s["Move2Hear"]["si_sdr"] - nov_mean for s in runs])
+    wil = stats.wilcoxon(d.ravel(), method="approx", correction=False, zero_method="wilcox")
+    assert r["paired_p"] == pytest.approx(wil.pvalue, rel=1e-6)
     ab = out["ablations"]["near"]["heard"]
     assert set(ab) == {"Move2Hear (seed 0)", "w/o f_R"}
     assert ab["w/o f_R"]["refiner_env_steps"] == 0 and ab["Move2Hear (seed 0)"]["ks_p"] is None
@@ -191,15 +209,47 @@ def test_tables_json_pools_the_seeds_and_tests_every_row_against_the_pool(tmp_pa
         method="exact").pvalue, rel=1e-6)  # fmt: skip
 
 
+def test_verdict_counts_the_seeds_above_every_baseline(tmp_path):
+    """The verdict per seed, against hand-made episodes: a seed 3 dB above every baseline
+    holds (KS p tiny), one 3 dB below the best baseline does not and names that one, one level with
+    it does not (KS p large)."""
+    rng = np.random.default_rng(3)
+
+    def res(mean):
+        return {"si_sdr": rng.normal(mean, 0.3, (3, 40)), "stft_distance": np.ones((3, 40))}
+
+    s0 = {"Stand In-Place": res(0.0), "Proximity Prior": res(1.0), "Novelty": res(0.5),
+          "Move2Hear": res(4.0)}  # fmt: skip
+    s1 = {"Novelty": res(0.5), "Move2Hear": res(-2.0)}
+    s2 = {"Move2Hear": res(1.0)}
+    for k, s in enumerate((s0, s1, s2)):
+        _write_eval(tmp_path, f"eval-near-s{k}", s, {})
+    v = P.tables_json(tmp_path)["verdict"]["near"]["heard"]
+    assert (v["seeds_holding"], v["seeds"]) == (1, 3)
+    assert v["baselines"] == ["Novelty", "Proximity Prior", "Stand In-Place"]
+    assert v["by_seed"]["0"]["holds"] and v["by_seed"]["0"]["ks_p"] < 1e-10
+    assert v["by_seed"]["0"]["strongest"] == "Proximity Prior"
+    mine, prox = s0["Move2Hear"]["si_sdr"], s0["Proximity Prior"]["si_sdr"]
+    assert v["by_seed"]["0"]["margin_db"] == pytest.approx(mine.mean() - prox.mean())
+    s1v = v["by_seed"]["1"]
+    assert not s1v["holds"] and s1v["strongest"] == "Proximity Prior" and s1v["margin_db"] < -2
+    s2v = v["by_seed"]["2"]
+    assert not s2v["holds"] and s2v["strongest"] == "Proximity Prior" and s2v["ks_p"] > 0.05
+    md = P.render_json(P.tables_json(tmp_path))
+    assert "holds for 1 of 3 seeds" in md and "seed 1 does not (strongest Proximity Prior" in md
+
+
 def test_tables_json_markdown_shows_each_cell_and_budget(tmp_path):
     rng = np.random.default_rng(2)
     s0 = _results(["Stand In-Place", "Move2Hear"], rng, shift=0.5)
     s1 = _results(["Move2Hear"], rng, shift=0.5)
     budget = {"env_steps": 1000320, "refiner_env_steps": 1000320}
     _write_eval(tmp_path, "eval-near-s0", s0, {"Move2Hear": budget,
-                                              "Stand In-Place": {"refiner_env_steps": 7}})
-    _write_eval(tmp_path, "eval-near-s1", s1, {"Move2Hear": budget})
-    data = P.tables_json(tmp_path)
+                                              "Stand In-Place": {"refiner_env_steps": 7}},
+                plan="tables")
+    _write_eval(tmp_path, "eval-near-s1", s1, {"Move2Hear": budget}, plan="tables")
+    data = P.tables_json(tmp_path, "tables")
+    assert data["preset"] == "cpu"
     md = P.render_json(data)
     lines = {ln.split(" | ")[0].lstrip("| "): ln for ln in md.splitlines() if ln.startswith("| ")}
     cell = data["near"]["heard"]["Stand In-Place"]
@@ -211,6 +261,7 @@ def test_tables_json_markdown_shows_each_cell_and_budget(tmp_path):
     order = [k for k in lines if k in ("Stand In-Place", "Move2Hear", "Move2Hear (seed 0)")]
     assert order == ["Stand In-Place", "Move2Hear", "Move2Hear (seed 0)"]
     assert "`eval-far-s0`" in md  # named, never filled in
+    assert "at the `cpu` preset" in md
 
 
 def test_results_md_tables_are_tables_json_regenerated():

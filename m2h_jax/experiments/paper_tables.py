@@ -226,21 +226,38 @@ def render(root: Path) -> str:
 
 
 # --------------------------------------------------------------------------------------------
-# Issue 27's tables.json: the evaluations of `reproduce --plan tables`, machine-readable
+# tables.json: the evaluations of `reproduce --plan tables-mini` (or tables), machine-readable
 # --------------------------------------------------------------------------------------------
 
-# Per task: the evaluation of seed 0's Move2Hear with every baseline and the ablations, and
-# seed 1's Move2Hear alone, on the same episodes (far_from_target: the far start's other rule).
-TABLES_EVALS = {"near": ("eval-near-s0", "eval-near-s1"), "far": ("eval-far-s0", "eval-far-s1"),
-                "far_from_target": ("eval-far-s0-target", "eval-far-s1-target")}
+# Per plan and task: the evaluation of seed 0's Move2Hear with every baseline and the
+# ablations, then each later seed's Move2Hear (with that seed's learned baselines, where
+# trained) on the same episodes (far_from_target: the far start's other rule).
+TABLES_EVALS = {
+    "tables": {"near": ("eval-near-s0", "eval-near-s1"), "far": ("eval-far-s0", "eval-far-s1"),
+               "far_from_target": ("eval-far-s0-target", "eval-far-s1-target")},
+    "tables-mini": {"near": ("eval-near-s0", "eval-near-s1", "eval-near-s2"),
+                    "far": ("eval-far-s0", "eval-far-s1", "eval-far-s2"),
+                    "far_from_target": ("eval-far-s0-target", "eval-far-s1-target",
+                                        "eval-far-s2-target")},
+}  # fmt: skip
+PLAN_PRESETS = {"tables": "cpu", "tables-mini": "mini"}
+DEFAULT_PLAN = "tables-mini"
 MAIN = name("move2hear")
-SEED_ROWS = (f"{MAIN} (seed 0)", f"{MAIN} (seed 1)")
+# The paper's ordering holds for a seed in a cell when it is above every baseline of the
+# paper's table with KS p at most this (Tables 1-2: "p <= 0.05").
+VERDICT_P = 0.05
 
 
-def eval_folder(root: Path, step_name: str) -> Path:
-    """The output folder of one of the tables plan's evaluation steps (in its run folder, or
-    in that run's publication where the run folder does not hold it)."""
-    step = next(s for s in reproduce.steps("tables") if s.name == step_name)
+def seed_row(k: int) -> str:
+    return f"{MAIN} (seed {k})"
+
+
+
+
+def eval_folder(root: Path, step_name: str, plan: str = DEFAULT_PLAN) -> Path:
+    """The output folder of one of `plan`'s evaluation steps (in its run folder, or in that
+    run's publication where the run folder does not hold it)."""
+    step = next(s for s in reproduce.steps(plan) if s.name == step_name)
     return published.locate(root, Path(step.done).parent)
 
 
@@ -260,67 +277,105 @@ def _flat(v: np.ndarray) -> np.ndarray:
     return v[np.isfinite(v)]
 
 
-def json_row(values: dict, budget: dict, ref: dict | None) -> dict:
-    """One method's cell: SI-SDR mean (every finite episode) and std (of the per-seed means),
-    STFT distance mean, `n` episode results, its budgets, and the KS and paired (Wilcoxon)
-    p-values of `ref` (Move2Hear; None for itself) against it. `ref` holds one [seeds,
-    episodes] array per training seed, each run on the row's episodes."""
-    sdr = stats.summarize(values["si_sdr"])
+def json_row(values: list[dict], budget: dict, ref: dict | None) -> dict:
+    """One method's cell from its training seeds' results (each metric -> [eval seeds,
+    episodes], all on the same episodes): SI-SDR mean (every finite episode) and std (of the
+    per-seed means), STFT distance mean, `n` episode results, its budgets, and the KS and
+    paired (Wilcoxon) p-values of `ref` (Move2Hear; None for itself) against it. `ref` holds
+    one [eval seeds, episodes] array per Move2Hear training seed; the paired test pairs each
+    of them with this method's mean over its training seeds, episode by episode."""
+    pooled = {k: np.concatenate([v[k] for v in values]) for k in ("si_sdr", "stft_distance")}
+    sdr = stats.summarize(pooled["si_sdr"])
     row = {"si_sdr_mean": sdr.mean, "si_sdr_std": sdr.std,
-           "stft_mean": stats.summarize(values["stft_distance"]).mean, "n": sdr.n_episodes,
+           "stft_mean": stats.summarize(pooled["stft_distance"]).mean, "n": sdr.n_episodes,
            "env_steps": int(budget.get("env_steps", 0)),
            "refiner_env_steps": int(budget.get("refiner_env_steps", 0)),
            "ks_p": None, "paired_p": None}  # fmt: skip
+    if len(values) > 1:
+        row["seeds"] = len(values)
     if ref is not None:
-        mine = np.asarray(values["si_sdr"], np.float64)
-        row["ks_p"] = stats.ks_2samp(_flat(np.concatenate(ref["si_sdr"])), _flat(mine)).pvalue
+        mine = np.mean([np.asarray(v["si_sdr"], np.float64) for v in values], axis=0)
+        row["ks_p"] = stats.ks_2samp(_flat(np.concatenate(ref["si_sdr"])),
+                                     _flat(pooled["si_sdr"])).pvalue
         row["paired_p"] = stats.paired_test(np.concatenate(ref["si_sdr"]),
                                             np.concatenate([mine] * len(ref["si_sdr"]))).pvalue
     return row
 
 
-def task_rows(r0: dict, r1: dict | None, budgets0: dict, budgets1: dict) -> dict:
-    """Rows of one task and condition: every method of seed 0's evaluation, Move2Hear per
-    seed and pooled over the seeds (its 2 x seeds x episodes results), the pooled row the
-    reference of every test."""
-    seeds = [r0[MAIN]] + ([r1[MAIN]] if r1 is not None else [])
-    ref = {k: [s[k] for s in seeds] for k in ("si_sdr", "stft_distance")}
-    rows = {m: json_row(v, budgets0.get(m, {}), ref) for m, v in r0.items() if m != MAIN}
-    for row, values, budget in zip(SEED_ROWS, seeds, (budgets0, budgets1), strict=False):
-        rows[row] = json_row(values, budget.get(MAIN, {}), None)
-    pooled = {k: np.concatenate(v) for k, v in ref.items()}
-    rows[MAIN] = json_row(pooled, budgets0.get(MAIN, {}), None)
-    rows[MAIN]["seeds"] = len(seeds)
+def task_rows(results: list[dict | None], budgets: list[dict]) -> dict:
+    """Rows of one task and condition from its evaluations (seed 0's first; None: not run):
+    every method of seed 0's evaluation, a learned baseline pooled over the evaluations that
+    hold it, Move2Hear per training seed and pooled (the reference of every test)."""
+    runs = [(r, b) for r, b in zip(results, budgets, strict=True) if r is not None]
+    ref = {k: [r[MAIN][k] for r, _ in runs] for k in ("si_sdr", "stft_distance")}
+    rows = {m: json_row([r[m] for r, _ in runs if m in r], budgets[0].get(m, {}), ref)
+            for m in results[0] if m != MAIN}  # fmt: skip
+    for k, (r, b) in enumerate(zip(results, budgets, strict=True)):
+        if r is not None:
+            rows[seed_row(k)] = json_row([r[MAIN]], b.get(MAIN, {}), None)
+    rows[MAIN] = json_row([r[MAIN] for r, _ in runs], budgets[0].get(MAIN, {}), None)
+    rows[MAIN]["seeds"] = len(runs)
     return rows
 
 
-def tables_json(root: Path) -> dict:
-    """tables.json: {"near"|"far": {"heard"|"unheard": {METHOD: cell}}}, "far_from_target" in
-    the same shape (starts 4-12 m from the target alone), Table 3's rows under "ablations"
-    (Move2Hear seed 0's, tested against it), and "missing": the evaluation steps not run yet
-    (their tasks are left out)."""
-    out: dict = {"near": {}, "far": {}, "far_from_target": {},
-                 "ablations": {"near": {}, "far": {}}, "missing": []}
-    for task, (s0, s1) in TABLES_EVALS.items():
-        f0, f1 = eval_folder(root, s0), eval_folder(root, s1)
-        if not (f0 / "summary.json").is_file():
-            out["missing"].append(s0)
+def _summary(folder: Path) -> dict | None:
+    path = folder / "summary.json"
+    return json.loads(path.read_text()).get("budgets", {}) if path.is_file() else None
+
+
+def tables_json(root: Path, plan: str = DEFAULT_PLAN) -> dict:
+    """tables.json of `plan`'s evaluations: {"near"|"far": {"heard"|"unheard": {METHOD:
+    cell}}}, "far_from_target" in the same shape (starts 4-12 m from the target alone),
+    Table 3's rows under "ablations" (Move2Hear seed 0's, tested against it), "verdict" per
+    task, condition and Move2Hear seed, the plan's "preset", and "missing": the evaluation
+    steps not run yet (a task without its seed 0 evaluation is left out)."""
+    out: dict = {"preset": PLAN_PRESETS[plan], "near": {}, "far": {}, "far_from_target": {},
+                 "ablations": {"near": {}, "far": {}}, "verdict": {}, "missing": []}
+    for task, names in TABLES_EVALS[plan].items():
+        folders = [eval_folder(root, s, plan) for s in names]
+        budgets = [_summary(f) for f in folders]
+        out["missing"] += [s for s, b in zip(names, budgets, strict=True) if b is None]
+        if budgets[0] is None:
             continue
-        if not (f1 / "summary.json").is_file():
-            out["missing"].append(s1)
-        b0 = json.loads((f0 / "summary.json").read_text()).get("budgets", {})
-        b1 = (json.loads((f1 / "summary.json").read_text()).get("budgets", {})
-              if (f1 / "summary.json").is_file() else {})  # fmt: skip
         for cond in SOUNDS:
-            if not (f0 / f"results_{cond}.npz").is_file():
+            files = [f / f"results_{cond}.npz" for f in folders]
+            if not files[0].is_file():
                 continue
-            r1 = (load_results(f1 / f"results_{cond}.npz")
-                  if (f1 / f"results_{cond}.npz").is_file() else None)  # fmt: skip
-            out[task][cond] = task_rows(load_results(f0 / f"results_{cond}.npz"), r1, b0, b1)
-            abl = f0 / f"ablations_{cond}.npz"
+            results = [load_results(p) if p.is_file() else None for p in files]
+            out[task][cond] = task_rows(results, [b or {} for b in budgets])
+            out["verdict"].setdefault(task, {})[cond] = verdict(results, task)
+            abl = folders[0] / f"ablations_{cond}.npz"
             if abl.is_file():
-                out["ablations"].setdefault(task, {})[cond] = ablation_rows(load_results(abl), b0)
+                out["ablations"].setdefault(task, {})[cond] = ablation_rows(load_results(abl),
+                                                                            budgets[0])
     return out
+
+
+def verdict(results: list[dict | None], task: str) -> dict:
+    """For each Move2Hear training seed: does the paper's ordering hold, i.e. is it above every
+    baseline of the paper's table (each pooled over its training seeds) with KS p <= 0.05?
+    "strongest" names the baseline that decides it: of those it fails against the one with
+    the smallest margin, else the one it beats by the least."""
+    paper = PAPER_NEAR if task == "near" else PAPER_FAR
+    base = {m: [_flat(r[m]["si_sdr"]) for r in results if r is not None and m in r]
+            for m in paper if m != MAIN and results[0] is not None and m in results[0]}
+    by_seed = {}
+    for k, r in enumerate(results):
+        if r is None:
+            continue
+        mine = _flat(r[MAIN]["si_sdr"])
+        cells = {}
+        for m, vals in base.items():
+            theirs = np.concatenate(vals)
+            cells[m] = (float(mine.mean() - theirs.mean()), stats.ks_2samp(mine, theirs).pvalue)
+        strongest = min(cells, key=lambda m: (cells[m][0] > 0 and cells[m][1] <= VERDICT_P,
+                                            cells[m][0]))  # fmt: skip
+        margin, p = cells[strongest]
+        by_seed[str(k)] = {"holds": all(d > 0 and q <= VERDICT_P for d, q in cells.values()),
+                           "strongest": strongest, "margin_db": margin, "ks_p": p}  # fmt: skip
+    held = sum(v["holds"] for v in by_seed.values())
+    return {"seeds_holding": held, "seeds": len(by_seed), "baselines": sorted(base),
+            "by_seed": by_seed}  # fmt: skip
 
 
 def ablation_rows(rows: dict, budgets: dict) -> dict:
@@ -332,7 +387,8 @@ def ablation_rows(rows: dict, budgets: dict) -> dict:
     for m, v in rows.items():
         budget = ({**main, "refiner_env_steps": 0} if m == name("no_refiner")
                   else budgets.get(m, main))  # fmt: skip
-        out[SEED_ROWS[0] if m == MAIN else m] = json_row(v, budget, None if m == MAIN else ref)
+        out[seed_row(0) if m == MAIN else m] = json_row([v], budget,
+                                                         None if m == MAIN else ref)
     return out
 
 
@@ -357,9 +413,10 @@ def _json_table(title: str, by_cond: dict, paper: Paper) -> str:
     """One table of tables.json: a row per method (the paper's order, then ours), per sound
     condition ours (SI-SDR mean ± std over seeds / STFT), the KS and paired p of pooled
     Move2Hear against the row, and the paper's; then each row's budgets."""
+    present = [m for c in SOUNDS for m in by_cond.get(c, {})]
+    seeds = sorted({m for m in present if m.startswith(f"{MAIN} (seed ")})
     names = [m for m in paper if m != MAIN] + [
-        m for c in SOUNDS for m in by_cond.get(c, {})
-        if m not in paper and m not in (MAIN, *SEED_ROWS)] + [MAIN, *SEED_ROWS]  # fmt: skip
+        m for m in present if m not in paper and m != MAIN and m not in seeds] + [MAIN, *seeds]
     names = [m for m in dict.fromkeys(names) if any(m in by_cond.get(c, {}) for c in SOUNDS)]
     n = sorted({r["n"] for c in SOUNDS for r in by_cond.get(c, {}).values()})
     lines = [f"### {title} (test scenes; episode results per cell: {'/'.join(map(str, n))})",
@@ -377,22 +434,40 @@ def _json_table(title: str, by_cond: dict, paper: Paper) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _verdict_text(by_cond: dict) -> str:
+    """One line per sound condition: for how many Move2Hear seeds the paper's ordering holds,
+    and for each seed the strongest baseline against it (margin, KS p)."""
+    lines = []
+    for cond, v in by_cond.items():
+        seeds = "; ".join(
+            f"seed {k} {'holds' if s['holds'] else 'does not'} (strongest {s['strongest']}: "
+            f"{s['margin_db']:+.2f} dB, KS p {format_pvalue(s['ks_p'])})"
+            for k, s in v["by_seed"].items())  # fmt: skip
+        lines.append(f"* {cond}: the paper's ordering (above every baseline, KS p ≤ "
+                     f"{VERDICT_P}) holds for {v['seeds_holding']} of {v['seeds']} seeds; "
+                     f"{seeds}.")  # fmt: skip
+    return "\n".join(lines) + "\n" if lines else ""
+
+
 def render_json(data: dict) -> str:
     """The Markdown of tables.json: Tables 1 and 2 (and Table 2 under the other start rule),
     Table 3, and the evaluations still missing."""
-    parts = ["Ours: final step, SI-SDR (dB, ground-truth phase) mean ± std over seeds / STFT "
-             "distance; p: Move2Hear pooled over its two training seeds against the row, KS "
-             "(the paper's test) and paired Wilcoxon on the same episodes. Paper: Majumder et "
-             "al. 2021, Tables 1-3.\n"]  # fmt: skip
+    preset = f" at the `{data['preset']}` preset" if data.get("preset") else ""
+    parts = [f"Ours{preset}: final step, SI-SDR (dB, ground-truth phase) mean ± std over "
+             "evaluation seeds / STFT distance; a learned baseline and Move2Hear pooled over "
+             "their training seeds; p: pooled Move2Hear against the row, KS (the paper's test) "
+             "and paired Wilcoxon on the same episodes. Paper: Majumder et al. 2021, Tables "
+             "1-3.\n"]  # fmt: skip
     for task, (title, paper) in JSON_TITLES.items():
         if data.get(task):
             parts.append(_json_table(title, data[task], paper))
+            parts.append(_verdict_text(data.get("verdict", {}).get(task, {})))
     for task in ("near", "far"):
         abl = data.get("ablations", {}).get(task)
         if abl:
             paper = PAPER_ABLATIONS if task == "far" else {}
             parts.append(_json_table(f"Table 3: ablations, {task}-target", abl,
-                                     {**paper, SEED_ROWS[0]: paper.get(MAIN)} if paper else {}))
+                                     {**paper, seed_row(0): paper.get(MAIN)} if paper else {}))
     if data.get("missing"):
         parts.append("Not evaluated yet: " + ", ".join(f"`{m}`" for m in data["missing"]) + ".\n")
     return "\n".join(parts)
@@ -415,9 +490,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--root", type=Path, default=Path("."),
                    help="the repository root, where runs/ lives (default: the current folder)")
     p.add_argument("--json", type=Path, default=None, metavar="PATH",
-                   help="also write issue 27's tables (the evaluations of reproduce --plan "
-                   "tables: Move2Hear per seed and pooled, every baseline, the ablations, "
-                   "with budgets and p-values) as JSON here, e.g. docs/results/tables.json")
+                   help="also write the tables of --plan's evaluations (Move2Hear per seed "
+                   "and pooled, every baseline, the ablations, with budgets, p-values and "
+                   "the verdict per seed) as JSON here, e.g. docs/results/tables.json")
+    p.add_argument("--plan", choices=sorted(TABLES_EVALS), default=DEFAULT_PLAN,
+                   help=f"the reproduce plan whose evaluations --json reads (default "
+                   f"{DEFAULT_PLAN}: issue 44's, at the mini preset; tables: issue 27's, cpu)")
     p.add_argument("--from-json", type=Path, default=None, metavar="PATH",
                    help="print the Markdown of a tables.json (what RESULTS.md holds between "
                    "its tables.json markers) and nothing else")
@@ -435,7 +513,7 @@ def main(argv: list[str] | None = None) -> int:
     text = render(args.root)
     print(text)
     if args.json is not None:
-        data = tables_json(args.root)
+        data = tables_json(args.root, args.plan)
         path = atomic_write_json(args.root / args.json, data)
         missing = f" (not evaluated yet: {', '.join(data['missing'])})" if data["missing"] else ""
         print(f"tables.json written to {path}{missing}", file=sys.stderr)

@@ -221,6 +221,19 @@ def _mini_eval(task: str, s: int) -> Planned:
                  *(f"| {n}" for n in ("Novelty", "AV Navigator")[: len(own)]))
 
 
+def _mini_from_target(s: int) -> Planned:
+    """Seed s's Table 2 with far starts 4-12 m from the target alone (seed 0's with every
+    far baseline, a later seed's Move2Hear and learned baselines alone)."""
+    step = _mini_eval("far", s)
+    flags = step.args.replace(" --suites main ablations", " --suites main")
+    flags = flags.replace(" --suites main", " --suites main --far-start-from target")
+    needs = tuple(n for n in step.needs if n != "far-novision")
+    feeds = "Table 2" + (f", Move2Hear seed {s}" if s else "") + ", starts 4-12 m from the target"
+    return Planned(f"{step.name}-target", step.module, flags, f"{feeds} alone", needs,
+                   "eval/far-test-from-target/table_far.md",
+                   step.holds if s else ("| Novelty", "| AV Navigator"))
+
+
 TABLES_MINI: tuple[Planned, ...] = (
     _train("separators", "the bake, f_B and f_M (every run reads them)",
            f"--stage pretrain {MINI}"),
@@ -243,12 +256,7 @@ TABLES_MINI: tuple[Planned, ...] = (
            f"--env far --learner novision {_MINI_FAR}"),
     *(_mini_eval(task, s) for task in ("near", "far") for s in MINI_SEEDS),
     # Table 2 again under the other reading of the far start rule (docs/departures.md, row 12).
-    _eval("eval-far-s0-target", "eval/far-test-from-target/table_far.md",
-          "Table 2, starts 4-12 m from the target alone",
-          f"--env far {_MINI_FAR} {_MINI_EVAL_FAR} --suites main --far-start-from target "
-          f"{_MINI_BASE}",
-          ("far-m2h-s0", "near-m2h-s0", "far-novelty-s0", "far-avnav-s0",
-           *(f"far-{k}-fr" for k in _HEURISTIC["far"]))),
+    *(_mini_from_target(s) for s in MINI_SEEDS),
     # Noise, k = 3, the far navigation SPL / SR, T_N on val and the viewer's media, on seed 0.
     _eval("eval-near-extra", "eval/near-test/k3.png", "near noise and k = 3",
           f"--env near {MINI} {_MINI_EVAL} --suites noise k3 media {_MINI_EXTRA}",

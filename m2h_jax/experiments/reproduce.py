@@ -28,6 +28,13 @@ per run. A heuristic f_R run took 3.7 s per update beside a policy run, about 1.
 validations (360 updates in 24 min), the same pace. Run folders must outlive a session for
 this plan: one 1 M-step policy alone is longer than a 3-hour session.
 
+`--plan tables-mini` (issue 44): the same tables at the mini preset, Move2Hear with three
+seeds per task, Novelty and AV Navigator with two, then the test split at 1000 episodes x 3
+seeds per cell. A mini policy takes about 42 min per 1 M env steps on the 2-core AMD EPYC
+(2026-12-24, alone: 1.6-1.7 s per update), so its 23 training runs are about 16 h one at a
+time, several sessions: publish each run as it finishes (`--publish`) and commit it, and the
+next machine counts it as done.
+
 Budget of the default plan (round11), from RESULTS.md's timings on the project's 2-core CPU
 machines (beside other jobs):
 about 10 h in all one at a time, of which the three far Move2Hear budgets, which must run one
@@ -213,7 +220,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="round11 (default): the commands behind RESULTS.md's tables, at today's defaults "
         "(the world and separators have changed since: docs/calibration.md); "
         "tables: issue 27's runs, every policy and every baseline's own f_R at 1 M env steps, "
-        "Move2Hear with two seeds (training; the evaluation steps follow)",
+        "Move2Hear with two seeds (training; the evaluation steps follow); tables-mini: "
+        "issue 44's, the same at the mini preset with three Move2Hear seeds and two per "
+        "learned baseline, evaluated at 1000 episodes x 3 seeds per cell",
     )
     p.add_argument(
         "--only",
