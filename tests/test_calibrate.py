@@ -15,7 +15,7 @@ from m2h_jax.agents import episodes as ev
 from m2h_jax.config import load_config
 from m2h_jax.diagnostics import calibrate as cal
 from m2h_jax.diagnostics import collectors as col
-from m2h_jax.diagnostics import oracle
+from m2h_jax.diagnostics import cue_probe, interaural, oracle
 from m2h_jax.env import core
 from m2h_jax.env.types import EnvParams
 from m2h_jax.rl import learners
@@ -189,3 +189,30 @@ def test_stand_and_walk_records_on_the_tiny_world(world):  # noqa: F811
     alone = jax.device_get(ev.mixture_metrics(silent, banks))["si_sdr"]
     np.testing.assert_allclose(recs["target_alone_db"][0], alone, rtol=1e-4, atol=1e-3)
     assert np.all(recs["target_alone_db"][0] > recs["mixture_db"][0])
+    # The interaural features of the env's own binaural mixture and of the target alone.
+    waves = jax.vmap(lambda s: core.binaural_sources(s, banks))(states)  # [n, k, 2, L]
+    for key, wave in (("mixture", waves.mean(1)), ("target_alone", waves[:, 0])):
+        spec = dsp.stft(wave)
+        np.testing.assert_allclose(recs[f"{key}_interaural"][0],
+                                   interaural.interaural_features(spec), rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(recs["target_alone"][0], cue_probe.band_log_power(
+        dsp.to_channels_last(jnp.abs(dsp.stft(waves[:, 0])))), rtol=1e-4, atol=1e-4)
+
+
+def test_cue_rows_by_features_read_their_own_records():
+    """The by-features probe reads each record it names: a direction coded in the target
+    alone's interaural features only is found there and nowhere else."""
+    rng = np.random.default_rng(4)
+    d = [5.0] * 30
+    train, val = _walk_records(rng, d, 30), _walk_records(rng, d, 30)
+    for r in (train, val):
+        m = len(r["distance"])
+        for key in ("mixture", "target_alone"):
+            r[key] = rng.normal(size=(m, 16, 2))
+            r[f"{key}_interaural"] = rng.normal(size=(m, interaural.N_FEATURES))
+        r["b_sep"] = rng.normal(size=(m, 16, 2))
+        r["target_alone_interaural"][:, 40:44] += 3.0 * np.eye(4)[r["best_dir"]]  # the cue
+    acc = {(k, kind): cal.cue_accuracy(train, val, kind, key=k)[0]["accuracy"]
+           for k in ("mixture", "target_alone") for kind in ("frame", "interaural")}
+    assert acc[("target_alone", "interaural")] > 0.8  # chance: about 0.25
+    assert max(v for k, v in acc.items() if k != ("target_alone", "interaural")) < 0.5

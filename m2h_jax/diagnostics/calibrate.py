@@ -26,6 +26,12 @@ one pose, SI-SDR at the GT phase as in the tables:
   `above_chance`: the 95 % lower bound of accuracy - chance, resampling val walks, is > 0;
 * `far_cue_delta_accuracy_by_distance`: the same, given the change since the walk's previous
   step per action taken (cue_probe.delta_features), what pi_N's memory could use; reported only;
+* `far_cue_accuracy_by_features`: the one-frame probe on the mixture's band magnitudes
+  (`mixture`, what E_B's input holds), on them with the interaural phase and coherence they
+  drop (`mixture_interaural`, m2h_jax.diagnostics.interaural), and on the target alone's
+  (`target_alone`, `target_alone_interaural`: no distractor, what the world leaves of the
+  direction); reported only: it tells a cue lost in the world from one lost in the
+  observation;
 * `separator_minus_mixture_db_by_band`: f_M minus the raw mixture, per band of the unclamped
   3-D distance from the target source to the ears' centre, on random-walk poses of near- and
   far-target episodes.
@@ -127,11 +133,12 @@ def by_band(distance: np.ndarray, values: np.ndarray, bands) -> list[dict]:
     return rows
 
 
-def cue_accuracy(train: dict, val: dict, kind: str = "frame", bands=CUE_BANDS) -> list[dict]:
+def cue_accuracy(train: dict, val: dict, kind: str = "frame", bands=CUE_BANDS,
+                 key: str = "b_sep") -> list[dict]:  # fmt: skip
     """The best-neighbour probe on f_B's output (cue_probe.direction_rows; `kind` "frame" or
     "delta", cue_probe.probe_features) per band: accuracy, `chance` (the majority-class rate
     of the band's val steps), bootstrap-over-walks lower bounds and `enough` steps and walks."""
-    rows = cue_probe.direction_rows(train, val, bands, cue_probe.probe_features(kind))
+    rows = cue_probe.direction_rows(train, val, bands, cue_probe.probe_features(kind, key))
     for r in rows:
         if "accuracy" in r:
             r["enough"] = r["n"] >= CUE_MIN_SAMPLES and r["walks"] >= CUE_MIN_WALKS
@@ -169,9 +176,10 @@ def _oracle_part(net: NetConfig, seps: SeparatorState, near: EnvParams, banks, b
 
 
 def _walk_part(cfg, net: NetConfig, seps: SeparatorState, near: EnvParams, far: EnvParams,
-               banks, base, args, progress: bool) -> tuple[dict, dict, list, dict]:  # fmt: skip
-    """3. Random walks: the far cue probe (fitted on train, scored on val) and f_M vs the
-    mixture by distance band: (cue rows, delta-cue rows, bands, walk steps)."""
+               banks, base, args, progress: bool) -> tuple[dict, list, dict]:  # fmt: skip
+    """3. Random walks: the far cue probes (fitted on train, scored on val) and f_M vs the
+    mixture by distance band: ({"frame", "delta", "by_features"} cue rows, bands, walk
+    steps)."""
     ear = cfg.acoustics.ear_height
     walk_far = make_walk_collector(net, far, args.walk_episodes, far.max_steps, ear)
     walk_near = make_walk_collector(net, near, 2 * args.walk_episodes, near.max_steps, ear)
@@ -184,8 +192,15 @@ def _walk_part(cfg, net: NetConfig, seps: SeparatorState, near: EnvParams, far: 
                                            src["val"])))  # fmt: skip
     near_val = flat(jax.device_get(walk_near(jax.random.fold_in(base, 6), seps, banks["val"],
                                              src["val"])))  # fmt: skip
-    cue = cue_accuracy(far_train, far_val)
-    cue_delta = cue_accuracy(far_train, far_val, "delta")
+    cues = {"frame": cue_accuracy(far_train, far_val),
+            "delta": cue_accuracy(far_train, far_val, "delta")}
+    # Where is the direction lost? One frame of the mixture's magnitudes (what E_B's input
+    # holds), with the interaural phase and coherence they drop, and the same for the target
+    # alone (no distractor: what the world leaves of the direction at all).
+    cues["by_features"] = {f"{key}{'_interaural' if kind == 'interaural' else ''}":
+                           cue_accuracy(far_train, far_val, kind, key=key)
+                           for key in ("mixture", "target_alone")
+                           for kind in ("frame", "interaural")}  # fmt: skip
     pooled = {k: np.concatenate([far_val[k], near_val[k]]) for k in
               ("distance_3d", "f_M_db", "mixture_db", "target_alone_db")}  # fmt: skip
     bands = by_band(pooled["distance_3d"], pooled["f_M_db"] - pooled["mixture_db"],
@@ -196,7 +211,7 @@ def _walk_part(cfg, net: NetConfig, seps: SeparatorState, near: EnvParams, far: 
             row[column] = band["mean_db"]
     steps = {"far_train": len(far_train["distance"]), "far_val": len(far_val["distance"]),
              "near_val": len(near_val["distance"])}  # fmt: skip
-    return cue, cue_delta, bands, steps
+    return cues, bands, steps
 
 
 def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> dict:
@@ -226,8 +241,7 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
     unheard = {t: agents(env, ("stand",), fold, "unheard")["stand"]
                for t, env, fold in (("near", near, 2), ("far", far, 3))}  # fmt: skip
     bar.update()
-    cue, cue_delta, bands, steps = _walk_part(cfg, net, seps, near, far, banks, base, args,
-                                              progress)  # fmt: skip
+    cues, bands, steps = _walk_part(cfg, net, seps, near, far, banks, base, args, progress)
     bar.update(2)
     bar.close()
     stand_near = float(np.mean(near_scores["stand"]))
@@ -244,8 +258,9 @@ def measure(cfg, net: NetConfig, seps: SeparatorState, args, progress: bool) -> 
                     "far_stand_db": float(np.mean(unheard["far"])),
                     "near_minus_far_stand_db": float(np.mean(unheard["near"])
                                                      - np.mean(unheard["far"]))},
-        "far_cue_accuracy_by_distance": cue,
-        "far_cue_delta_accuracy_by_distance": cue_delta,
+        "far_cue_accuracy_by_distance": cues["frame"],
+        "far_cue_delta_accuracy_by_distance": cues["delta"],
+        "far_cue_accuracy_by_features": cues["by_features"],
         "separator_minus_mixture_db_by_band": bands,
         "episodes": {"near": len(near_scores["stand"]), "far": len(far_scores["stand"]),
                      "oracle": oracle_episodes, "walk_steps": steps},

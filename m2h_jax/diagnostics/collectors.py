@@ -14,7 +14,7 @@ from m2h_jax import dsp
 from m2h_jax.acoustics.bake import scene_inputs, source_positions
 from m2h_jax.agents.episodes import score_mixture
 from m2h_jax.agents.policies import heuristic
-from m2h_jax.diagnostics import cue_probe, oracle, walks
+from m2h_jax.diagnostics import cue_probe, interaural, oracle, walks
 from m2h_jax.env import core
 from m2h_jax.env.types import NUM_ACTIONS, Banks, EnvParams, EnvState
 from m2h_jax.nets import NetConfig
@@ -121,14 +121,19 @@ def make_walk_collector(net: NetConfig, env: EnvParams, n_envs: int, steps: int,
                                     obs.target_class, False)  # fmt: skip
         tm, tp = state.target_mono_mag, state.target_mono_phase
         per_source = jax.vmap(lambda s: core.binaural_sources(s, banks))(state)  # [N, k, 2, L]
-        mixture = jnp.mean(per_source, axis=1)
+        mix_spec = dsp.stft(jnp.mean(per_source, axis=1))  # [N, 2, F, T]
+        # the target's own binaural sound, no distractor: what reverberation and the head
+        # alone leave of it at this pose
+        alone_spec = dsp.stft(per_source[:, 0])
         return {"b_sep": cue_probe.band_log_power(bin_sep),
                 "mixture": cue_probe.band_log_power(jnp.expm1(obs.mix_mag)),
+                "target_alone": cue_probe.band_log_power(dsp.to_channels_last(jnp.abs(alone_spec))),
+                # the phase the observation drops (cue_probe's interaural probe)
+                "mixture_interaural": interaural.interaural_features(mix_spec),
+                "target_alone_interaural": interaural.interaural_features(alone_spec),
                 "f_M_db": dsp.separation_metrics(mono, tm, tp, stft_kind="orig")["si_sdr"],
-                "mixture_db": score_mixture(dsp.stft(mixture), tm, tp)["si_sdr"],
-                # the target's own binaural sound, no distractor: what reverberation and the
-                # head alone leave of it at this pose
-                "target_alone_db": score_mixture(dsp.stft(per_source[:, 0]), tm, tp)["si_sdr"],
+                "mixture_db": score_mixture(mix_spec, tm, tp)["si_sdr"],
+                "target_alone_db": score_mixture(alone_spec, tm, tp)["si_sdr"],
                 "distance_3d": source_ear_distance(state, banks, source_xyz, ear_height),
                 "onset_share_db": cue_probe.target_onset_share_db(state, banks),
                 **core.direction_labels(state, banks)}  # fmt: skip

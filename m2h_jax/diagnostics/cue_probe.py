@@ -206,13 +206,18 @@ def delta_features(f: np.ndarray, action: np.ndarray, walk: np.ndarray,
 
 
 def probe_features(kind: str, key: str = "b_sep") -> Features:
-    """The best-direction probe's inputs from records[key]: `frame` (with_level of every step)
-    or `delta` (delta_features of every step with a predecessor in its walk)."""
+    """The best-direction probe's inputs from records[key]: `frame` (with_level of every step),
+    `delta` (delta_features of every step with a predecessor in its walk) or `interaural`
+    (with_level and records[key + "_interaural"], the phase and coherence the magnitudes drop:
+    m2h_jax.diagnostics.interaural)."""
     if kind == "frame":
         return lambda r: (with_level(r[key]), np.arange(len(r[key])))
     if kind == "delta":
         return lambda r: delta_features(r[key], r["action"], r["walk"], r["t"])
-    raise ValueError(f"probe_features: expected 'frame' or 'delta', got {kind!r}")
+    if kind == "interaural":
+        return lambda r: (np.concatenate([with_level(r[key]), r[f"{key}_interaural"]], axis=1),
+                          np.arange(len(r[key])))  # fmt: skip
+    raise ValueError(f"probe_features: expected 'frame', 'delta' or 'interaural', got {kind!r}")
 
 
 def direction_rows(train: dict, val: dict, bands, features: Features) -> list[dict]:
