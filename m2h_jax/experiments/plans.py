@@ -96,6 +96,20 @@ _TABLES_FAR = f"{M1} {LR1}"
 # their order: rl.learners.baselines, which a test holds them to).
 _HEURISTIC = {"near": ("stand", "rotate", "doa", "random", "proximity"),
               "far": ("stand", "rotate", "random", "proximity")}  # fmt: skip
+def _extras(near: str, far: str, extra: str) -> tuple[Planned, Planned]:
+    """The figures beside the tables on seed 0's runs (`near` / `far`: each task's run and
+    episode flags; `extra`: the figures' methods and episodes)."""
+    return (
+        _eval("eval-near-extra", "eval/near-test/k3.png", "near noise and k = 3",
+              f"--env near {near} --suites noise k3 media {extra}",
+              ("near-m2h-s0", "near-stand-fr", "near-proximity-fr")),
+        _eval("eval-far-extra", "eval/far-test/switch_time.png",
+              "far noise, k = 3, navigation SPL / SR, T_N on val",
+              f"--env far {far} --suites noise k3 nav switch media {extra}",
+              ("far-m2h-s0", "near-m2h-s0", "far-stand-fr", "far-proximity-fr")),
+    )  # fmt: skip
+
+
 _TABLES_EVAL = "--episodes 256 --seeds 3 --batch 64"
 _TABLES_EVAL_FAR = "--episodes 256 --seeds 3 --batch 32"
 _TABLES_EXTRA = ("--methods stand proximity --extra-methods 'Stand In-Place' 'Proximity Prior' "
@@ -161,13 +175,7 @@ TABLES: tuple[Planned, ...] = (
     # sources (Fig. 3b) near and far, the far AV-navigation SPL / SR (supp.), and T_N swept on
     # val (supp.; the tables read policy_eval.switch_step, which this sweep is there to check),
     # and the media the episode viewer pages show (docs/viewer.md).
-    _eval("eval-near-extra", "eval/near-test/k3.png", "near noise and k = 3",
-          f"--env near {M1} {_TABLES_EVAL} --suites noise k3 media {_TABLES_EXTRA}",
-          ("near-m2h-s0", "near-stand-fr", "near-proximity-fr")),
-    _eval("eval-far-extra", "eval/far-test/switch_time.png",
-          "far noise, k = 3, navigation SPL / SR, T_N on val",
-          f"--env far {_TABLES_FAR} {_TABLES_EVAL_FAR} --suites noise k3 nav switch media "
-          f"{_TABLES_EXTRA}", ("far-m2h-s0", "near-m2h-s0", "far-stand-fr", "far-proximity-fr")),
+    *_extras(f"{M1} {_TABLES_EVAL}", f"{_TABLES_FAR} {_TABLES_EVAL_FAR}", _TABLES_EXTRA),
 )  # fmt: skip
 
 
@@ -258,13 +266,7 @@ TABLES_MINI: tuple[Planned, ...] = (
     # Table 2 again under the other reading of the far start rule (docs/departures.md, row 12).
     *(_mini_from_target(s) for s in MINI_SEEDS),
     # Noise, k = 3, the far navigation SPL / SR, T_N on val and the viewer's media, on seed 0.
-    _eval("eval-near-extra", "eval/near-test/k3.png", "near noise and k = 3",
-          f"--env near {MINI} {_MINI_EVAL} --suites noise k3 media {_MINI_EXTRA}",
-          ("near-m2h-s0", "near-stand-fr", "near-proximity-fr")),
-    _eval("eval-far-extra", "eval/far-test/switch_time.png",
-          "far noise, k = 3, navigation SPL / SR, T_N on val",
-          f"--env far {_MINI_FAR} {_MINI_EVAL_FAR} --suites noise k3 nav switch media "
-          f"{_MINI_EXTRA}", ("far-m2h-s0", "near-m2h-s0", "far-stand-fr", "far-proximity-fr")),
+    *_extras(f"{MINI} {_MINI_EVAL}", f"{_MINI_FAR} {_MINI_EVAL_FAR}", _MINI_EXTRA),
 )  # fmt: skip
 
 # --plan: round11 holds the commands of RESULTS.md's tables (at today's defaults, which name
