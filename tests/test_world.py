@@ -384,3 +384,52 @@ def test_a_verified_stamp_skips_the_checks_of_an_untouched_bank(tiny_scenes, tmp
     digests.clear()
     load_scene_bank(good)
     assert "rgb" in digests
+
+
+def test_open_plan_openings_join_open_rooms_full_height_without_lintel():
+    """world.open_plan_prob = 1: every doorway between two OPEN_KINDS rooms on a wide enough
+    edge is an opening of that edge less the stubs, at the wall's full height, with no lintel
+    piece over it; bedrooms and bathrooms keep their doors; 0 leaves every plan as it was."""
+    from m2h_jax.config import WorldConfig
+    from m2h_jax.world import layout
+    from m2h_jax.world.floorplan import floorplan_arrays
+
+    openings = 0
+    for seed in range(12):
+        plain = layout.generate_floorplan(np.random.default_rng(seed), WorldConfig())
+        again = layout.generate_floorplan(np.random.default_rng(seed),
+                                          WorldConfig(open_plan_prob=0.0))  # fmt: skip
+        if plain is None:
+            assert again is None
+            continue
+        a, b = floorplan_arrays(plain), floorplan_arrays(again)
+        assert all(np.array_equal(a[k], b[k]) for k in a)
+        assert all(d.height == WorldConfig().door_height for d in plain.doors)
+        fp = layout.generate_floorplan(np.random.default_rng(seed), WorldConfig(open_plan_prob=1.0))
+        if fp is None:
+            continue
+        for d in fp.doors:
+            if d.height < fp.wall_height:
+                continue
+            openings += 1
+            axis = 0 if abs(d.x0 - d.x1) < 1e-9 else 1
+            line = d.x0 if axis == 0 else d.y0
+            lo, hi = sorted((d.y0, d.y1) if axis == 0 else (d.x0, d.x1))
+            # the two rooms it joins are open kinds sharing [lo - stub, hi + stub] of the line
+            def span(r, axis=axis):  # (sides on the opening's axis, extent along its line)
+                if axis == 0:
+                    return (r.xmin, r.xmax), (r.ymin, r.ymax)
+                return (r.ymin, r.ymax), (r.xmin, r.xmax)
+
+            side = [r for r in fp.rooms if line in span(r)[0]
+                    and span(r)[1][0] <= lo and hi <= span(r)[1][1]]  # fmt: skip
+            assert len(side) == 2 and all(r.kind in layout.OPEN_KINDS for r in side)
+            shared = (max(span(r)[1][0] for r in side), min(span(r)[1][1] for r in side))
+            assert lo == pytest.approx(shared[0] + layout.OPEN_PLAN_STUB)
+            assert hi == pytest.approx(shared[1] - layout.OPEN_PLAN_STUB)
+            over = [w for w in fp.walls
+                    if (w.x0 == w.x1 == line if axis == 0 else w.y0 == w.y1 == line)
+                    and max(lo, min((w.y0, w.y1) if axis == 0 else (w.x0, w.x1)))
+                    < min(hi, max((w.y0, w.y1) if axis == 0 else (w.x0, w.x1)))]
+            assert over == []  # no lintel, no wall across the opening
+    assert openings >= 5

@@ -38,6 +38,11 @@ class WorldConfig:
     door_width: tuple[float, float] = (0.9, 1.2)
     door_height: float = 2.1
     window_prob: float = 0.5
+    # Open plan: the share of doorways that are instead an opening the whole shared wall wide
+    # (less OPEN_PLAN_STUB m of wall at each end) and the wall's full height, as the living,
+    # dining and kitchen areas of many Matterport3D homes open into each other (issue 41). The
+    # rooms stay rooms for the late tail, coupled through the opening's area. 0: doorways only.
+    open_plan_prob: float = field(default=0.0, metadata={"hash": "omit_default"})
     furniture_per_room: tuple[int, int] = (1, 4)
     column_prob: float = 0.3
     # Navigability (SoundSpaces semantics: 1 m grid, 4-neighbour edges).
@@ -82,6 +87,7 @@ class WorldConfig:
             "must be in (0.5, wall_height]",
         )
         _require(0 <= self.window_prob <= 1, "window_prob", "must be a probability")
+        _require(0 <= self.open_plan_prob <= 1, "open_plan_prob", "must be a probability")
         _require(0 <= self.column_prob <= 1, "column_prob", "must be a probability")
         a, b = self.furniture_per_room
         _require(0 <= a <= b, "furniture_per_room", "must satisfy 0 <= lo <= hi")

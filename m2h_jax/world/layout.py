@@ -104,10 +104,34 @@ def _door_span(
     return None
 
 
+OPEN_PLAN_STUB = 0.3  # m of wall left at each end of an open-plan opening
+# The rooms that open into each other in an open plan; bedrooms and bathrooms keep doors.
+OPEN_KINDS = ("living", "kitchen", "hall", "study")
+
+Doorway = tuple[int, float, float, float, float]  # axis, line, lo, hi, height
+Edge = tuple[int, int, int, int]  # the two rooms a doorway joins and their shared [lo, hi]
+
+
+def open_plan(rng: np.random.Generator, doors: list[Doorway], edges: list[Edge],
+              kinds: list[str], cfg: WorldConfig) -> list[Doorway]:  # fmt: skip
+    """With probability cfg.open_plan_prob each doorway between two OPEN_KINDS rooms becomes
+    an opening the whole shared edge wide less the stubs, at the wall's full height (where
+    that is wider than a door)."""
+    out = []
+    for (axis, line, lo, hi, height), (i, j, e_lo, e_hi) in zip(doors, edges, strict=True):
+        both = kinds[i] in OPEN_KINDS and kinds[j] in OPEN_KINDS
+        wide = e_hi - e_lo - 2 * OPEN_PLAN_STUB > cfg.door_width[1]
+        if rng.uniform() < cfg.open_plan_prob and both and wide:
+            lo, hi, height = e_lo + OPEN_PLAN_STUB, e_hi - OPEN_PLAN_STUB, cfg.wall_height
+        out.append((axis, line, lo, hi, height))
+    return out
+
+
 def choose_doors(
     rng: np.random.Generator, rooms: list[Rect], cfg: WorldConfig
-) -> list[tuple[int, float, float, float]] | None:
-    """Doorways (axis, line, lo, hi) connecting all rooms: a random spanning tree + extras."""
+) -> tuple[list[Doorway], list[Edge]] | None:
+    """Doorways (axis, line, lo, hi, height) connecting all rooms, a random spanning tree +
+    extras, and the edge each one is cut into."""
     edges = shared_edges(rooms)
     rng.shuffle(edges)
     parent = list(range(len(rooms)))
@@ -118,7 +142,7 @@ def choose_doors(
             i = parent[i]
         return i
 
-    doors = []
+    doors, cut_into = [], []
     for i, j, axis, line, lo, hi in edges:
         joined = find(i) == find(j)
         if joined and rng.uniform() > 0.25:  # a few loops make plans less tree-like
@@ -127,10 +151,11 @@ def choose_doors(
         if span is None:
             continue
         parent[find(i)] = find(j)
-        doors.append((axis, float(line), span[0], span[1]))
+        doors.append((axis, float(line), span[0], span[1], cfg.door_height))
+        cut_into.append((i, j, lo, hi))
     if len({find(i) for i in range(len(rooms))}) != 1:
         return None
-    return doors
+    return doors, cut_into
 
 
 # --------------------------------------------------------------------------------------------
@@ -166,7 +191,7 @@ def build_walls(
     width: int,
     depth: int,
     splits: list[tuple[int, int, int, int]],
-    doors: list[tuple[int, float, float, float]],
+    doors: list[Doorway],
     cfg: WorldConfig,
 ) -> tuple[list[WallPiece], list[Door]]:
     H = cfg.wall_height
@@ -183,19 +208,18 @@ def build_walls(
             lines.append((0, float(x0), [(float(y0), float(y1))]))
         else:
             lines.append((1, float(y0), [(float(x0), float(x1))]))
-    for axis, line, lo, hi in doors:
+    for axis, line, lo, hi, height in doors:
         for k, (ax, ln, segs) in enumerate(lines):
             if ax != axis or ln != line:
                 continue
             new, hit = _cut(segs, lo, hi)
             if hit:
                 lines[k] = (ax, ln, new)
-                pieces.append(
-                    _piece(axis, line, lo, hi, cfg.door_height, H, cfg.wall_thickness, frame)
-                )
-                door_out.append(
-                    Door(*(_xy(axis, line, lo) + _xy(axis, line, hi)), height=cfg.door_height)
-                )
+                if height < H:  # the lintel above a door; an opening has none
+                    pieces.append(
+                        _piece(axis, line, lo, hi, height, H, cfg.wall_thickness, frame)
+                    )
+                door_out.append(Door(*(_xy(axis, line, lo) + _xy(axis, line, hi)), height=height))
                 break
     for axis, line, segs in lines:
         for a, b in segs:
@@ -371,15 +395,21 @@ def generate_floorplan(rng: np.random.Generator, cfg: WorldConfig) -> Floorplan 
     rects, splits = split_rooms(rng, width, depth, n_rooms, cfg.min_room_side)
     if len(rects) < cfg.min_rooms:
         return None
-    doors = choose_doors(rng, rects, cfg)
-    if doors is None:
+    chosen = choose_doors(rng, rects, cfg)
+    if chosen is None:
         return None
+    doors, edges = chosen
+    # Open plans draw the room types first (to know which rooms open into each other); a
+    # doorway-only plan keeps its draws in their order.
+    kinds = assign_room_types(rng, rects) if cfg.open_plan_prob > 0 else None
+    if kinds is not None:
+        doors = open_plan(rng, doors, edges, kinds, cfg)
     walls, door_objs = build_walls(rng, width, depth, splits, doors, cfg)
-    kinds = assign_room_types(rng, rects)
+    kinds = kinds or assign_room_types(rng, rects)
 
     # Keep a 1 m deep zone clear on both sides of every doorway.
     zones = []
-    for axis, line, lo, hi in doors:
+    for axis, line, lo, hi, _ in doors:
         if axis == 0:
             zones.append((line - 1.0, lo - 0.1, line + 1.0, hi + 0.1))
         else:
