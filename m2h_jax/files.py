@@ -5,6 +5,7 @@ the JAX-free reports included, writes its files the same way."""
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 from pathlib import Path
@@ -49,3 +50,12 @@ def atomic_save_figure(fig: Any, path: Path, **kw: Any) -> Path:
     with replacing(path, "writing a figure") as tmp:
         fig.savefig(tmp, format="png", **kw)
     return Path(path)
+
+
+def file_sha256(path: Path) -> str:
+    """The hex SHA-256 of a file's bytes, read 1 MB at a time."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -20,7 +20,6 @@ naming the keys). Folders are relative to the working directory, as `runs/` is.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -31,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from m2h_jax.errors import M2HError
+from m2h_jax.files import file_sha256
 
 ROOT = Path("published")
 MANIFEST = "manifest.json"
@@ -54,14 +54,6 @@ class PublishedError(M2HError, ValueError):
 def published_dir(run_dir: Path | str, root: Path = ROOT) -> Path:
     """Where the run folder `run_dir` (runs/<name>) is published: `root`/<name>."""
     return Path(root) / Path(run_dir).name
-
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 # --------------------------------------------------------------------------------------------
@@ -153,7 +145,7 @@ def _manifest(folder: Path, meta: dict) -> dict:
             if size > MAX_FILE_BYTES:
                 raise PublishedError(f"{p}: {size / 2**20:.1f} MB, more than the "
                                      f"{MAX_FILE_BYTES >> 20} MB a published file may hold")
-            files[rel] = {"bytes": size, "sha256": sha256(p)}
+            files[rel] = {"bytes": size, "sha256": file_sha256(p)}
     return {**meta, "files": files}
 
 
@@ -257,7 +249,7 @@ def verify(pub: Path) -> dict:
         p = pub / rel
         if not p.is_file():
             raise PublishedError(f"{p}: listed in {path} but missing")
-        if p.stat().st_size != want["bytes"] or sha256(p) != want["sha256"]:
+        if p.stat().st_size != want["bytes"] or file_sha256(p) != want["sha256"]:
             raise PublishedError(f"{p}: its checksum differs from {path} (changed or damaged "
                                  "since it was published; restore it with git checkout)")
     extra = [p for p in sorted(pub.rglob("*"))

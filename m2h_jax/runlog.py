@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import hashlib
 import json
 import logging
 import os
@@ -29,6 +28,7 @@ import jax
 import numpy as np
 
 from m2h_jax.errors import ConfigError, MuteRefusedWrites, replacing, writing
+from m2h_jax.files import file_sha256
 
 
 @contextlib.contextmanager
@@ -168,21 +168,13 @@ class DamagedCheckpoint(ValueError):
     """A checkpoint step whose files differ from its manifest."""
 
 
-def _file_digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _step_files(step_dir: Path) -> list[Path]:
     return sorted(p for p in step_dir.rglob("*") if p.is_file() and p.name != MANIFEST)
 
 
 def write_manifest(step_dir: Path) -> None:
     """Record the size and sha256 of every file of a finished checkpoint step."""
-    files = {str(p.relative_to(step_dir)): [p.stat().st_size, _file_digest(p)]
+    files = {str(p.relative_to(step_dir)): [p.stat().st_size, file_sha256(p)]
              for p in _step_files(step_dir)}  # fmt: skip
     with replacing(step_dir / MANIFEST, "writing a checkpoint manifest") as tmp:
         tmp.write_text(json.dumps(files, sort_keys=True))
@@ -203,7 +195,7 @@ def check_manifest(step_dir: Path) -> None:
             raise DamagedCheckpoint(f"{name} is missing")
         if p.stat().st_size != size:
             raise DamagedCheckpoint(f"{name} holds {p.stat().st_size} bytes, {size} were saved")
-        if _file_digest(p) != digest:
+        if file_sha256(p) != digest:
             raise DamagedCheckpoint(f"{name} changed since it was saved")
 
 

@@ -17,6 +17,7 @@ import pytest
 import yaml
 
 from m2h_jax import published as P
+from m2h_jax.files import file_sha256
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,7 +52,7 @@ def test_publish_round_trip_and_manifest(tmp_path):
                                       "weights-000.npz"}  # fmt: skip
     assert manifest["kind"] == "policy" and manifest["run"] == run.name
     for rel, f in manifest["files"].items():
-        assert f["sha256"] == P.sha256(dest / rel) and f["bytes"] <= P.MAX_FILE_BYTES
+        assert f["sha256"] == file_sha256(dest / rel) and f["bytes"] <= P.MAX_FILE_BYTES
     like = {k: v for k, v in _weights(seed=1).items()}  # other values, same structure
     got = P.load_published_weights(dest, like)
     for k, v in P.flatten(w).items():
