@@ -21,8 +21,8 @@ ENTRY_POINTS = {"m2h_jax.train", "m2h_jax.bake", "m2h_jax.eval.__main__"}
 # floor, so nothing on a floor imports anything on its own or a higher one.
 FLOORS = {
     0: ("constants", "errors", "paths", "workers"),
-    1: ("banks", "config", "dsp", "files", "runlog"),
-    2: ("nets", "runs", "world"),
+    1: ("banks", "config", "dsp", "files"),
+    2: ("nets", "runlog", "runs", "world"),
     3: ("global_flags", "records", "report"),
     4: ("acoustics", "published", "sounds"),
     5: ("bake", "env"),
