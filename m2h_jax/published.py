@@ -20,6 +20,7 @@ naming the keys). Folders are relative to the working directory, as `runs/` is.
 
 from __future__ import annotations
 
+import filecmp
 import json
 import os
 import shutil
@@ -171,6 +172,15 @@ def _swap_in(tmp: Path, dest: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def _same_files(a: Path, b: Path) -> bool:
+    """Whether two folders hold the same files byte for byte, their manifests aside."""
+    def files(root: Path) -> set[Path]:
+        return {p.relative_to(root) for p in root.rglob("*") if p.is_file() and p.name != MANIFEST}
+
+    names = files(a)
+    return names == files(b) and all(filecmp.cmp(a / n, b / n, shallow=False) for n in names)
+
+
 def publish(run_dir: Path, kind: str, weights: Any, root: Path = ROOT) -> Path:
     """Copy the finished run `run_dir`'s `weights` (a pytree: final parameters and BatchNorm
     statistics, no optimizer state) and its record into `root`/<name>/ with a manifest; an
@@ -191,6 +201,8 @@ def publish(run_dir: Path, kind: str, weights: Any, root: Path = ROOT) -> Path:
             raise PublishedError(f"{run_dir}: no config.yaml (not a run folder of train?)")
         if (dest / "eval").is_dir():  # evaluations published earlier stay
             shutil.copytree(dest / "eval", tmp / "eval")
+        if dest.is_dir() and _same_files(tmp, dest):
+            return dest  # republished unchanged (a policy run's separators): keep its manifest
         from m2h_jax.records import git_revision
 
         manifest = _manifest(tmp, {"run": run_dir.name, "kind": kind, "weights": names,

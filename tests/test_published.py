@@ -110,12 +110,29 @@ def test_size_limits(tmp_path, monkeypatch):
     # itself; its work folder is not counted twice).
     monkeypatch.setattr(P, "MAX_TOTAL_BYTES", 1_500_000)
     P.publish(run, "policy", _weights(), root=tmp_path / "published")
-    P.publish(run, "policy", _weights(), root=tmp_path / "published")
+    P.publish(run, "policy", _weights(seed=1), root=tmp_path / "published")
     other = _run_folder(tmp_path, {"ppo": {"lr": 1e-4}}, "far-smoke-4567cdef")  # 1.7 MB in all
     with pytest.raises(P.PublishedError, match="would bring .* to 1.6 MB, over its"):
         P.publish(other, "policy", _weights(), root=tmp_path / "published")
     assert not (tmp_path / "published" / other.name).exists()  # nothing half-written
     assert not list((tmp_path / "published").glob(".*"))  # no work folder left behind
+
+
+def test_republishing_the_same_run_keeps_its_manifest(tmp_path):
+    """A policy run republishes its separators: unchanged, the publication (its manifest's
+    time and git revision included) stays as it was; changed weights replace it."""
+    run = _run_folder(tmp_path, {"ppo": {"lr": 1e-4}})
+    dest = P.publish(run, "policy", _weights(), root=tmp_path / "published")
+    first = (dest / P.MANIFEST).read_bytes()
+    manifest = json.loads(first)
+    manifest["published"] = "2000-01-01T00:00:00+0000"  # as if published long ago
+    (dest / P.MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    kept = (dest / P.MANIFEST).read_bytes()
+    P.publish(run, "policy", _weights(), root=tmp_path / "published")
+    assert (dest / P.MANIFEST).read_bytes() == kept
+    P.publish(run, "policy", _weights(seed=1), root=tmp_path / "published")
+    assert json.loads((dest / P.MANIFEST).read_bytes())["published"] != manifest["published"]
+    P.verify(dest)
 
 
 def _run(args: list[str], cwd: Path, env: dict, ok: bool = True) -> subprocess.CompletedProcess:
