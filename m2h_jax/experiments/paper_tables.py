@@ -26,7 +26,7 @@ import numpy as np
 
 from m2h_jax import published
 from m2h_jax.constants import SOUNDS
-from m2h_jax.experiments import reproduce
+from m2h_jax.experiments import plans, reproduce
 from m2h_jax.files import atomic_write_json, atomic_write_text
 from m2h_jax.report import stats
 from m2h_jax.report.names import BLOCKS, SOUND_LABELS, name
@@ -232,14 +232,13 @@ def render(root: Path) -> str:
 # Per plan and task: the evaluation of seed 0's Move2Hear with every baseline and the
 # ablations, then each later seed's Move2Hear (with that seed's learned baselines, where
 # trained) on the same episodes (far_from_target: the far start's other rule).
-TABLES_EVALS = {
-    "tables": {"near": ("eval-near-s0", "eval-near-s1"), "far": ("eval-far-s0", "eval-far-s1"),
-               "far_from_target": ("eval-far-s0-target", "eval-far-s1-target")},
-    "tables-mini": {"near": ("eval-near-s0", "eval-near-s1", "eval-near-s2"),
-                    "far": ("eval-far-s0", "eval-far-s1", "eval-far-s2"),
-                    "far_from_target": ("eval-far-s0-target", "eval-far-s1-target",
-                                        "eval-far-s2-target")},
-}  # fmt: skip
+def _evals(seeds: tuple[int, ...]) -> dict[str, tuple[str, ...]]:
+    return {"near": tuple(f"eval-near-s{s}" for s in seeds),
+            "far": tuple(f"eval-far-s{s}" for s in seeds),
+            "far_from_target": tuple(f"eval-far-s{s}-target" for s in seeds)}  # fmt: skip
+
+
+TABLES_EVALS = {"tables": _evals((0, 1)), "tables-mini": _evals(plans.MINI_SEEDS)}
 PLAN_PRESETS = {"tables": "cpu", "tables-mini": "mini"}
 DEFAULT_PLAN = "tables-mini"
 MAIN = name("move2hear")
@@ -250,8 +249,6 @@ VERDICT_P = 0.05
 
 def seed_row(k: int) -> str:
     return f"{MAIN} (seed {k})"
-
-
 
 
 def eval_folder(root: Path, step_name: str, plan: str = DEFAULT_PLAN) -> Path:
@@ -368,6 +365,8 @@ def verdict(results: list[dict | None], task: str) -> dict:
         for m, vals in base.items():
             theirs = np.concatenate(vals)
             cells[m] = (float(mine.mean() - theirs.mean()), stats.ks_2samp(mine, theirs).pvalue)
+        if not cells:  # seed 0's evaluation holds none of the paper's baselines
+            continue
         strongest = min(cells, key=lambda m: (cells[m][0] > 0 and cells[m][1] <= VERDICT_P,
                                             cells[m][0]))  # fmt: skip
         margin, p = cells[strongest]

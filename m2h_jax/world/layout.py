@@ -401,11 +401,12 @@ def generate_floorplan(rng: np.random.Generator, cfg: WorldConfig) -> Floorplan 
     doors, edges = chosen
     # Open plans draw the room types first (to know which rooms open into each other); a
     # doorway-only plan keeps its draws in their order.
-    kinds = assign_room_types(rng, rects) if cfg.open_plan_prob > 0 else None
-    if kinds is not None:
+    if cfg.open_plan_prob > 0:
+        kinds = assign_room_types(rng, rects)
         doors = open_plan(rng, doors, edges, kinds, cfg)
     walls, door_objs = build_walls(rng, width, depth, splits, doors, cfg)
-    kinds = kinds or assign_room_types(rng, rects)
+    if cfg.open_plan_prob == 0:
+        kinds = assign_room_types(rng, rects)
 
     # Keep a 1 m deep zone clear on both sides of every doorway.
     zones = []
