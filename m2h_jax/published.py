@@ -45,6 +45,7 @@ SHARD_BYTES = 4 * 1024**2  # weights per .npz shard
 RECORDS = ("config.yaml", "run.json", "history.json", "final_eval.json", "pretrain_metrics.json",
            "curve.png")  # fmt: skip
 EVAL_SUFFIXES = (".json", ".npz", ".md", ".png", ".csv")
+PARTIAL = ".partial"  # unfinished evaluations' cached results (partial_dir)
 
 
 class PublishedError(M2HError, ValueError):
@@ -55,6 +56,16 @@ class PublishedError(M2HError, ValueError):
 def published_dir(run_dir: Path | str, root: Path = ROOT) -> Path:
     """Where the run folder `run_dir` (runs/<name>) is published: `root`/<name>."""
     return Path(root) / Path(run_dir).name
+
+
+def partial_dir(run_dir: Path | str, eval_dir: Path | str, root: Path = ROOT) -> Path:
+    """Where an unfinished published evaluation `eval_dir` (inside `run_dir`) keeps its
+    finished methods' cached results, `root`/.partial/<name>/<eval_dir in the run>/: an
+    evaluation longer than a session, committed half done, resumes on the next machine.
+    Outside every publication (no manifest, not counted in MAX_TOTAL_BYTES); `publish_eval`
+    removes it."""
+    rel = Path(eval_dir).resolve().relative_to(Path(run_dir).resolve())
+    return Path(root) / PARTIAL / Path(run_dir).name / rel
 
 
 # --------------------------------------------------------------------------------------------
@@ -239,7 +250,17 @@ def publish_eval(run_dir: Path, eval_dir: Path, root: Path = ROOT) -> Path:
         _swap_in(tmp, dest)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    _remove_partial(partial_dir(run_dir, eval_dir, root), Path(root) / PARTIAL)
     return dest / rel
+
+
+def _remove_partial(folder: Path, top: Path) -> None:
+    """Remove a finished evaluation's partial results and the folders it leaves empty."""
+    shutil.rmtree(folder, ignore_errors=True)
+    for parent in folder.parents:
+        if parent == top.parent or not parent.is_dir() or any(parent.iterdir()):
+            break
+        parent.rmdir()
 
 
 # --------------------------------------------------------------------------------------------

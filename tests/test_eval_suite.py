@@ -127,6 +127,54 @@ def test_cached_run_reuses_matching_results(world, methods, tmp_path, monkeypatc
         R.cached_run(runner, tmp_path, "heard", methods[1], 4, 1, sound_split=2)
 
 
+def test_cached_run_mirrors_each_result_for_the_next_machine(world, methods, tmp_path,  # noqa: F811
+                                                             monkeypatch):
+    """With a mirror (a published evaluation's partial results), each new result is copied
+    there; the next machine's empty cache, synced from it, serves it without running."""
+    banks, seps = world
+    runner = R.Runner(seps, banks, n_envs=4, seed=7)
+    mirror = tmp_path / "published" / ".partial" / "near-run" / "eval" / "near-test" / "cache"
+    first = R.cached_run(runner, tmp_path / "here", "heard", methods[1], 4, 1, mirror=mirror,
+                         sound_split=0)  # fmt: skip
+    (name,) = [p.name for p in (tmp_path / "here").iterdir()]
+    assert [p.name for p in mirror.iterdir()] == [name]
+    assert (mirror / name).read_bytes() == (tmp_path / "here" / name).read_bytes()
+    fresh = tmp_path / "there"
+    assert R.sync_cache(mirror, fresh) == [name]
+    assert R.sync_cache(mirror, fresh) == []  # what the cache holds is not copied again
+    assert R.sync_cache(tmp_path / "nothing", fresh) == []
+
+    def boom(*a, **k):
+        raise AssertionError("recomputed a mirrored result")
+
+    monkeypatch.setattr(runner, "run", boom)
+    again = R.cached_run(runner, fresh, "heard", methods[1], 4, 1, mirror=mirror, sound_split=0)
+    for k, v in first.items():
+        np.testing.assert_array_equal(v, again[k])
+
+
+def test_a_published_evaluation_resumes_from_its_partial_results(tmp_path, monkeypatch, capsys):
+    """eval --publish starts by copying published/.partial's results of its evaluation into
+    out/cache, says so, and mirrors there; without --publish nothing is mirrored."""
+    from m2h_jax import published
+    from m2h_jax.eval.options import EvalOptions
+    from m2h_jax.eval.session import _resume_published
+
+    monkeypatch.chdir(tmp_path)
+    run = Path("runs") / "near-mini-0123abcd"
+    out = run / "eval" / "near-test"
+    out.mkdir(parents=True)
+    mirror = published.partial_dir(run, out) / "cache"
+    mirror.mkdir(parents=True)
+    (mirror / "heard__Move2Hear.npz").write_bytes(b"results")
+    opts = EvalOptions(env="near", publish=True)
+    assert _resume_published(opts, run, out) == mirror
+    assert (out / "cache" / "heard__Move2Hear.npz").read_bytes() == b"results"
+    assert "resuming: 1 cached results from published/.partial/" in capsys.readouterr().out
+    assert _resume_published(EvalOptions(env="near"), run, out) is None
+    assert _resume_published(opts, run, tmp_path / "elsewhere") is None  # not in the run
+
+
 def test_cached_run_serves_old_files_and_reruns_incomplete_ones(world, methods, tmp_path):  # noqa: F811
     """A cache file written before the distractor distances existed still serves (without
     them); one that lacks a field the tables need is run again and rewritten in full."""

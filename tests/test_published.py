@@ -118,6 +118,30 @@ def test_size_limits(tmp_path, monkeypatch):
     assert not list((tmp_path / "published").glob(".*"))  # no work folder left behind
 
 
+def test_partial_results_live_outside_the_publication_until_it_has_the_evaluation(tmp_path):
+    """An unfinished evaluation's mirrored results sit in published/.partial/<run>/<eval>/,
+    out of every manifest and of the size cap; publishing the evaluation removes them."""
+    run = _run_folder(tmp_path, {"ppo": {"lr": 1e-4}})
+    root = tmp_path / "published"
+    dest = P.publish(run, "policy", _weights(), root=root)
+    out = run / "eval" / "near-test"
+    out.mkdir(parents=True)
+    partial = P.partial_dir(run, out, root)
+    assert partial == root / ".partial" / run.name / "eval" / "near-test"
+    (partial / "cache").mkdir(parents=True)
+    (partial / "cache" / "heard__Stand_In-Place.npz").write_bytes(b"x" * 1000)
+    P.verify(dest)  # the publication does not see them
+    (out / "table_near.md").write_text("| Move2Hear | 1 |\n")
+    P.publish_eval(run, out, root=root)
+    assert not (root / ".partial").exists()
+    assert "eval/near-test/table_near.md" in P.verify(dest)["files"]
+    # Another run's partial results are left alone.
+    other = root / ".partial" / "far-smoke-0123abcd" / "eval" / "far-test" / "cache"
+    other.mkdir(parents=True)
+    P.publish_eval(run, out, root=root)
+    assert other.is_dir()
+
+
 def test_republishing_the_same_run_keeps_its_manifest(tmp_path):
     """A policy run republishes its separators: unchanged, the publication (its manifest's
     time and git revision included) stays as it was; changed weights replace it."""

@@ -107,7 +107,9 @@ def _episode_args(p: argparse.ArgumentParser) -> None:
                    help="add this evaluation's outputs (tables, per-episode arrays, summary; no "
                    "media or cache) to the evaluated run's publication, "
                    "published/<run-name>/eval/ (the run must be published: python -m "
-                   "m2h_jax.train ... --publish)")  # fmt: skip
+                   "m2h_jax.train ... --publish); meanwhile each finished method's results "
+                   "are copied to published/.partial/ (commit it: the next machine resumes "
+                   "from there)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 

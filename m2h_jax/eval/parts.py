@@ -236,7 +236,8 @@ def switch_suite(ev: Evaluation) -> None:
             # heard keeps the cache name it had when the sweep ran on heard sounds alone
             name = f"switch-val-sw{sw}" + ("" if c == "heard" else f"-{c}")
             r = R.cached_run(val_runner, ev.out / "cache", name, ev.main_method, ev.extra_eps,
-                             ev.opts.seeds, sound_split=split, switch_step=sw)  # fmt: skip
+                             ev.opts.seeds, mirror=ev.mirror, sound_split=split,
+                             switch_step=sw)  # fmt: skip
             sweep[c][sw] = seed_mean_std(r["si_sdr"], ev.opts.seeds)
     plots.plot_switch_time(ev.out / "switch_time.png",
                            {describe_sounds(c, "val"): sweep[c] for c in ev.conds},

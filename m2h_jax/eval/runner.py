@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -107,10 +108,12 @@ class Runner:
 
 
 def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int, seeds: int,
-               progress=None, **variant) -> dict[str, np.ndarray]:  # fmt: skip
+               progress=None, mirror: Path | None = None,
+               **variant) -> dict[str, np.ndarray]:  # fmt: skip
     """`runner.run(method_variant(m, **variant))`, cached under `folder` as one npz per (tag,
     method): a rerun (after a crash, or with more methods) reuses what matches its settings,
-    its weights and the banks' content."""
+    its weights and the banks' content. A new result is copied to `mirror` too (a published
+    evaluation's partial results, m2h_jax.published.partial_dir; `sync_cache` reads them)."""
     meta = json.dumps(dict(episode_key(runner, tag, episodes, seeds, variant), method=m.name,
                            fingerprint=m.fingerprint, spec=repr(m.spec.env),
                            agent=repr(m.agent)), sort_keys=True)  # fmt: skip
@@ -124,7 +127,30 @@ def cached_run(runner: Runner, folder: Path, tag: str, m: Method, episodes: int,
                 return {k: z[k] for k in z.files if k != "meta"}
     res = runner.run(method_variant(m.ready(), **variant), episodes, seeds, progress)
     _savez_atomic(path, meta=np.array(meta), **res)
+    if mirror is not None:
+        _copy_atomic(path, mirror / path.name)
     return res
+
+
+def sync_cache(mirror: Path, folder: Path) -> list[str]:
+    """Copy into the cache `folder` the results in `mirror` that it lacks (an earlier
+    machine's, committed half done); cached_run still checks each against its settings.
+    Returns the names copied."""
+    copied = []
+    for src in sorted(mirror.glob("*.npz")) if mirror.is_dir() else []:
+        if not (folder / src.name).is_file():
+            _copy_atomic(src, folder / src.name)
+            copied.append(src.name)
+    return copied
+
+
+def _copy_atomic(src: Path, dest: Path) -> None:
+    """Copy a file through a temporary one in the destination folder (no torn file)."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=dest.parent, suffix=".tmp.npz")
+    os.close(fd)
+    shutil.copyfile(src, tmp)
+    os.replace(tmp, dest)
 
 
 def episode_key(runner: Runner, tag: str, episodes: int, seeds: int, variant: dict) -> dict:

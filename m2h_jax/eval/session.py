@@ -13,6 +13,7 @@ from typing import Any
 import jax
 from tqdm import tqdm
 
+from m2h_jax import published
 from m2h_jax.config import ConfigError
 from m2h_jax.data import banks_fingerprint, load_env_banks
 from m2h_jax.env.types import SOUNDS, describe_sounds, sound_split
@@ -44,6 +45,7 @@ class Evaluation:
     summary: dict
     t_start: float
     run_dir: Path | None = None  # the evaluated Move2Hear run (runs/<name>, maybe published)
+    mirror: Path | None = None  # --publish: out/cache's copy in published/ (partial_dir)
 
     @property
     def conds(self) -> list[str]:
@@ -79,7 +81,7 @@ class Evaluation:
     def run(self, tag: str, m, episodes: int, progress_bar=None, **variant):
         """Per-episode results of `m` under `variant`, cached in out/cache (resumable)."""
         return R.cached_run(self.runner, self.out / "cache", tag, m, episodes, self.opts.seeds,
-                            progress_bar, **variant)  # fmt: skip
+                            progress_bar, self.mirror, **variant)  # fmt: skip
 
     def bar(self, total: int, desc: str):
         return tqdm(total=total, desc=desc, unit="batch", disable=not self.progress, leave=False)
@@ -150,7 +152,21 @@ def load_evaluation(opts: EvalOptions) -> Evaluation:
     runner = R.Runner(seps, banks, min(opts.batch, opts.episodes), cfg.policy_eval.seed,
                       banks_fingerprint(cfg, opts.split))  # fmt: skip
     return Evaluation(opts, cfg, seps, train_banks, banks, methods, runner, out, flags,
-                      _summary(opts, rule, methods, skipped), t_start, run_dir)  # fmt: skip
+                      _summary(opts, rule, methods, skipped), t_start, run_dir,
+                      _resume_published(opts, run_dir, out))  # fmt: skip
+
+
+def _resume_published(opts: EvalOptions, run_dir: Path, out: Path) -> Path | None:
+    """With --publish, the folder in published/ that mirrors out/cache (partial_dir), after
+    copying into out/cache what an earlier machine left there: an evaluation longer than a
+    session resumes from its committed half."""
+    if not opts.publish or not out.resolve().is_relative_to(run_dir.resolve()):
+        return None
+    mirror = published.partial_dir(run_dir, out) / "cache"
+    copied = R.sync_cache(mirror, out / "cache")
+    if copied:
+        print(f"resuming: {len(copied)} cached results from {mirror} (an earlier machine's)")
+    return mirror
 
 
 def keep_earlier_rows(ev: Evaluation, cond: str, res: dict, **variant) -> dict:
