@@ -386,3 +386,23 @@ def test_progress_gives_the_time_left_from_this_runs_checkpoints(tmp_path, monke
     out = capsys.readouterr().out
     assert "running: separators (running for 0 min)" in out
     assert "running: near-novelty (running for 0 min); near-novision (running for 0 min)" in out
+
+
+def test_an_evaluation_under_way_lists_its_published_partial_results(tmp_path, capsys):
+    """--list shows how many method results an unfinished evaluation has mirrored into
+    published/.partial (the next machine resumes from them)."""
+    from m2h_jax import published
+
+    step = next(s for s in R.steps("tables-mini") if s.name == "eval-far-s0")
+    assert step.progress(tmp_path) == ""
+    done = Path(step.done)
+    run, out = tmp_path / done.parts[0] / done.parts[1], tmp_path / done.parent
+    cache = published.partial_dir(run, out, tmp_path / "published") / "cache"
+    assert cache.parts[-6:-3] == ("published", ".partial", done.parts[1])
+    cache.mkdir(parents=True)
+    for n in ("heard__Move2Hear", "heard__Stand_In-Place"):
+        (cache / f"{n}.npz").write_bytes(b"")
+    assert step.progress(tmp_path) == "2 results in published/.partial (resumed from there)"
+    assert R.main(["--root", str(tmp_path), "--plan", "tables-mini", "--only", "eval-far-s0",
+                   "--list"]) == 0  # fmt: skip
+    assert "to do" in (out := capsys.readouterr().out) and "; 2 results in published/" in out

@@ -104,11 +104,25 @@ class Step:
             return []
         return sorted((int(p.name), p.stat().st_mtime) for p in ckpt.iterdir() if p.name.isdigit())
 
+    def partial_results(self, root: Path) -> int:
+        """An evaluation step's method results mirrored to published/.partial by an earlier
+        machine or this one (it resumes from them; m2h_jax.published.partial_dir), else 0."""
+        done = Path(self.done)
+        if self.module != "m2h_jax.eval" or len(done.parts) < 3:
+            return 0
+        run = Path(root) / done.parts[0] / done.parts[1]
+        folder = published.partial_dir(run, Path(root) / done.parent, Path(root) / published.ROOT)
+        return len(list((folder / "cache").glob("*.npz")))
+
     def progress(self, root: Path, since: float | None = None) -> str:
-        """ "checkpoint 120 of 360" for a training step under way, else "". With `since` (when
-        this process started it, epoch seconds), the pace of the checkpoints written since then
+        """ "checkpoint 120 of 360" for a training step under way, "3 results in
+        published/.partial" for an evaluation under way, else "". With `since` (when this
+        process started it, epoch seconds), the pace of the checkpoints written since then
         gives the time left to the last update (a resumed run's older ones would include the
         time it was down)."""
+        n = self.partial_results(root)
+        if n:
+            return f"{n} results in published/.partial (resumed from there)"
         ck = self.checkpoints(root)
         if not ck:
             return ""
