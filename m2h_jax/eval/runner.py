@@ -22,6 +22,7 @@ import numpy as np
 
 from m2h_jax.agents import episodes as ev
 from m2h_jax.env import core
+from m2h_jax.errors import replacing
 from m2h_jax.eval.suite import Method, method_variant
 
 _PER_STEP = ("L_R", "si_sdr_step", "node", "heading")  # [T + 1, N] in run_episodes
@@ -145,12 +146,10 @@ def sync_cache(mirror: Path, folder: Path) -> list[str]:
 
 
 def _copy_atomic(src: Path, dest: Path) -> None:
-    """Copy a file through a temporary one in the destination folder (no torn file)."""
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=dest.parent, suffix=".tmp.npz")
-    os.close(fd)
-    shutil.copyfile(src, tmp)
-    os.replace(tmp, dest)
+    """Copy a file through a temporary one beside `dest` (errors.replacing: no torn file, a
+    full disk named)."""
+    with replacing(dest, "copying a cached evaluation result") as tmp:
+        shutil.copyfile(src, tmp)
 
 
 def episode_key(runner: Runner, tag: str, episodes: int, seeds: int, variant: dict) -> dict:
