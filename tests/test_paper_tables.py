@@ -85,10 +85,21 @@ def test_ablation_cells_carry_their_p(tmp_path):
 
 
 def test_main_writes_the_markdown(tmp_path, capsys):
+    # The default plan's Markdown is its tables.json's (nothing evaluated: all named missing).
     assert P.main(["--root", str(tmp_path)]) == 0
     out = (tmp_path / "runs" / "tables.md").read_text()
     assert out.strip() == capsys.readouterr().out.strip()
+    assert out.strip() == P.render_json(P.tables_json(tmp_path, P.DEFAULT_PLAN)).strip()
+    assert "Not evaluated yet: `eval-near-s0`" in out
     assert P.main(["--root", str(tmp_path), "--out", "-"]) == 0
+    assert capsys.readouterr().out.strip() == out.strip()
+    # round 11's tables come from its own evaluations' files, and it has no tables.json.
+    assert P.main(["--root", str(tmp_path), "--plan", "round11", "--out", "-"]) == 0
+    assert capsys.readouterr().out.strip() == P.render(tmp_path).strip()
+    with pytest.raises(SystemExit) as e:
+        P.main(["--root", str(tmp_path), "--plan", "round11", "--json", "t.json"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "--json: --plan round11 has no tables.json" in err
 
 
 # The paper's row labels, as its LaTeX writes them.

@@ -2,7 +2,10 @@
 runs/tables.md): the paper's Tables 1-3 in its layout, our numbers beside the paper's, read
 from the evaluations that `m2h_jax.experiments.reproduce` runs.
 
-Each table comes from one evaluation's `<table>.json` (written by `python -m m2h_jax.eval`):
+For the plans `tables-mini` (the default) and `tables` the Markdown is that of their
+tables.json (:func:`tables_json`, :func:`render_json`: Move2Hear per training seed and
+pooled, every baseline, the ablations, the verdict per seed). For `--plan round11`, each table
+comes from one evaluation's `<table>.json` (written by `python -m m2h_jax.eval`):
 Table 1 from `eval-near`'s `table_near.json`, Table 2 from `eval-far-table2`'s `table_far.json`
 with the privileged bound of `eval-far-bound`, Table 3 from the ablation tables of `eval-near`
 and `eval-far-table3`. A cell reads "mean ± std over seeds / STFT distance"; p is the two-sided
@@ -62,6 +65,9 @@ BOUND = BLOCKS["bound"]  # the far ablation table's block (eval.parts)
 GROUPS = tuple(SOUND_LABELS.values())
 
 
+ROUND11 = "round11"  # the reproduce plan of the SOURCES below (the cpu preset's round 11)
+
+
 @dataclass(frozen=True)
 class Source:
     """One evaluation's table: the reproduction step that writes it and the file's name in
@@ -71,7 +77,7 @@ class Source:
     file: str
 
     def path(self, root: Path) -> Path:
-        step = next(s for s in reproduce.steps("round11") if s.name == self.step)
+        step = next(s for s in reproduce.steps(ROUND11) if s.name == self.step)
         return root / Path(step.done).parent / self.file
 
     def command(self) -> str:
@@ -492,9 +498,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the tables of --plan's evaluations (Move2Hear per seed "
                    "and pooled, every baseline, the ablations, with budgets, p-values and "
                    "the verdict per seed) as JSON here, e.g. docs/results/tables.json")
-    p.add_argument("--plan", choices=sorted(TABLES_EVALS), default=DEFAULT_PLAN,
-                   help=f"the reproduce plan whose evaluations --json reads (default "
-                   f"{DEFAULT_PLAN}: issue 44's, at the mini preset; tables: issue 27's, cpu)")
+    p.add_argument("--plan", choices=sorted([*TABLES_EVALS, ROUND11]), default=DEFAULT_PLAN,
+                   help=f"the reproduce plan whose evaluations are read (default "
+                   f"{DEFAULT_PLAN}: issue 44's, at the mini preset; tables: issue 27's, cpu; "
+                   f"{ROUND11}: the cpu tables of RESULTS.md's round 11, Markdown only)")
     p.add_argument("--from-json", type=Path, default=None, metavar="PATH",
                    help="print the Markdown of a tables.json (what RESULTS.md holds between "
                    "its tables.json markers) and nothing else")
@@ -505,19 +512,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.from_json is not None:
         print(render_json(json.loads(args.from_json.read_text())))
         return 0
-    text = render(args.root)
+    if args.plan == ROUND11:
+        if args.json is not None:
+            parser.error(f"--json: --plan {ROUND11} has no tables.json (its evaluations "
+                         f"predate it); use --plan {DEFAULT_PLAN} or --plan tables")
+        text = render(args.root)
+    else:
+        data = tables_json(args.root, args.plan)
+        text = render_json(data)
     print(text)
     if args.json is not None:
-        data = tables_json(args.root, args.plan)
         path = atomic_write_json(args.root / args.json, data)
         missing = f" (not evaluated yet: {', '.join(data['missing'])})" if data["missing"] else ""
         print(f"tables.json written to {path}{missing}", file=sys.stderr)
     if args.out != "-":
-
         path = atomic_write_text(args.root / args.out, text)
         print(f"written to {path}", file=sys.stderr)
     return 0
