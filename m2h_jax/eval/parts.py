@@ -18,6 +18,7 @@ from m2h_jax.env.types import describe_sounds, sound_split
 from m2h_jax.eval import runner as R
 from m2h_jax.eval import suite as S
 from m2h_jax.eval.session import Evaluation, keep_earlier_rows, note_dropped_rows
+from m2h_jax.files import atomic_write_json
 from m2h_jax.report import breakdowns, plots, stats
 from m2h_jax.report import tables as report
 from m2h_jax.report.breakdowns import (
@@ -178,6 +179,7 @@ def noise_suite(ev: Evaluation, extra: list) -> None:
     b.close()
     plots.plot_noise(ev.out / "noise.png", noise, title="heard sounds, microphone noise")
     ev.summary["noise"] = {m: {str(k): v for k, v in d.items()} for m, d in noise.items()}
+    _figure_json(ev, "noise", ev.summary["noise"])
     ev.timed("noise", t0)
 
 
@@ -192,7 +194,16 @@ def k3_suite(ev: Evaluation, extra: list) -> None:
             k3[m.name][label] = seed_mean_std(r["si_sdr"], ev.opts.seeds)
     plots.plot_bars(ev.out / "k3.png", k3, title="k = 3 sources (models trained with k = 2)")
     ev.summary["k3"] = k3
+    _figure_json(ev, "k3", k3)
     ev.timed("k3", t0)
+
+
+def _figure_json(ev: Evaluation, stem: str, si_sdr: dict) -> None:
+    """<stem>.json beside <stem>.png: the figure's numbers (SI-SDR [mean, std] over seeds), kept
+    when a later evaluation of other suites into the same folder rewrites summary.json."""
+    atomic_write_json(ev.out / f"{stem}.json",
+                      {"episodes": ev.extra_eps, "seeds": ev.opts.seeds, "split": ev.opts.split,
+                       "si_sdr_mean_std": si_sdr})  # fmt: skip
 
 
 def nav_suite(ev: Evaluation) -> None:
