@@ -14,6 +14,7 @@ from scipy import stats
 
 from m2h_jax.constants import SOUNDS
 from m2h_jax.experiments import paper_tables as P
+from m2h_jax.experiments import reproduce
 from m2h_jax.report import tables as report
 from m2h_jax.report.stats import format_pvalue
 
@@ -156,6 +157,9 @@ def _write_eval(root: Path, step: str, results: dict, budgets: dict, ablations=N
         if ablations is not None:
             runner.save_results(folder / f"ablations_{cond}.npz", ablations)
     (folder / "summary.json").write_text(json.dumps({"budgets": budgets}))
+    # The step's own marker (reproduce's), holding what it must.
+    planned = next(s for s in reproduce.steps(plan) if s.name == step)
+    (root / planned.done).write_text("\n".join(("marker", *planned.holds)) + "\n")
 
 
 def test_tables_json_pools_the_seeds_and_tests_every_row_against_the_pool(tmp_path):
@@ -175,6 +179,11 @@ def test_tables_json_pools_the_seeds_and_tests_every_row_against_the_pool(tmp_pa
     _write_eval(tmp_path, "eval-near-s0", s0, b0, abl)
     _write_eval(tmp_path, "eval-near-s1", s1, {"Move2Hear": {"env_steps": 1002240}})
     _write_eval(tmp_path, "eval-near-s2", s2, {"Move2Hear": {"env_steps": 1002240}})
+    # Another step's summary.json in eval-far-s0's folder (as eval-far-extra leaves it) does
+    # not make eval-far-s0 evaluated: its own marker decides.
+    far = P.eval_folder(tmp_path, "eval-far-s0")
+    far.mkdir(parents=True)
+    (far / "summary.json").write_text('{"budgets": {}}')
     out = P.tables_json(tmp_path)
     assert out["preset"] == "mini" and out["far"] == {}
     assert out["missing"] == ["eval-far-s0", "eval-far-s1", "eval-far-s2", "eval-far-s0-target",

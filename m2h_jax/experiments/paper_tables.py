@@ -334,10 +334,13 @@ def tables_json(root: Path, plan: str = DEFAULT_PLAN) -> dict:
     steps not run yet (a task without its seed 0 evaluation is left out)."""
     out: dict = {"preset": PLAN_PRESETS[plan], "near": {}, "far": {}, "far_from_target": {},
                  "ablations": {"near": {}, "far": {}}, "verdict": {}, "missing": []}
+    done = {s.name for s in reproduce.steps(plan) if s.is_done(root)}
     for task, names in TABLES_EVALS[plan].items():
         folders = [eval_folder(root, s, plan) for s in names]
-        budgets = [_summary(f) for f in folders]
-        out["missing"] += [s for s, b in zip(names, budgets, strict=True) if b is None]
+        # By the step's own marker: another step's summary.json may share its folder
+        # (eval-near-extra writes eval/near-test before eval-near-s0 does).
+        budgets = [_summary(f) if s in done else None for s, f in zip(names, folders)]
+        out["missing"] += [s for s in names if s not in done]
         if budgets[0] is None:
             continue
         for cond in SOUNDS:
