@@ -229,7 +229,8 @@ def publish(run_dir: Path, kind: str, weights: Any, root: Path = ROOT) -> Path:
 
 def publish_eval(run_dir: Path, eval_dir: Path, root: Path = ROOT) -> Path:
     """Add an evaluation's outputs (`eval_dir`, inside `run_dir`: per-episode arrays,
-    tables, summary) to `run_dir`'s publication and re-write its manifest."""
+    tables, summary) to `run_dir`'s publication, replacing the files of the same names and
+    keeping the others, and re-write its manifest."""
     run_dir, eval_dir = Path(run_dir), Path(eval_dir)
     dest = published_dir(run_dir, root)
     manifest = verify(dest)
@@ -238,8 +239,9 @@ def publish_eval(run_dir: Path, eval_dir: Path, root: Path = ROOT) -> Path:
     shutil.rmtree(tmp, ignore_errors=True)
     shutil.copytree(dest, tmp)
     try:
-        shutil.rmtree(tmp / rel, ignore_errors=True)
-        (tmp / rel).mkdir(parents=True)
+        # Merged into what is there: another step evaluated into the same folder on another
+        # machine (eval-near-extra's noise.json before eval-near-s0) keeps its files.
+        (tmp / rel).mkdir(parents=True, exist_ok=True)
         for p in sorted(eval_dir.iterdir()):
             if p.is_file() and p.suffix in EVAL_SUFFIXES:
                 shutil.copy2(p, tmp / rel / p.name)

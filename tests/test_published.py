@@ -142,6 +142,29 @@ def test_partial_results_live_outside_the_publication_until_it_has_the_evaluatio
     assert other.is_dir()
 
 
+def test_a_second_evaluation_into_the_same_folder_keeps_the_first_ones_files(tmp_path):
+    """eval-near-s0 after eval-near-extra, on a machine whose runs/ lacks the latter's
+    outputs: its files replace those of the same names and leave the others published."""
+    run = _run_folder(tmp_path, {"ppo": {"lr": 1e-4}})
+    root = tmp_path / "published"
+    dest = P.publish(run, "policy", _weights(), root=root)
+    out = run / "eval" / "near-test"
+    out.mkdir(parents=True)
+    (out / "noise.json").write_text('{"noise": 1}')
+    (out / "summary.json").write_text('{"first": 1}')
+    P.publish_eval(run, out, root=root)
+    for p in out.iterdir():
+        p.unlink()
+    (out / "summary.json").write_text('{"second": 2}')
+    (out / "table_near.md").write_text("| Move2Hear | 1 |\n")
+    P.publish_eval(run, out, root=root)
+    files = P.verify(dest)["files"]
+    names = ("noise.json", "summary.json", "table_near.md")
+    assert {f"eval/near-test/{n}" for n in names} <= set(files)
+    assert (dest / "eval/near-test/noise.json").read_text() == '{"noise": 1}'
+    assert (dest / "eval/near-test/summary.json").read_text() == '{"second": 2}'
+
+
 def test_republishing_the_same_run_keeps_its_manifest(tmp_path):
     """A policy run republishes its separators: unchanged, the publication (its manifest's
     time and git revision included) stays as it was; changed weights replace it."""
