@@ -1,6 +1,6 @@
-"""`python -m m2h_jax.experiments.reproduce`: every training run and evaluation behind
-RESULTS.md's current tables ("The tables as they stand"), each after the runs it reads,
-skipped once done.
+"""`python -m m2h_jax.experiments.reproduce`: every training run and evaluation behind a
+plan's tables (`--plan tables-mini`: RESULTS.md's; round11, the default: the cpu tables of
+the history's round 12), each after the runs it reads, skipped once done.
 
     python -m m2h_jax.experiments.reproduce --list      # the steps, their commands and status
     python -m m2h_jax.experiments.reproduce             # run what is not done yet, in order
