@@ -269,8 +269,8 @@ TABLES_MINI: tuple[Planned, ...] = (
     *_extras(f"{MINI} {_MINI_EVAL}", f"{_MINI_FAR} {_MINI_EVAL_FAR}", _MINI_EXTRA),
 )  # fmt: skip
 
-# --plan: round11 holds the commands of RESULTS.md's tables (at today's defaults, which name
+# --plan: round11 holds the commands of the cpu tables (history, round 12; today's defaults name
 # new run folders since the world and separators changed); tables is issue 27's (training);
-# tables-mini is issue 44's, at the mini preset.
+# tables-mini is issue 44's, at the mini preset: RESULTS.md's tables.
 PLANS: dict[str, tuple[Planned, ...]] = {"round11": ROUND11, "tables": TABLES,
                                          "tables-mini": TABLES_MINI}  # fmt: skip

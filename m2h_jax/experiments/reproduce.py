@@ -217,9 +217,9 @@ def _positive(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m m2h_jax.experiments.reproduce",
-        description="Run every training and evaluation behind RESULTS.md's current tables, each "
-        "after the steps it reads, skipping the steps already done (run from the repository "
-        "root).",
+        description="Run every training and evaluation behind a plan's tables (--plan "
+        "tables-mini: RESULTS.md's), each after the steps it reads, skipping the steps "
+        "already done (run from the repository root).",
     )
     p.add_argument(
         "--list",
@@ -231,12 +231,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--plan",
         choices=sorted(PLANS),
         default="round11",
-        help="round11 (default): the commands behind RESULTS.md's tables, at today's defaults "
+        help="round11 (default): the commands behind the cpu tables (the history's round 12), "
+        "at today's defaults "
         "(the world and separators have changed since: docs/calibration.md); "
         "tables: issue 27's runs, every policy and every baseline's own f_R at 1 M env steps, "
         "Move2Hear with two seeds (training; the evaluation steps follow); tables-mini: "
         "issue 44's, the same at the mini preset with three Move2Hear seeds and two per "
-        "learned baseline, evaluated at 1000 episodes x 3 seeds per cell",
+        "learned baseline, evaluated at 1000 episodes x 3 seeds per cell (RESULTS.md's tables)",
     )
     p.add_argument(
         "--only",
